@@ -1,0 +1,98 @@
+"""`afterstate` command line: `train` and `eval`. Turns flags and YAML into a RunConfig, nothing more."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import yaml
+
+from afterstate_rl.distributed import CheckpointError, ConfigError, LocalRuntime, NonFiniteEnvError, RunConfig, read_run_config
+from afterstate_rl.distributed.config import flatten_yaml
+from afterstate_rl.distributed.local import evaluate_run
+from afterstate_rl.envs import TASKS
+from afterstate_rl.learners import ALGOS
+
+EPILOG = f"algorithms: {', '.join(ALGOS)}\ntasks: {', '.join(TASKS)}"
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="afterstate", description="Model-based afterstate RL.", epilog=EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    train = sub.add_parser("train", help="train an agent (AS-SAC on Pendulum-v1 by default)", epilog=EPILOG,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    train.add_argument("--algo", help=f"one of {', '.join(ALGOS)} (default as-sac)")
+    train.add_argument("--env", help="a task id (default Pendulum-v1); see the list below")
+    train.add_argument("--steps", type=int, help="total env steps, summed over parallel envs")
+    train.add_argument("--seed", type=int)
+    train.add_argument("--config", type=Path, help="YAML preset (flat keys or task/algo/runtime sections)")
+    train.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                       help="override any config key; repeatable")
+    train.add_argument("--run-dir", type=Path, help="run folder (default runs/<algo>-<env>-s<seed>-<time>)")
+    train.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue this run folder from its latest checkpoint")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ev = sub.add_parser("eval", help="evaluate a run's latest checkpoint")
+    ev.add_argument("run_dir", type=Path)
+    ev.add_argument("--episodes", type=int, default=10)
+    ev.add_argument("--seed", type=int, help="eval seed (default: the run's eval seed)")
+    return parser
+
+
+def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
+    """The run's config and folder, validated; raises ConfigError before anything is written."""
+    flat: dict = {}
+    if args.resume is not None:
+        conflicting = [f"--{n.replace('_', '-')}" for n in ("algo", "env", "seed", "config", "run_dir") if getattr(args, n) is not None]
+        if conflicting or args.overrides:
+            raise ConfigError(f"--resume continues a run with its own config; it takes only --steps, not {' '.join(conflicting + (['--set'] if args.overrides else []))}")
+        config = read_run_config(args.resume)
+        if args.steps is not None:
+            config = config.replace(total_steps=args.steps)
+        return config, args.resume, True
+    if args.config is not None:
+        if not args.config.is_file():
+            raise ConfigError(f"--config {args.config}: no such file")
+        flat.update(flatten_yaml(yaml.safe_load(args.config.read_text()), str(args.config)))
+    for name, key in (("algo", "algo"), ("env", "env"), ("steps", "total_steps"), ("seed", "seed")):
+        if getattr(args, name) is not None:
+            flat[key] = getattr(args, name)
+    for item in args.overrides:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
+        flat[key.strip()] = yaml.safe_load(value) if value.strip() else value
+    if args.no_progress:
+        flat["progress"] = False
+    config = RunConfig.from_flat(flat)
+    run_dir = args.run_dir or Path("runs") / f"{config.algo.algo}-{config.task.env}-s{config.runtime.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if (run_dir / "config.yaml").exists():
+        raise ConfigError(f"run folder {run_dir} already holds a run; continue it with --resume {run_dir} or choose another --run-dir")
+    return config, run_dir, False
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "train":
+            config, run_dir, resume = _train_config(args)
+            runtime = LocalRuntime(config, run_dir, resume=resume)
+            last = runtime.run()
+            print(f"run folder: {run_dir}  env steps: {runtime.env_step}  last eval return: {last.get('eval_return')}")
+        else:
+            record = evaluate_run(args.run_dir, args.episodes, args.seed)
+            print(f"{args.run_dir} at env step {record['env_step']}: return {record['mean']:.2f} ± {record['std']:.2f} over {record['episodes']} episodes")
+    except (ConfigError, CheckpointError) as exc:
+        print(f"afterstate: error: {exc}", file=sys.stderr)
+        return 2
+    except NonFiniteEnvError as exc:
+        print(f"afterstate: error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,92 @@
+"""Checkpoints: `checkpoints/step_<N>/` holding state.pt (agent, counters, RNG) and replay.arrow.
+
+A checkpoint directory is written under a temporary name and renamed into place, so a crash
+mid-write never leaves a half checkpoint under a real name. Loading uses
+`torch.load(weights_only=True)` and checks that the checkpoint belongs to this run's algorithm
+and task before anything is modified.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from afterstate_rl.distributed.replay import ReplayBuffer, ReplayError
+
+FORMAT_VERSION = 1
+_STEP_DIR = re.compile(r"^step_(\d+)$")
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
+@dataclass
+class Checkpoint:
+    meta: dict[str, Any]  # format, algo, env, obs_dim, act_dim
+    agent: dict[str, Any]
+    runtime: dict[str, Any]  # env_step, counters, RNG states
+    replay: ReplayBuffer
+    path: Path
+
+
+def list_checkpoints(run_dir: Path) -> list[Path]:
+    root = run_dir / "checkpoints"
+    if not root.is_dir():
+        return []
+    found = [(int(m.group(1)), p) for p in root.iterdir() if (m := _STEP_DIR.match(p.name)) and p.is_dir()]
+    return [p for _, p in sorted(found)]
+
+
+def save_checkpoint(run_dir: Path, env_step: int, meta: dict, agent: dict, runtime: dict, replay: ReplayBuffer, keep: int) -> Path:
+    root = run_dir / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"step_{env_step:012d}"
+    tmp = root / f".tmp_step_{env_step:012d}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    torch.save({"meta": {**meta, "format": FORMAT_VERSION}, "agent": agent, "runtime": runtime}, tmp / "state.pt")
+    replay.save(tmp / "replay.arrow")
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    for old in list_checkpoints(run_dir)[:-keep]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def load_checkpoint(path: Path, expect: dict[str, Any]) -> Checkpoint:
+    """Read and validate a checkpoint directory. `expect`: meta entries that must match."""
+    state_file = path / "state.pt"
+    try:
+        state = torch.load(state_file, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint {path} has no state.pt") from None
+    except Exception as exc:  # truncated or foreign file: torch raises several types
+        raise CheckpointError(f"checkpoint {state_file} is corrupt or not a checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(state, dict) or not {"meta", "agent", "runtime"} <= set(state):
+        raise CheckpointError(f"checkpoint {state_file} is not an afterstate-rl checkpoint")
+    meta = state["meta"]
+    if meta.get("format") != FORMAT_VERSION:
+        raise CheckpointError(f"checkpoint {state_file} has format {meta.get('format')}, this version reads {FORMAT_VERSION}")
+    for key, value in expect.items():
+        if meta.get(key) != value:
+            raise CheckpointError(f"checkpoint {path} was written for {key}={meta.get(key)!r}, this run has {key}={value!r}")
+    try:
+        replay = ReplayBuffer.load(path / "replay.arrow")
+    except ReplayError as exc:
+        raise CheckpointError(str(exc)) from exc
+    return Checkpoint(meta, state["agent"], state["runtime"], replay, path)
+
+
+def latest_checkpoint(run_dir: Path, expect: dict[str, Any]) -> Checkpoint:
+    found = list_checkpoints(run_dir)
+    if not found:
+        raise CheckpointError(f"{run_dir} holds no checkpoint (looked for {run_dir / 'checkpoints' / 'step_<N>'})")
+    return load_checkpoint(found[-1], expect)

@@ -1,0 +1,178 @@
+"""The runtime's configuration and the run's, which composes task + algorithm + runtime.
+
+`RunConfig.from_flat` is the one place a flat mapping of keys (YAML presets, `--set key=value`)
+becomes a validated config: unknown keys, ill-typed values and inconsistent combinations fail
+here, naming the bad value and what is allowed, before any env or network is built.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+from afterstate_rl.envs import TASKS, TaskConfig, task_spec
+from afterstate_rl.learners import AlgoConfig
+
+RUNTIMES = ("local",)
+
+
+class ConfigError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """How a run is driven. Step counts are env steps summed over all parallel envs.
+
+    updates_per_step: gradient updates (model + critic (+ actor)) per env step, the ratio C/T of
+        Algorithm 1; train_every: vector-env steps T between two update phases.
+    warmup_steps: uniform random actions for this many env steps; updates start after them.
+    """
+
+    runtime: str = "local"
+    total_steps: int = 10_000
+    seed: int = 0
+    warmup_steps: int = 1_000
+    updates_per_step: float = 1.0
+    train_every: int = 1
+    buffer_size: int = 500_000
+    eval_interval: int = 1_000
+    eval_episodes: int = 10
+    log_interval: int = 1_000
+    checkpoint_interval: int = 10_000
+    keep_checkpoints: int = 2
+    torch_threads: int = 1
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.runtime not in RUNTIMES:
+            raise ConfigError(f"runtime={self.runtime!r} is not one of {', '.join(RUNTIMES)}")
+        for name in ("total_steps", "train_every", "buffer_size", "eval_interval", "eval_episodes",
+                     "log_interval", "checkpoint_interval", "keep_checkpoints", "torch_threads"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if self.warmup_steps < 0:
+            raise ConfigError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
+        if self.updates_per_step <= 0:
+            raise ConfigError(f"updates_per_step must be > 0, got {self.updates_per_step}")
+
+
+SECTIONS: dict[str, type] = {"task": TaskConfig, "algo": AlgoConfig, "runtime": RuntimeConfig}
+# Flat key -> section. Keys are unique across sections, so `--set batch_size=64` is unambiguous.
+KEY_SECTION: dict[str, str] = {}
+for _section, _cls in SECTIONS.items():
+    for _f in dataclasses.fields(_cls):
+        assert _f.name not in KEY_SECTION, f"config key {_f.name} is defined twice"
+        KEY_SECTION[_f.name] = _section
+
+
+def _coerce(key: str, value: Any, annotation: Any) -> Any:
+    """`value` (from YAML or a `--set` string) as the field's declared type, or ConfigError."""
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in typing.get_args(annotation) if a is not type(None)]
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
+            return None
+        return _coerce(key, value, options[0])
+    if origin is tuple:
+        item_type = typing.get_args(annotation)[0]
+        if isinstance(value, str):
+            value = [v for v in value.strip("[]() ").split(",") if v.strip()]
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}={value!r} is not a list")
+        return tuple(_coerce(key, v, item_type) for v in value)
+    if annotation is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "1", "yes", "on", "false", "0", "no", "off"):
+            return value.lower() in ("true", "1", "yes", "on")
+        raise ConfigError(f"{key}={value!r} is not a boolean (true/false)")
+    if annotation is int:
+        if isinstance(value, bool):
+            raise ConfigError(f"{key}={value!r} is not an integer")
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        try:
+            return int(str(value).replace("_", ""))
+        except ValueError:
+            try:
+                as_float = float(str(value))
+            except ValueError:
+                as_float = None
+            if as_float is not None and as_float.is_integer():
+                return int(as_float)
+            raise ConfigError(f"{key}={value!r} is not an integer") from None
+    if annotation is float:
+        if isinstance(value, bool):
+            raise ConfigError(f"{key}={value!r} is not a number")
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{key}={value!r} is not a number") from None
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}={value!r} is not a string")
+        return value
+    raise TypeError(f"unsupported config annotation {annotation} for {key}")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    task: TaskConfig = field(default_factory=TaskConfig)
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+
+    def __post_init__(self) -> None:
+        if self.algo.batch_size > self.runtime.buffer_size:
+            raise ConfigError(f"batch_size={self.algo.batch_size} is larger than buffer_size={self.runtime.buffer_size}")
+        if self.algo.afterstate and self.algo.models == "ground-truth":
+            if task_spec(self.task.env).gt_dynamics is None:
+                with_gt = [t for t, spec in TASKS.items() if spec.gt_dynamics is not None]
+                raise ConfigError(f"models='ground-truth' needs exact models, which env={self.task.env!r} lacks; tasks with them: {', '.join(with_gt)}")
+
+    @classmethod
+    def from_flat(cls, values: dict[str, Any]) -> "RunConfig":
+        """Build from flat `key: value` pairs (any subset of the keys of the three sections)."""
+        per_section: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
+        for key, value in values.items():
+            section = KEY_SECTION.get(key)
+            if section is None:
+                raise ConfigError(f"unknown config key {key!r}; known keys: {', '.join(sorted(KEY_SECTION))}")
+            hints = typing.get_type_hints(SECTIONS[section])
+            per_section[section][key] = _coerce(key, value, hints[key])
+        try:
+            return cls(**{s: SECTIONS[s](**kw) for s, kw in per_section.items()})
+        except ConfigError:
+            raise
+        except ValueError as exc:  # the sections' own validation
+            raise ConfigError(str(exc)) from exc
+
+    def to_flat(self) -> dict[str, Any]:
+        flat: dict[str, Any] = {}
+        for section in SECTIONS:
+            for key, value in dataclasses.asdict(getattr(self, section)).items():
+                flat[key] = list(value) if isinstance(value, tuple) else value
+        return flat
+
+    def replace(self, **changes: Any) -> "RunConfig":
+        return RunConfig.from_flat({**self.to_flat(), **changes})
+
+
+def flatten_yaml(document: Any, source: str) -> dict[str, Any]:
+    """A YAML preset as flat keys: either flat, or nested under task/algo/runtime sections."""
+    if document is None:
+        return {}
+    if not isinstance(document, dict):
+        raise ConfigError(f"{source}: expected a mapping of config keys, got {type(document).__name__}")
+    flat: dict[str, Any] = {}
+    for key, value in document.items():
+        if key in SECTIONS and isinstance(value, dict):
+            flat.update(value)
+        else:
+            flat[key] = value
+    return flat

@@ -1,0 +1,35 @@
+"""Metrics rows to Parquet: one row per logging step, the whole file rewritten atomically.
+
+Parquet files cannot be appended to, and a run logs a few hundred rows at most, so the logger
+keeps the rows in memory and rewrites the file on `flush`. On resume it starts from the rows
+already on disk, dropping those logged after the checkpoint it resumes from.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+
+class MetricsLog:
+    def __init__(self, path: str | os.PathLike, resume_step: int | None = None) -> None:
+        self.path = Path(path)
+        self.rows: list[dict[str, Any]] = []
+        if resume_step is not None and self.path.exists():
+            self.rows = [r for r in pq.read_table(self.path).to_pylist() if r["env_step"] <= resume_step]
+
+    def append(self, row: dict[str, Any]) -> None:
+        self.rows.append(row)
+
+    def flush(self) -> None:
+        if not self.rows:
+            return
+        keys = list(dict.fromkeys(k for row in self.rows for k in row))
+        table = pa.Table.from_pylist([{k: row.get(k) for k in keys} for row in self.rows])
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        pq.write_table(table, tmp)
+        os.replace(tmp, self.path)

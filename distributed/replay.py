@@ -1,0 +1,127 @@
+"""Replay storage: preallocated numpy ring arrays, one per field, with Arrow IPC snapshots.
+
+The same class backs the local runtime and (wrapped in a Ray actor) the distributed one. All
+calls are batched: `add` takes arrays of n rows, `sample` returns a dict of (B, ...) arrays.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+FieldSpec = dict[str, tuple[tuple[int, ...], np.dtype]]
+
+
+def transition_fields(obs_dim: int, act_dim: int) -> FieldSpec:
+    """(s, a, r, s₁, d₁) of a vector-observation task, float32 throughout; d₁ = terminated."""
+    f32 = np.dtype(np.float32)
+    return {
+        "obs": ((obs_dim,), f32),
+        "action": ((act_dim,), f32),
+        "reward": ((), f32),
+        "next_obs": ((obs_dim,), f32),
+        "terminated": ((), f32),
+    }
+
+
+class ReplayError(ValueError):
+    pass
+
+
+class ReplayBuffer:
+    """A fixed-capacity ring of transitions; the oldest rows are overwritten once it is full."""
+
+    def __init__(self, capacity: int, fields: FieldSpec) -> None:
+        if capacity < 1:
+            raise ReplayError(f"replay capacity must be >= 1, got {capacity}")
+        self.capacity = capacity
+        self.fields = {name: (tuple(shape), np.dtype(dtype)) for name, (shape, dtype) in fields.items()}
+        self._data = {name: np.empty((capacity, *shape), dtype) for name, (shape, dtype) in self.fields.items()}
+        self._next = 0  # physical row the next insert writes
+        self.size = 0
+        self.inserted = 0  # rows ever inserted, including overwritten ones
+
+    def __len__(self) -> int:
+        return self.size
+
+    @property
+    def bytes_per_transition(self) -> int:
+        return sum(int(np.prod(shape, dtype=np.int64)) * dtype.itemsize for shape, dtype in self.fields.values())
+
+    def add(self, rows: dict[str, np.ndarray]) -> None:
+        """Insert n rows: every field, each an array of shape (n, *field_shape)."""
+        if set(rows) != set(self.fields):
+            raise ReplayError(f"rows have fields {sorted(rows)}, the buffer stores {sorted(self.fields)}")
+        n = len(rows["obs"]) if "obs" in rows else len(next(iter(rows.values())))
+        if n > self.capacity:  # only the newest `capacity` rows would survive
+            rows = {k: v[-self.capacity :] for k, v in rows.items()}
+            self.inserted += n - self.capacity
+            n = self.capacity
+        idx = (self._next + np.arange(n)) % self.capacity
+        for name, (shape, _) in self.fields.items():
+            value = rows[name]
+            if value.shape != (n, *shape):
+                raise ReplayError(f"field {name!r} has shape {value.shape}, expected {(n, *shape)}")
+            self._data[name][idx] = value
+        self._next = int((self._next + n) % self.capacity)
+        self.size = min(self.size + n, self.capacity)
+        self.inserted += n
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """`batch_size` rows drawn uniformly with replacement."""
+        if self.size == 0:
+            raise ReplayError("cannot sample from an empty replay buffer")
+        idx = rng.integers(0, self.size, size=batch_size)
+        return {name: array[idx] for name, array in self._data.items()}
+
+    # ----- snapshots -----------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the filled rows and the ring position as one Arrow IPC file, atomically."""
+        path = Path(path)
+        columns, names = [], []
+        for name, (shape, dtype) in self.fields.items():
+            flat = pa.array(self._data[name][: self.size].reshape(-1))
+            width = int(np.prod(shape, dtype=np.int64))
+            columns.append(pa.FixedSizeListArray.from_arrays(flat, width) if shape else flat)
+            names.append(name)
+        meta = {"capacity": self.capacity, "next": self._next, "size": self.size, "inserted": self.inserted,
+                "fields": {n: [list(s), d.str] for n, (s, d) in self.fields.items()}}
+        table = pa.Table.from_arrays(columns, names=names).replace_schema_metadata({"afterstate_replay": json.dumps(meta)})
+        tmp = path.with_name(path.name + ".tmp")
+        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+            writer.write_table(table)
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "ReplayBuffer":
+        """Read a snapshot written by `save`; raises ReplayError naming the file if it is bad."""
+        try:
+            with pa.memory_map(str(path), "r") as source:
+                table = pa.ipc.open_file(source).read_all()
+            meta = json.loads(table.schema.metadata[b"afterstate_replay"])
+        except (OSError, pa.ArrowException, KeyError, TypeError, ValueError) as exc:
+            raise ReplayError(f"replay snapshot {path} is unreadable or corrupt: {exc}") from exc
+        fields = {n: (tuple(s), np.dtype(d)) for n, (s, d) in meta["fields"].items()}
+        buffer = cls(meta["capacity"], fields)
+        if table.num_rows != meta["size"]:
+            raise ReplayError(f"replay snapshot {path} holds {table.num_rows} rows, its header says {meta['size']}")
+        for name, (shape, dtype) in fields.items():
+            column = table.column(name).combine_chunks()
+            flat = column.flatten() if shape else column
+            buffer._data[name][: meta["size"]] = flat.to_numpy(zero_copy_only=False).astype(dtype, copy=False).reshape(-1, *shape)
+        buffer._next, buffer.size, buffer.inserted = meta["next"], meta["size"], meta["inserted"]
+        return buffer
+
+    def same_contents(self, other: "ReplayBuffer") -> bool:
+        """True when both hold the same rows at the same ring positions (used by tests and resume checks)."""
+        return (
+            self.capacity == other.capacity
+            and self.size == other.size
+            and self._next == other._next
+            and self.fields == other.fields
+            and all(np.array_equal(self._data[n][: self.size], other._data[n][: other.size]) for n in self.fields)
+        )

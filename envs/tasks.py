@@ -1,0 +1,129 @@
+"""Task registry and vector-env construction.
+
+Every env the agents see has actions normalised to [-1, 1] (RescaleAction) and uses Gymnasium's
+*same-step* autoreset: when a sub-env terminates or truncates, `step` returns the reset
+observation and puts the real last observation in `info["final_obs"]`. So every step of the
+vector env is a real transition; `real_next_obs` recovers s₁ for the ones that ended an episode.
+(With the default next-step autoreset, the step after an episode end ignores the action and is
+not a transition; keeping it out of replay is the classic Gymnasium 1.x bug this avoids.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from afterstate_rl.envs import pendulum_gt
+from afterstate_rl.envs.termination import (
+    TerminationFn,
+    ant_terminated,
+    hopper_terminated,
+    humanoid_terminated,
+    never_terminates,
+    walker2d_terminated,
+)
+
+ModelFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """What the learners may know about a task besides its spaces."""
+
+    task_id: str
+    termination_fn: TerminationFn
+    gt_dynamics: ModelFn | None = None  # (obs, normalised action) -> next obs
+    gt_reward: ModelFn | None = None  # (obs, normalised action) -> reward, shape (B,)
+
+
+TASKS: dict[str, TaskSpec] = {
+    spec.task_id: spec
+    for spec in [
+        TaskSpec("Pendulum-v1", never_terminates, pendulum_gt.pendulum_dynamics, pendulum_gt.pendulum_reward),
+        TaskSpec("Ant-v5", ant_terminated),
+        TaskSpec("HalfCheetah-v5", never_terminates),
+        TaskSpec("Hopper-v5", hopper_terminated),
+        TaskSpec("Humanoid-v5", humanoid_terminated),
+        TaskSpec("Pusher-v5", never_terminates),
+        TaskSpec("Reacher-v5", never_terminates),
+        TaskSpec("Swimmer-v5", never_terminates),
+        TaskSpec("Walker2d-v5", walker2d_terminated),
+    ]
+}
+
+
+class UnknownTaskError(ValueError):
+    pass
+
+
+def task_spec(task_id: str) -> TaskSpec:
+    try:
+        return TASKS[task_id]
+    except KeyError:
+        raise UnknownTaskError(f"unknown task {task_id!r}; known tasks: {', '.join(TASKS)}") from None
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Which task to train on and how its episodes are cut.
+
+    max_episode_steps: training episode length (time-limit truncation, bootstrapped through);
+        None keeps Gymnasium's default (200 for Pendulum-v1, 1000 for most MuJoCo tasks).
+    eval_max_episode_steps: evaluation episode length; None keeps Gymnasium's default, so eval
+        returns compare with other libraries whatever the training cut.
+    """
+
+    env: str = "Pendulum-v1"
+    num_envs: int = 16
+    max_episode_steps: int | None = None
+    eval_max_episode_steps: int | None = None
+
+    def __post_init__(self) -> None:
+        task_spec(self.env)
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {self.num_envs}")
+        for name in ("max_episode_steps", "eval_max_episode_steps"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"{name} must be >= 1 or null, got {value}")
+
+
+def make_vector(
+    task_id: str, num_envs: int, seed: int, max_episode_steps: int | None = None
+) -> gym.vector.VectorEnv:
+    """A synchronous vector env of `num_envs` copies of `task_id`, reset with seeds seed..seed+n-1.
+
+    Returns the env after its first reset is *not* done; call `reset(seed=seed)` yourself, or use
+    `reset_vector` which seeds each sub-env distinctly.
+    """
+    task_spec(task_id)
+    env = gym.make_vec(
+        task_id,
+        num_envs=num_envs,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
+        wrappers=[lambda e: gym.wrappers.RescaleAction(e, np.float32(-1.0), np.float32(1.0))],
+        **({} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}),
+    )
+    env.action_space.seed(seed)
+    return env
+
+
+def make_eval_vector(task: TaskConfig, num_episodes: int, seed: int) -> gym.vector.VectorEnv:
+    """An evaluation env: one sub-env per episode, so an evaluation is one batched rollout."""
+    return make_vector(task.env, num_episodes, seed, task.eval_max_episode_steps)
+
+
+def real_next_obs(next_obs: np.ndarray, terminated: np.ndarray, truncated: np.ndarray, info: dict) -> np.ndarray:
+    """s₁ for every sub-env: the returned obs, or `final_obs` where the episode just ended."""
+    done = terminated | truncated
+    if not done.any():
+        return next_obs
+    out = next_obs.copy()
+    for i in np.flatnonzero(done):
+        out[i] = info["final_obs"][i]
+    return out

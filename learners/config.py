@@ -1,0 +1,84 @@
+"""The algorithm's configuration: which update rule, which afterstate variant, its hyper-parameters."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+ALGOS = ("sac", "td3", "ddpg", "as-sac", "as-td3", "as-ddpg")
+CRITIC_INPUTS = ("state-afterstate", "afterstate", "state-latent")
+MODELS = ("learned", "ground-truth")
+IMAGINED_TERMINATIONS = ("known", "value")
+
+
+def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name}={value!r} is not one of {', '.join(allowed)}")
+
+
+@dataclass(frozen=True)
+class AlgoConfig:
+    """Hyper-parameters of one agent. Defaults follow the paper's Table 4 (Pendulum / MuJoCo).
+
+    Afterstate variants (only meaningful for the `as-*` algorithms):
+      critic_input: "state-afterstate" V(s, s₁) (default); "afterstate" V(s₁) (SingleInput);
+          "state-latent" V(s, z) with z = enc_trans(s, a), the dynamics encoder's 32-d latent (Latent).
+      reward_in_actor: the AR flag. On by default: the actor then ascends exactly the
+          Q(s, a) = f_rew(s, a) + γ·V(s, f_trans(s, a)) that Eq. 3 writes and whose next-step value
+          the critic target (Eq. 2) already contains; off gives the paper's base variant of Table 2.
+      models: "learned" (dynamics and reward trained on replay) or "ground-truth" (GT; needs a task
+          with exact models, e.g. Pendulum-v1).
+      imagined_termination: "known" masks V' at imagined next states that the task's known
+          termination function calls terminal; "value" trusts V, whose (1 − d₁) targets teach it
+          that terminal afterstates are worth zero.
+    """
+
+    algo: str = "as-sac"
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 256
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    model_lr: float = 1e-3
+    alpha_lr: float = 1e-3
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    init_alpha: float = 1.0
+    target_entropy: float | None = None  # None: −act_dim
+    exploration_noise: float = 0.1  # TD3/DDPG: std of Gaussian noise on normalised actions
+    target_noise: float = 0.2  # TD3 target policy smoothing
+    target_noise_clip: float = 0.5
+    policy_delay: int = 2  # TD3; SAC and DDPG update the actor every step
+    critic_input: str = "state-afterstate"
+    reward_in_actor: bool = True
+    models: str = "learned"
+    imagined_termination: str = "known"
+    model_hidden: int = 256
+    model_latent: int = 32
+
+    def __post_init__(self) -> None:
+        _check_choice("algo", self.algo, ALGOS)
+        _check_choice("critic_input", self.critic_input, CRITIC_INPUTS)
+        _check_choice("models", self.models, MODELS)
+        _check_choice("imagined_termination", self.imagined_termination, IMAGINED_TERMINATIONS)
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+        for name in ("batch_size", "policy_delay", "model_hidden", "model_latent"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("actor_lr", "critic_lr", "model_lr", "alpha_lr", "init_alpha"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            raise ValueError(f"hidden_sizes must be a non-empty list of positive ints, got {self.hidden_sizes}")
+        if self.models == "ground-truth" and self.critic_input == "state-latent":
+            raise ValueError("critic_input='state-latent' needs a learned dynamics encoder; it cannot be combined with models='ground-truth'")
+
+    @property
+    def afterstate(self) -> bool:
+        return self.algo.startswith("as-")
+
+    @property
+    def base(self) -> str:
+        """The underlying actor-critic: 'sac', 'td3' or 'ddpg'."""
+        return self.algo.removeprefix("as-")

@@ -1,0 +1,70 @@
+"""Every loss of every algorithm, as pure functions of tensors. Shapes: B batch, n critic heads.
+
+Equation numbers refer to the afterstate paper: Eq. 2 the afterstate critic, Eq. 3 its actor.
+The plain baselines use the standard SAC (Haarnoja et al. 2018), TD3 (Fujimoto et al. 2018) and
+DDPG (Lillicrap et al. 2016) targets. Here d₁ = 1 only when s₁ *terminated* the episode: a
+time-limit truncation keeps d₁ = 0 and is bootstrapped through. α = 0 turns the SAC forms into
+the deterministic TD3/DDPG ones.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch.nn import functional as F
+
+
+def q_target(
+    reward: torch.Tensor,  # (B,) r
+    terminated: torch.Tensor,  # (B,) d₁ ∈ {0, 1}
+    next_q: torch.Tensor,  # (B,) min_i Q'_i(s₁, a′)
+    next_log_prob: torch.Tensor | float,  # (B,) log π(a′|s₁); 0 for TD3/DDPG
+    gamma: float,
+    alpha: torch.Tensor | float,
+) -> torch.Tensor:
+    """Plain soft Bellman target: y = r + γ(1 − d₁)(min_i Q'_i(s₁, a′) − α log π(a′|s₁))."""
+    return reward + gamma * (1.0 - terminated) * (next_q - alpha * next_log_prob)
+
+
+def afterstate_target(
+    terminated: torch.Tensor,  # (B,) d₁
+    next_reward: torch.Tensor,  # (B,) f_rew(s₁, a′)
+    next_value: torch.Tensor,  # (B,) min_i V'_i(s₁, x̂₂), x̂₂ = f_trans(s₁, a′) or its latent
+    imagined_terminated: torch.Tensor | float,  # (B,) d̂₂ of x̂₂ from a known termination fn, or 0
+    next_log_prob: torch.Tensor | float,  # (B,) log π(a′|s₁); 0 for TD3/DDPG
+    gamma: float,
+    alpha: torch.Tensor | float,
+) -> torch.Tensor:
+    """Eq. 2: y = (1 − d₁)[f_rew(s₁, a′) + γ(1 − d̂₂)·min_i V'_i(s₁, x̂₂) − α log π(a′|s₁)].
+
+    The real reward r of (s, a) does not appear: V(s, s₁) values only what comes after s₁.
+    The (1 − d₁) factor is what teaches V that a terminal afterstate is worth nothing.
+    """
+    bracket = next_reward + gamma * (1.0 - imagined_terminated) * next_value - alpha * next_log_prob
+    return (1.0 - terminated) * bracket
+
+
+def critic_loss(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Σ_i MSE(head_i, y): predicted (n, B), target (B,) (no gradient into the target)."""
+    return F.mse_loss(predicted, target.detach().expand_as(predicted), reduction="none").mean(1).sum()
+
+
+def actor_loss(q: torch.Tensor, log_prob: torch.Tensor | float, alpha: torch.Tensor | float) -> torch.Tensor:
+    """Plain actor: minimise E[α log π(a|s) − Q(s, a)], a = μ(s) or a ~ π(·|s)."""
+    return (alpha * log_prob - q).mean()
+
+
+def afterstate_actor_loss(
+    value: torch.Tensor,  # (B,) V(s, x̂₁), x̂₁ = f_trans(s, μ(s)), gradients flowing through f_trans
+    reward: torch.Tensor | float,  # (B,) f_rew(s, μ(s)) when AR is on, else 0
+    imagined_terminated: torch.Tensor | float,  # (B,) d̂₁ of x̂₁, or 0
+    log_prob: torch.Tensor | float,  # (B,) log π(a|s); 0 for TD3/DDPG
+    gamma: float,
+    alpha: torch.Tensor | float,
+) -> torch.Tensor:
+    """Eq. 3: maximise E[f_rew(s, μ(s)) + γ(1 − d̂₁)·V(s, f_trans(s, μ(s))) − α log π]."""
+    return (alpha * log_prob - reward - gamma * (1.0 - imagined_terminated) * value).mean()
+
+
+def entropy_temperature_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
+    """SAC's automatic temperature: minimise E[−log α · (log π(a|s) + H̄)]."""
+    return -(log_alpha * (log_prob.detach() + target_entropy)).mean()

@@ -1,0 +1,112 @@
+"""Learned dynamics and reward models (paper appendix D.2), and the ground-truth stand-in (GT).
+
+Both learned models are encoder Linear(s+a, 256)-ReLU-Linear(256, 32) then decoder
+Linear(32, 256)-ReLU-Linear(256, out). Inputs are normalised: the observation by running
+mean/std of replay observations (actions are already in [-1, 1]). The dynamics model predicts
+the *change* Δs = s₁ − s, normalised by running statistics of Δs, and returns s + Δs; the
+reward model predicts the normalised reward. Losses are MSE in the normalised units, so every
+output dimension weighs the same. Running statistics live in buffers: they travel with the
+weights (state_dict) and are updated only by `loss` (i.e. by the model learner).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+ModelFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+class RunningNorm(nn.Module):
+    """Per-feature running mean and variance (Chan et al.'s parallel merge of batch moments)."""
+
+    def __init__(self, dim: int, eps: float = 1e-6) -> None:
+        super().__init__()
+        self.eps = eps
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("count", torch.zeros(()))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        n = x.shape[0]
+        batch_mean, batch_var = x.mean(0), x.var(0, unbiased=False)
+        total = self.count + n
+        delta = batch_mean - self.mean
+        self.mean += delta * (n / total)
+        self.var.copy_((self.var * self.count + batch_var * n + delta.pow(2) * self.count * n / total) / total)
+        self.count.copy_(total)
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / (self.var + self.eps).sqrt()
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        return x * (self.var + self.eps).sqrt() + self.mean
+
+
+class EncoderDecoder(nn.Module):
+    """Appendix D.2: (s, a) -> z (latent_dim) -> out. `encode` exposes z for the Latent critic."""
+
+    def __init__(self, in_dim: int, out_dim: int, hidden: int = 256, latent: int = 32) -> None:
+        super().__init__()
+        self.encoder = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, latent))
+        self.decoder = nn.Sequential(nn.Linear(latent, hidden), nn.ReLU(), nn.Linear(hidden, out_dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.decoder(self.encoder(x))
+
+
+class WorldModel(nn.Module):
+    """f_trans(s, a) ≈ s₁ and f_rew(s, a) ≈ r, trained with MSE on replay batches.
+
+    Shapes: obs (B, obs_dim), action (B, act_dim) in [-1, 1]; next_obs (B, obs_dim); reward (B,).
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, latent: int = 32) -> None:
+        super().__init__()
+        self.obs_norm = RunningNorm(obs_dim)
+        self.delta_norm = RunningNorm(obs_dim)
+        self.reward_norm = RunningNorm(1)
+        self.dynamics = EncoderDecoder(obs_dim + act_dim, obs_dim, hidden, latent)
+        self.reward_model = EncoderDecoder(obs_dim + act_dim, 1, hidden, latent)
+
+    def _inputs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return torch.cat([self.obs_norm.normalize(obs), action], dim=-1)
+
+    def latent(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """z = enc_trans(s, a), shape (B, latent)."""
+        return self.dynamics.encoder(self._inputs(obs, action))
+
+    def next_obs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return obs + self.delta_norm.denormalize(self.dynamics(self._inputs(obs, action)))
+
+    def reward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.reward_norm.denormalize(self.reward_model(self._inputs(obs, action))).squeeze(-1)
+
+    def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """MSE of both models in normalised units; updates the running statistics first."""
+        delta = next_obs - obs
+        self.obs_norm.update(obs)
+        self.delta_norm.update(delta)
+        self.reward_norm.update(reward.unsqueeze(-1))
+        x = self._inputs(obs, action)
+        dynamics_loss = F.mse_loss(self.dynamics(x), self.delta_norm.normalize(delta))
+        reward_loss = F.mse_loss(self.reward_model(x).squeeze(-1), self.reward_norm.normalize(reward.unsqueeze(-1)).squeeze(-1))
+        return dynamics_loss + reward_loss, {"dynamics_loss": dynamics_loss.detach(), "reward_loss": reward_loss.detach()}
+
+
+class GroundTruthModel(nn.Module):
+    """GT variant: the task's exact, differentiable dynamics and reward in place of learned ones."""
+
+    def __init__(self, dynamics: ModelFn, reward: ModelFn) -> None:
+        super().__init__()
+        self._dynamics, self._reward = dynamics, reward
+
+    def next_obs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self._dynamics(obs, action)
+
+    def reward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self._reward(obs, action)

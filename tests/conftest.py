@@ -1,0 +1,22 @@
+import pytest
+
+# A few hundred steps of any algorithm: small networks, short episodes, quick evaluation.
+TINY = {
+    "num_envs": 2,
+    "warmup_steps": 100,
+    "batch_size": 32,
+    "hidden_sizes": [32, 32],
+    "model_hidden": 32,
+    "eval_episodes": 2,
+    "eval_max_episode_steps": 30,
+    "eval_interval": 200,
+    "log_interval": 100,
+    "checkpoint_interval": 200,
+    "buffer_size": 5000,
+    "progress": False,
+}
+
+
+@pytest.fixture
+def tiny() -> dict:
+    return dict(TINY)

@@ -1,0 +1,78 @@
+"""The `afterstate` command line: every algorithm end to end, and every bad input's error."""
+
+import json
+
+import pyarrow.parquet as pq
+import pytest
+
+from afterstate_rl.cli import main
+from afterstate_rl.learners import ALGOS
+
+
+def sets(values: dict) -> list[str]:
+    out = []
+    for k, v in values.items():
+        out += ["--set", f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}"]
+    return out
+
+
+@pytest.mark.parametrize("env", ["Pendulum-v1", "HalfCheetah-v5"])
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_algo_trains_end_to_end(algo, env, tiny, tmp_path):
+    run = tmp_path / "run"
+    assert main(["train", "--algo", algo, "--env", env, "--steps", "300", "--seed", "0", "--run-dir", str(run), *sets(tiny)]) == 0
+    table = pq.read_table(run / "metrics.parquet").to_pylist()
+    assert table[-1]["env_step"] == 300 and table[-1]["updates"] == 200  # 1 update per env step after warm-up
+    assert table[-1]["critic_loss"] is not None and table[-1]["eval_return"] is not None
+    if algo.startswith("as-"):
+        assert table[-1]["dynamics_loss"] is not None
+    assert (run / "config.yaml").is_file() and list((run / "checkpoints").iterdir())
+    assert main(["eval", str(run), "--episodes", "2"]) == 0
+    record = json.loads((run / "eval" / "checkpoint_step_000000000300.json").read_text())
+    assert len(record["returns"]) == 2
+
+
+def test_preset_and_overrides(tmp_path, tiny):
+    run = tmp_path / "run"
+    args = ["train", "--config", "configs/pendulum.yaml", "--steps", "200", "--run-dir", str(run), *sets(tiny), "--set", "batch_size=16"]
+    assert main(args) == 0
+    text = (run / "config.yaml").read_text()
+    assert "batch_size: 16" in text and "max_episode_steps: 100" in text and "algo: as-sac" in text
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--algo", "ppo"], "algo='ppo' is not one of sac, td3, ddpg, as-sac, as-td3, as-ddpg"),
+        (["--env", "CartPole-v1"], "unknown task 'CartPole-v1'; known tasks: Pendulum-v1"),
+        (["--set", "batch_sz=64"], "unknown config key 'batch_sz'; known keys:"),
+        (["--set", "batch_size=big"], "batch_size='big' is not an integer"),
+        (["--set", "gamma=abc"], "gamma='abc' is not a number"),
+        (["--set", "batch_size"], "expected KEY=VALUE"),
+        (["--steps", "0"], "total_steps must be a positive integer, got 0"),
+        (["--steps", "-10"], "total_steps must be a positive integer, got -10"),
+        (["--set", "batch_size=512", "--set", "buffer_size=256"], "batch_size=512 is larger than buffer_size=256"),
+        (["--env", "HalfCheetah-v5", "--set", "models=ground-truth"], "needs exact models"),
+        (["--set", "critic_input=latent"], "critic_input='latent' is not one of"),
+        (["--config", "nowhere.yaml"], "nowhere.yaml: no such file"),
+    ],
+)
+def test_bad_input_fails_before_any_work(args, message, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--run-dir", str(run), *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not run.exists()
+
+
+def test_help_lists_algos_and_tasks(capsys):
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    out = capsys.readouterr().out
+    assert "as-sac" in out and "Walker2d-v5" in out and "--set" in out
+
+
+def test_existing_run_folder_is_not_overwritten(tmp_path, tiny, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--steps", "150", "--run-dir", str(run), *sets(tiny)]) == 0
+    assert main(["train", "--steps", "150", "--run-dir", str(run), *sets(tiny)]) == 2
+    assert "--resume" in capsys.readouterr().err

@@ -1,0 +1,142 @@
+"""The afterstate maths on tiny tensors, checked against numbers worked out by hand."""
+
+import math
+
+import pytest
+import torch
+from torch import nn
+
+from afterstate_rl.learners import AlgoConfig, build, losses
+from afterstate_rl.learners.world_model import GroundTruthModel
+
+GAMMA = 0.9
+
+
+def test_afterstate_target_by_hand():
+    # y = (1 − d₁)[f_rew(s₁, a′) + γ(1 − d̂₂) V′ − α log π]
+    y = losses.afterstate_target(
+        terminated=torch.tensor([0.0, 1.0, 0.0]),
+        next_reward=torch.tensor([1.0, 5.0, -2.0]),
+        next_value=torch.tensor([10.0, 10.0, 4.0]),
+        imagined_terminated=torch.tensor([0.0, 0.0, 1.0]),
+        next_log_prob=torch.tensor([-1.0, 0.0, 0.5]),
+        gamma=GAMMA,
+        alpha=0.2,
+    )
+    assert torch.allclose(y, torch.tensor([1.0 + 9.0 + 0.2, 0.0, -2.0 - 0.1]))
+
+
+def test_q_target_bootstraps_through_truncation_not_termination():
+    y = losses.q_target(torch.tensor([1.0, 1.0]), torch.tensor([0.0, 1.0]), torch.tensor([3.0, 3.0]), 0.0, GAMMA, 0.0)
+    assert torch.allclose(y, torch.tensor([1.0 + 2.7, 1.0]))
+
+
+def test_afterstate_actor_loss_by_hand():
+    value, reward = torch.tensor([2.0, 4.0]), torch.tensor([1.0, -1.0])
+    with_reward = losses.afterstate_actor_loss(value, reward, 0.0, torch.tensor([0.5, 0.5]), GAMMA, 0.1)
+    assert with_reward.item() == pytest.approx(-((1.0 + 1.8 - 0.05) + (-1.0 + 3.6 - 0.05)) / 2)
+    terminal = losses.afterstate_actor_loss(value, 0.0, torch.tensor([1.0, 0.0]), 0.0, GAMMA, 0.0)
+    assert terminal.item() == pytest.approx(-(0.0 + 3.6) / 2)
+
+
+def test_critic_loss_sums_heads():
+    pred = torch.tensor([[1.0, 2.0], [3.0, 4.0]])
+    assert losses.critic_loss(pred, torch.tensor([1.0, 1.0])).item() == pytest.approx(0.5 + 6.5)
+
+
+class ConstantCritic(nn.Module):
+    """V_i(x) = w_i · Σx: head 0 weight 1, head 1 weight 2 (so min picks head 0 for Σx > 0)."""
+
+    def __init__(self):
+        super().__init__()
+        self.w = nn.Parameter(torch.tensor([1.0, 2.0]))
+
+    def forward(self, x):
+        return self.w[:, None] * x.sum(-1)[None]
+
+
+def known_agent(algo: str, critic_input: str = "state-afterstate", reward_in_actor: bool = True) -> object:
+    """An agent whose models are f_trans(s, a) = s + a, f_rew(s, a) = Σs − a², both exact."""
+    config = AlgoConfig(algo=algo, gamma=GAMMA, critic_input=critic_input, reward_in_actor=reward_in_actor,
+                        models="ground-truth", hidden_sizes=(4,), target_noise=0.0)
+    agent = build(config, 2, 2, "Pendulum-v1")
+    agent.model = GroundTruthModel(lambda s, a: s + a, lambda s, a: s.sum(-1) - a.pow(2).sum(-1))
+    agent.critic, agent.target_critic = ConstantCritic(), ConstantCritic()
+    agent.actor_target = lambda s: torch.full_like(s, 0.5)  # a′ = μ′(s₁) = 0.5 everywhere
+    agent.actor = agent.policy.actor = agent.actor_target if agent.actor_target is not None else agent.actor
+    return agent
+
+
+@pytest.mark.parametrize("terminated", [0.0, 1.0])
+def test_agent_afterstate_target_with_known_models(terminated):
+    agent = known_agent("as-ddpg")
+    s1 = torch.tensor([[1.0, 2.0]])
+    batch = {"obs": torch.zeros(1, 2), "action": torch.zeros(1, 2), "reward": torch.tensor([100.0]),
+             "next_obs": s1, "terminated": torch.tensor([terminated])}
+    # a′ = (0.5, 0.5); f_rew(s₁, a′) = 3 − 0.5 = 2.5; x̂₂ = (1.5, 2.5); V′(s₁, x̂₂) = Σ(1, 2, 1.5, 2.5) = 7 (DDPG: one head
+    # is the min of the ConstantCritic's two heads). The real reward 100 must not appear.
+    expected = (1.0 - terminated) * (2.5 + GAMMA * 7.0)
+    assert agent.td_target(batch).item() == pytest.approx(expected)
+
+
+def test_agent_single_input_target_drops_state():
+    agent = known_agent("as-ddpg", critic_input="afterstate")
+    batch = {"obs": torch.zeros(1, 2), "action": torch.zeros(1, 2), "reward": torch.zeros(1),
+             "next_obs": torch.tensor([[1.0, 2.0]]), "terminated": torch.zeros(1)}
+    assert agent.td_target(batch).item() == pytest.approx(2.5 + GAMMA * (1.5 + 2.5))
+
+
+@pytest.mark.parametrize("reward_in_actor", [True, False])
+def test_agent_actor_objective_with_known_models(reward_in_actor):
+    agent = known_agent("as-ddpg", reward_in_actor=reward_in_actor)
+    obs = torch.tensor([[1.0, 2.0]])
+    # μ(s) = (0.5, 0.5): x̂₁ = (1.5, 2.5), V(s, x̂₁) = 3 + 4 = 7; f_rew(s, μ(s)) = 3 − 0.5 = 2.5.
+    loss, _ = agent.actor_loss(obs)
+    assert loss.item() == pytest.approx(-((2.5 if reward_in_actor else 0.0) + GAMMA * 7.0))
+
+
+def test_imagined_termination_known_vs_value():
+    """Hopper's termination fn marks an imagined fall; 'known' masks V′ there, 'value' does not."""
+    for mode, expected in (("known", 0.0), ("value", None)):
+        config = AlgoConfig(algo="as-ddpg", gamma=GAMMA, imagined_termination=mode, hidden_sizes=(4,))
+        agent = build(config, 11, 3, "Hopper-v5")
+        agent.model = GroundTruthModel(lambda s, a: s, lambda s, a: torch.zeros(s.shape[0]))
+        agent.target_critic = ConstantCritic()
+        fallen = torch.zeros(1, 11)  # z = 0 < 0.7: unhealthy, so the imagined next state is terminal
+        batch = {"obs": fallen, "action": torch.zeros(1, 3), "reward": torch.zeros(1),
+                 "next_obs": fallen + torch.tensor([[0.0, 0.1] + [0.0] * 9]), "terminated": torch.zeros(1)}
+        y = agent.td_target(batch).item()
+        if expected is None:
+            assert y == pytest.approx(GAMMA * 0.2)  # V′(s₁, x̂₂) = Σ(s₁) + Σ(x̂₂) = 0.1 + 0.1
+        else:
+            assert y == expected
+
+
+def test_actor_step_leaves_critic_and_model_untouched():
+    agent = build(AlgoConfig(algo="as-sac", hidden_sizes=(16,), model_hidden=16), 3, 1, "Pendulum-v1")
+    critic_before = [p.detach().clone() for p in agent.critic.parameters()]
+    model_before = [p.detach().clone() for p in agent.model.parameters()]
+    loss, _ = agent.actor_loss(torch.randn(8, 3))
+    loss.backward()
+    assert all(p.grad is None for p in agent.critic.parameters())
+    assert all(p.grad is None for p in agent.model.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in agent.actor.parameters())
+    assert all(torch.equal(a, b) for a, b in zip(critic_before, agent.critic.parameters()))
+    assert all(torch.equal(a, b) for a, b in zip(model_before, agent.model.parameters()))
+    assert all(p.requires_grad for p in agent.critic.parameters())  # unfrozen afterwards
+
+
+def test_sac_log_prob_matches_change_of_variables():
+    from afterstate_rl.learners.networks import GaussianActor
+
+    torch.manual_seed(0)
+    actor = GaussianActor(3, 2, (8,))
+    obs = torch.randn(5, 3)
+    torch.manual_seed(1)
+    action, log_prob = actor.sample(obs)
+    mean, log_std = actor._mean_log_std(obs)
+    normal = torch.distributions.Normal(mean, log_std.exp())
+    pre = torch.atanh(action.clamp(-1 + 1e-6, 1 - 1e-6))
+    expected = (normal.log_prob(pre) - torch.log(1 - action.pow(2) + 1e-12)).sum(-1)
+    assert torch.allclose(log_prob, expected, atol=1e-3)
+    assert math.isfinite(log_prob.sum().item())
