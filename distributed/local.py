@@ -193,6 +193,29 @@ class LocalRuntime:
         self.metrics.flush()
         return _Window(now, self.env_step, self.updates, {}, 0, [])
 
+    def collect_step(self, obs: np.ndarray, episode_return: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """One vector-env step into replay: returns the next observations and the returns of
+        episodes that just ended (None if none did). `episode_return` (N,) is updated in place."""
+        n = self.env.num_envs
+        if self.env_step < self.config.runtime.warmup_steps:
+            action = self.rng.uniform(-1.0, 1.0, (n, self.act_dim)).astype(np.float32)
+        else:
+            action = self.agent.policy.act(obs)
+        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        next_obs = next_obs.astype(np.float32, copy=False)
+        final_obs = real_next_obs(next_obs, terminated, truncated, info).astype(np.float32, copy=False)
+        self._check_finite(final_obs, next_obs, reward)
+        self.replay.add({"obs": obs, "action": action, "reward": reward.astype(np.float32),
+                         "next_obs": final_obs, "terminated": terminated.astype(np.float32)})
+        self.env_step += n
+        episode_return += reward
+        done = terminated | truncated
+        finished = None
+        if done.any():
+            finished = episode_return[done].copy()
+            episode_return[done] = 0.0
+        return next_obs, finished
+
     def run(self) -> dict[str, Any]:
         """Train to `total_steps`; returns the last metrics row."""
         rt, algo = self.config.runtime, self.config.algo
@@ -206,23 +229,9 @@ class LocalRuntime:
             while self.env_step < rt.total_steps:
                 phase_start = self.env_step
                 for _ in range(rt.train_every):
-                    if self.env_step < rt.warmup_steps:
-                        action = self.rng.uniform(-1.0, 1.0, (n, self.act_dim)).astype(np.float32)
-                    else:
-                        action = self.agent.policy.act(obs)
-                    next_obs, reward, terminated, truncated, info = self.env.step(action)
-                    next_obs = next_obs.astype(np.float32)
-                    final_obs = real_next_obs(next_obs, terminated, truncated, info).astype(np.float32, copy=False)
-                    self._check_finite(final_obs, next_obs, reward)
-                    self.replay.add({"obs": obs, "action": action, "reward": reward.astype(np.float32),
-                                     "next_obs": final_obs, "terminated": terminated.astype(np.float32)})
-                    episode_return += reward
-                    done = terminated | truncated
-                    if done.any():
-                        window.episode_returns.extend(episode_return[done].tolist())
-                        episode_return[done] = 0.0
-                    obs = next_obs
-                    self.env_step += n
+                    obs, finished_returns = self.collect_step(obs, episode_return)
+                    if finished_returns is not None:
+                        window.episode_returns.extend(finished_returns.tolist())
                     bar.update(n)
                 # Updates are owed for env steps taken after warm-up: C = ratio · (T·N) per phase.
                 self.update_credit += rt.updates_per_step * max(0, self.env_step - max(phase_start, rt.warmup_steps))
