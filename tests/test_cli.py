@@ -76,3 +76,19 @@ def test_existing_run_folder_is_not_overwritten(tmp_path, tiny, capsys):
     assert main(["train", "--steps", "150", "--run-dir", str(run), *sets(tiny)]) == 0
     assert main(["train", "--steps", "150", "--run-dir", str(run), *sets(tiny)]) == 2
     assert "--resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [
+        {"critic_input": "afterstate"},
+        {"critic_input": "state-latent"},
+        {"reward_in_actor": "false"},
+        {"models": "ground-truth"},
+        {"imagined_termination": "value"},
+    ],
+)
+def test_afterstate_variants_train(variant, tiny, tmp_path):
+    run = tmp_path / "run"
+    assert main(["train", "--algo", "as-sac", "--steps", "200", "--run-dir", str(run), *sets({**tiny, **variant})]) == 0
+    assert pq.read_table(run / "metrics.parquet").to_pylist()[-1]["critic_loss"] is not None
