@@ -6,14 +6,17 @@
 #       --steps 20000 --seed 1 --run-dir /app/runs/as-td3-s1
 #   docker compose down                            # stop (add -v to also drop the volumes)
 #
-# Dashboard and job API: http://127.0.0.1:8265 on this host only (Ray has no authentication:
-# never publish it on 0.0.0.0). The GCS (6379) and client (10001) ports stay inside the
+# GPUs on this host: TORCH_VARIANT=cuda docker compose up ... builds the CUDA image; give the
+# workers the GPUs with `gpus: all` in a docker-compose.override.yml (NVIDIA container toolkit).
+#
+# Dashboard and job API: http://127.0.0.1:8265 on this host only (Ray has no authentication
+# unless token auth is on: never publish it on 0.0.0.0). The GCS (6379) and client (10001) ports stay inside the
 # compose network. More in deploy/README.md.
 
 name: afterstate-rl
 
 x-node: &node
-  image: afterstate-rl:${AFTERSTATE_IMAGE_TAG:-0.1.0-cpu}
+  image: afterstate-rl:0.1.0-${TORCH_VARIANT:-cpu}
   build:
     context: .
     dockerfile: deploy/Dockerfile
@@ -28,8 +31,12 @@ x-node: &node
   shm_size: ${RAY_SHM_SIZE:-2gb}
   security_opt:
     - no-new-privileges:true
-  environment:
+  environment: &ray-env
     RAY_USAGE_STATS_ENABLED: "0"
+    # Optional token authentication (deploy/README.md, "Security"): taken from the shell that
+    # runs `docker compose`, left unset when it is not set there. No value is stored here.
+    RAY_AUTH_MODE:
+    RAY_AUTH_TOKEN:
   volumes:
     - runs:/app/runs
     - data:/app/data
@@ -92,10 +99,11 @@ services:
   # the cluster and writes to the `runs` volume (/app/runs). Started only when asked for:
   #   docker compose run --rm train [afterstate train ...]
   train:
-    image: afterstate-rl:${AFTERSTATE_IMAGE_TAG:-0.1.0-cpu}
+    image: afterstate-rl:0.1.0-${TORCH_VARIANT:-cpu}
     # Built by head/worker; never pulled from a registry.
     pull_policy: never
     profiles: ["train"]
+    environment: *ray-env
     depends_on:
       head:
         condition: service_healthy

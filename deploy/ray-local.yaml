@@ -34,9 +34,8 @@ auth:
   # A path on this machine, never the key itself. Placeholder: point it at your key.
   ssh_private_key: ~/.ssh/afterstate_cluster_ed25519
 
-# With a manually managed local cluster Ray starts every listed worker; these must equal the
-# length of worker_ips.
-min_workers: 3
+# A manually managed local cluster keeps every listed worker running (min_workers defaults
+# to the number of worker_ips); keep max_workers equal to it.
 max_workers: 3
 upscaling_speed: 1.0
 idle_timeout_minutes: 5
