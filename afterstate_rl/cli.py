@@ -35,6 +35,13 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--run-dir", type=Path, help="run folder (default runs/<algo>-<env>-s<seed>-<time>)")
     train.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue this run folder from its latest checkpoint")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ray_group = train.add_argument_group("distributed runtime (--runtime ray)")
+    ray_group.add_argument("--runtime", choices=["local", "ray"], help="local: one process (default); ray: Ray actors")
+    ray_group.add_argument("--address", help="join this Ray cluster (auto, ray://host:port or host:port); default: start a local one")
+    ray_group.add_argument("--num-workers", type=int, help="env worker actors (default 2)")
+    ray_group.add_argument("--envs-per-worker", type=int, help="envs per worker (default num_envs / num_workers)")
+    ray_group.add_argument("--samples-per-insert", type=float,
+                           help="transitions each learner samples per transition inserted (default updates_per_step x batch_size; 0: off)")
     ev = sub.add_parser("eval", help="evaluate a run's latest checkpoint")
     ev.add_argument("run_dir", type=Path)
     ev.add_argument("--episodes", type=int, default=10)
@@ -46,18 +53,23 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
     """The run's config and folder, validated; raises ConfigError before anything is written."""
     flat: dict = {}
     if args.resume is not None:
-        conflicting = [f"--{n.replace('_', '-')}" for n in ("algo", "env", "seed", "config", "run_dir") if getattr(args, n) is not None]
+        conflicting = [f"--{n.replace('_', '-')}" for n in ("algo", "env", "seed", "config", "run_dir", "runtime", "num_workers",
+                                                             "envs_per_worker", "samples_per_insert") if getattr(args, n) is not None]
         if conflicting or args.overrides:
             raise ConfigError(f"--resume continues a run with its own config; it takes only --steps, not {' '.join(conflicting + (['--set'] if args.overrides else []))}")
         config = read_run_config(args.resume)
         if args.steps is not None:
             config = config.replace(total_steps=args.steps)
+        if args.address is not None:  # the cluster may differ from the one the run started on
+            config = config.replace(address=args.address)
         return config, args.resume, True
     if args.config is not None:
         if not args.config.is_file():
             raise ConfigError(f"--config {args.config}: no such file")
         flat.update(flatten_yaml(yaml.safe_load(args.config.read_text()), str(args.config)))
-    for name, key in (("algo", "algo"), ("env", "env"), ("steps", "total_steps"), ("seed", "seed")):
+    for name, key in (("algo", "algo"), ("env", "env"), ("steps", "total_steps"), ("seed", "seed"), ("runtime", "runtime"),
+                      ("address", "address"), ("num_workers", "num_workers"), ("envs_per_worker", "envs_per_worker"),
+                      ("samples_per_insert", "samples_per_insert")):
         if getattr(args, name) is not None:
             flat[key] = getattr(args, name)
     for item in args.overrides:
@@ -79,7 +91,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "train":
             config, run_dir, resume = _train_config(args)
-            runtime = LocalRuntime(config, run_dir, resume=resume)
+            if config.runtime.runtime == "ray":
+                from afterstate_rl.distributed.ray_runtime import RayRuntime
+
+                runtime = RayRuntime(config, run_dir, resume=resume)
+            else:
+                runtime = LocalRuntime(config, run_dir, resume=resume)
             last = runtime.run()
             print(f"run folder: {run_dir}  env steps: {runtime.env_step}  last eval return: {last.get('eval_return')}")
         else:

@@ -13,7 +13,7 @@ import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 
@@ -44,7 +44,9 @@ def list_checkpoints(run_dir: Path) -> list[Path]:
     return [p for _, p in sorted(found)]
 
 
-def save_checkpoint(run_dir: Path, env_step: int, meta: dict, agent: dict, runtime: dict, replay: ReplayBuffer, keep: int) -> Path:
+def save_checkpoint(run_dir: Path, env_step: int, meta: dict, agent: dict, runtime: dict,
+                    write_replay: Callable[[Path], None], keep: int) -> Path:
+    """`write_replay(path)` writes the replay snapshot (ReplayBuffer.save, or the replay actor's bytes)."""
     root = run_dir / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
     final = root / f"step_{env_step:012d}"
@@ -52,7 +54,7 @@ def save_checkpoint(run_dir: Path, env_step: int, meta: dict, agent: dict, runti
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     torch.save({"meta": {**meta, "format": FORMAT_VERSION}, "agent": agent, "runtime": runtime}, tmp / "state.pt")
-    replay.save(tmp / "replay.arrow")
+    write_replay(tmp / "replay.arrow")
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)

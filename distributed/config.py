@@ -13,10 +13,11 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any
 
+from afterstate_rl.distributed.rate_limiter import RateLimiterConfigError, SampleToInsertRatio
 from afterstate_rl.envs import TASKS, TaskConfig, task_spec
 from afterstate_rl.learners import AlgoConfig
 
-RUNTIMES = ("local",)
+RUNTIMES = ("local", "ray")
 
 
 class ConfigError(ValueError):
@@ -46,6 +47,16 @@ class RuntimeConfig:
     keep_checkpoints: int = 2
     torch_threads: int = 1
     progress: bool = True
+    # --- the Ray runtime only ---
+    address: str | None = None  # None: start a local Ray instance; "auto", "ray://host:port" or "host:port"
+    num_workers: int = 2  # EnvWorker actors
+    envs_per_worker: int | None = None  # None: num_envs split over the workers (rounded up)
+    samples_per_insert: float | None = None  # per learner, in transitions; None: updates_per_step × batch_size; 0: off
+    limiter_tolerance: float | None = None  # in sampled transitions; None: twice the smallest deadlock-free band
+    chunk_size: int = 256  # transitions per insert call of an EnvWorker
+    sample_batches: int = 4  # batches per sample call of a learner
+    publish_every: int = 50  # learner updates between weight publications
+    worker_resource: str | None = None  # a custom Ray resource each EnvWorker needs one unit of
 
     def __post_init__(self) -> None:
         if self.runtime not in RUNTIMES:
@@ -58,6 +69,14 @@ class RuntimeConfig:
             raise ConfigError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
         if self.updates_per_step <= 0:
             raise ConfigError(f"updates_per_step must be > 0, got {self.updates_per_step}")
+        for name in ("num_workers", "chunk_size", "sample_batches", "publish_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if self.envs_per_worker is not None and self.envs_per_worker < 1:
+            raise ConfigError(f"envs_per_worker must be >= 1 or null, got {self.envs_per_worker}")
+        if self.samples_per_insert is not None and self.samples_per_insert < 0:
+            raise ConfigError(f"samples_per_insert must be >= 0 (0 turns the rate limiter off) or null, got {self.samples_per_insert}")
+
 
 
 SECTIONS: dict[str, type] = {"task": TaskConfig, "algo": AlgoConfig, "runtime": RuntimeConfig}
@@ -128,12 +147,44 @@ class RunConfig:
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
     def __post_init__(self) -> None:
+        if self.runtime.runtime == "ray" and self.rate_limiter() is not None:
+            spi, tolerance = self.rate_limiter()
+            try:
+                SampleToInsertRatio.check(spi, tolerance, self.min_replay_size, self.runtime.buffer_size,
+                                          self.insert_chunk, self.algo.batch_size * self.runtime.sample_batches)
+            except RateLimiterConfigError as exc:
+                raise ConfigError(str(exc)) from exc
         if self.algo.batch_size > self.runtime.buffer_size:
             raise ConfigError(f"batch_size={self.algo.batch_size} is larger than buffer_size={self.runtime.buffer_size}")
         if self.algo.afterstate and self.algo.models == "ground-truth":
             if task_spec(self.task.env).gt_dynamics is None:
                 with_gt = [t for t, spec in TASKS.items() if spec.gt_dynamics is not None]
                 raise ConfigError(f"models='ground-truth' needs exact models, which env={self.task.env!r} lacks; tasks with them: {', '.join(with_gt)}")
+
+    # ----- derived settings of the Ray runtime -------------------------------------------------
+    @property
+    def envs_per_worker(self) -> int:
+        rt = self.runtime
+        return rt.envs_per_worker or -(-self.task.num_envs // rt.num_workers)
+
+    @property
+    def insert_chunk(self) -> int:
+        """Transitions per insert: chunk_size rounded up to whole vector steps."""
+        n = self.envs_per_worker
+        return -(-self.runtime.chunk_size // n) * n
+
+    @property
+    def min_replay_size(self) -> int:
+        return max(self.runtime.warmup_steps, self.algo.batch_size)
+
+    def rate_limiter(self) -> tuple[float, float] | None:
+        """(samples_per_insert, tolerance) in transitions, or None when the limiter is off."""
+        rt = self.runtime
+        spi = rt.updates_per_step * self.algo.batch_size if rt.samples_per_insert is None else rt.samples_per_insert
+        if spi == 0:
+            return None
+        smallest = (self.insert_chunk * spi + self.algo.batch_size * rt.sample_batches) / 2
+        return spi, 2 * smallest if rt.limiter_tolerance is None else rt.limiter_tolerance
 
     @classmethod
     def from_flat(cls, values: dict[str, Any]) -> "RunConfig":

@@ -124,7 +124,7 @@ class LocalRuntime:
             "torch_rng": torch.get_rng_state(),
         }
         return save_checkpoint(self.run_dir, self.env_step, self.meta, self.agent.state_dict(), runtime_state,
-                               self.replay, self.config.runtime.keep_checkpoints)
+                               self.replay.save, self.config.runtime.keep_checkpoints)
 
     def _restore(self) -> None:
         ckpt = latest_checkpoint(self.run_dir, self.meta)

@@ -71,17 +71,25 @@ class ReplayBuffer:
         self.size = min(self.size + n, self.capacity)
         self.inserted += n
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """`batch_size` rows drawn uniformly with replacement."""
+    def sample(self, batch_size: int, rng: np.random.Generator, num_batches: int | None = None) -> dict[str, np.ndarray]:
+        """`batch_size` rows drawn uniformly with replacement, shaped (B, ...); with
+        `num_batches` = k, k independent batches at once, shaped (k, B, ...)."""
         if self.size == 0:
             raise ReplayError("cannot sample from an empty replay buffer")
-        idx = rng.integers(0, self.size, size=batch_size)
+        shape = (batch_size,) if num_batches is None else (num_batches, batch_size)
+        idx = rng.integers(0, self.size, size=shape)
         return {name: array[idx] for name, array in self._data.items()}
 
     # ----- snapshots -----------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:
         """Write the filled rows and the ring position as one Arrow IPC file, atomically."""
         path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        with pa.OSFile(str(tmp), "wb") as sink:
+            self._write(sink)
+        os.replace(tmp, path)
+
+    def _write(self, sink: pa.NativeFile) -> None:
         columns, names = [], []
         for name, (shape, dtype) in self.fields.items():
             flat = pa.array(self._data[name][: self.size].reshape(-1))
@@ -91,10 +99,8 @@ class ReplayBuffer:
         meta = {"capacity": self.capacity, "next": self._next, "size": self.size, "inserted": self.inserted,
                 "fields": {n: [list(s), d.str] for n, (s, d) in self.fields.items()}}
         table = pa.Table.from_arrays(columns, names=names).replace_schema_metadata({"afterstate_replay": json.dumps(meta)})
-        tmp = path.with_name(path.name + ".tmp")
-        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+        with pa.ipc.new_file(sink, table.schema) as writer:
             writer.write_table(table)
-        os.replace(tmp, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "ReplayBuffer":

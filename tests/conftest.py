@@ -20,3 +20,13 @@ TINY = {
 @pytest.fixture
 def tiny() -> dict:
     return dict(TINY)
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    """A local Ray instance for one test module, as the brief asks: 2 CPUs, no dashboard."""
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False)
+    yield
+    ray.shutdown()

@@ -1,0 +1,94 @@
+"""The samples-per-insert rate limiter: pure logic, deadlock refusal, and through the replay actor."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+import ray
+
+from afterstate_rl.distributed.config import ConfigError, RunConfig
+from afterstate_rl.distributed.rate_limiter import RateLimiterConfigError, SampleToInsertRatio
+from afterstate_rl.distributed.replay import transition_fields
+
+SPI, MIN_SIZE, CHUNK, SAMPLE = 4.0, 100, 10, 32
+TOLERANCE = 2 * (CHUNK * SPI + SAMPLE) / 2
+
+
+def drive(producer_every: int, consumer_every: int, ticks: int = 20_000) -> list[float]:
+    """Producer inserts CHUNK every `producer_every` ticks, the consumer samples SAMPLE every
+    `consumer_every` ticks, each only when the limiter lets it. Returns the sampled/owed gap."""
+    limiter = SampleToInsertRatio(SPI, MIN_SIZE, TOLERANCE, ("policy",))
+    size, gaps = 0, []
+    for t in range(ticks):
+        if t % producer_every == 0 and limiter.can_insert(CHUNK, size):
+            limiter.inserts += CHUNK
+            size += CHUNK
+        if t % consumer_every == 0 and limiter.can_sample("policy", SAMPLE, size):
+            limiter.samples["policy"] += SAMPLE
+        if size >= MIN_SIZE:
+            gaps.append(max(0, limiter.inserts - MIN_SIZE) * SPI - limiter.samples["policy"])
+    assert limiter.inserts > 10 * MIN_SIZE  # both sides kept moving: no deadlock
+    return gaps
+
+
+@pytest.mark.parametrize("producer_every, consumer_every", [(1, 7), (7, 1), (1, 1)])
+def test_ratio_held_within_tolerance_whichever_side_is_slow(producer_every, consumer_every):
+    gaps = drive(producer_every, consumer_every)
+    assert max(gaps) <= TOLERANCE + CHUNK * SPI and min(gaps) >= -TOLERANCE - SAMPLE
+
+
+def test_deadlocking_settings_are_refused_with_their_numbers():
+    with pytest.raises(RateLimiterConfigError, match=r"tolerance 10 .* inserts of 256 .* 64 samples per insert .* samples of 1024"):
+        SampleToInsertRatio.check(64, 10, 1000, 10_000, 256, 1024)
+    with pytest.raises(RateLimiterConfigError, match=r"minimum replay size to sample \(20000\) is above the replay capacity \(10000\)"):
+        SampleToInsertRatio.check(64, 1e9, 20_000, 10_000, 256, 1024)
+    SampleToInsertRatio.check(64, (256 * 64 + 1024) / 2, 1000, 10_000, 256, 1024)  # the boundary is fine
+
+
+def test_run_config_refuses_a_deadlocking_ray_run_before_any_work():
+    with pytest.raises(ConfigError, match="can deadlock"):
+        RunConfig.from_flat({"runtime": "ray", "limiter_tolerance": 100})
+    with pytest.raises(ConfigError, match="above the replay capacity"):
+        RunConfig.from_flat({"runtime": "ray", "warmup_steps": 5000, "buffer_size": 4000})
+    RunConfig.from_flat({"runtime": "ray", "limiter_tolerance": 100, "samples_per_insert": 0})  # limiter off
+
+
+def rows(n: int) -> dict:
+    return {"obs": np.zeros((n, 3), np.float32), "action": np.zeros((n, 1), np.float32), "reward": np.zeros(n, np.float32),
+            "next_obs": np.zeros((n, 3), np.float32), "terminated": np.zeros(n, np.float32)}
+
+
+@pytest.mark.parametrize("slow_side", ["sampler", "inserter"])
+def test_replay_actor_holds_the_ratio_when_one_side_is_slow(ray_local, tmp_path, slow_side):
+    from afterstate_rl.distributed.ray_actors import ReplayActor
+
+    replay = ReplayActor.remote(100_000, transition_fields(3, 1), (SPI, TOLERANCE), MIN_SIZE, ("policy",), 0, str(tmp_path))
+    ray.get(replay.stats.remote())  # started
+    stop = threading.Event()
+
+    def insert_loop():
+        while not stop.is_set():
+            ray.get(replay.insert.remote(rows(CHUNK)))
+            if slow_side == "inserter":
+                time.sleep(0.02)
+
+    def sample_loop():
+        while not stop.is_set():
+            ray.get(replay.sample.remote("policy", SAMPLE, 1))
+            if slow_side == "sampler":
+                time.sleep(0.02)
+
+    threads = [threading.Thread(target=insert_loop, daemon=True), threading.Thread(target=sample_loop, daemon=True)]
+    for t in threads:
+        t.start()
+    time.sleep(3.0)
+    stats = ray.get(replay.stats.remote())
+    stop.set()
+    counted = stats["inserted"] - MIN_SIZE
+    assert counted > 10 * CHUNK
+    gap = counted * SPI - stats["samples"]["policy"]
+    assert -TOLERANCE - SAMPLE <= gap <= TOLERANCE + CHUNK * SPI, stats
+    blocked = stats["blocked_insert_s"] if slow_side == "sampler" else stats["blocked_sample_s"]
+    assert blocked > 1.0, stats  # the fast side was held back, not the slow one
+    ray.kill(replay)

@@ -1,0 +1,94 @@
+"""The Ray runtime end to end, and its recovery from killed actors."""
+
+import json
+import os
+import signal
+import threading
+import time
+
+import pyarrow.parquet as pq
+import pytest
+
+from afterstate_rl.cli import main
+from afterstate_rl.distributed import RunConfig
+from afterstate_rl.distributed.checkpoint import list_checkpoints
+from afterstate_rl.distributed.ray_runtime import RayRuntime
+
+RAY_TINY = {"runtime": "ray", "num_workers": 2, "chunk_size": 32, "sample_batches": 2, "publish_every": 20}
+
+
+def as_sets(values: dict) -> list[str]:
+    return [a for k, v in values.items() for a in ("--set", f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}")]
+
+
+def events(run_dir) -> list[dict]:
+    path = run_dir / "events.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+@pytest.mark.parametrize("env", ["Pendulum-v1", "HalfCheetah-v5"])
+def test_as_sac_through_the_ray_runtime(env, tiny, ray_local, tmp_path):
+    run = tmp_path / "run"
+    args = ["train", "--algo", "as-sac", "--env", env, "--steps", "600", "--run-dir", str(run), "--runtime", "ray",
+            "--num-workers", "2", *as_sets({**tiny, **RAY_TINY})]
+    assert main(args) == 0
+    rows = pq.read_table(run / "metrics.parquet").to_pylist()
+    last = rows[-1]
+    assert last["env_step"] >= 600 and last["eval_return"] is not None
+    assert last["policy_updates"] > 0 and last["model_updates"] > 0 and last["critic_loss"] is not None
+    # The limiter keeps both learners near 1 update (batch_size sampled transitions) per env step.
+    for role in ("policy", "model"):
+        assert last[f"{role}_samples_per_insert"] == pytest.approx(tiny["batch_size"], rel=0.5)
+    assert main(["eval", str(run), "--episodes", "2"]) == 0  # the checkpoint format is the local runtime's
+
+
+def run_in_thread(runtime: RayRuntime) -> tuple[threading.Thread, dict]:
+    outcome: dict = {}
+
+    def target():
+        try:
+            outcome["last"] = runtime.run()
+        except BaseException as exc:  # surfaced by the test
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=target, daemon=True)
+    thread.start()
+    return thread, outcome
+
+
+def wait_until(condition, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.2)
+
+
+def test_killed_env_worker_is_restarted_and_replay_kept(tiny, ray_local, tmp_path):
+    config = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "sac", "total_steps": 2500, "log_interval": 100})
+    runtime = RayRuntime(config, tmp_path / "run")
+    thread, outcome = run_in_thread(runtime)
+    wait_until(lambda: "worker 0" in getattr(runtime, "pids", {}) and runtime.env_step > 600, 180, "the run to get going")
+    os.kill(runtime.pids["worker 0"], signal.SIGKILL)
+    thread.join(300)
+    assert "error" not in outcome, outcome.get("error")
+    restarts = [e for e in events(tmp_path / "run") if e["event"] == "env worker restarted"]
+    assert restarts and restarts[0]["worker"] == 0 and restarts[0]["lost_transitions"] == 0
+    sizes = [r["replay_size"] for r in pq.read_table(tmp_path / "run" / "metrics.parquet").to_pylist()]
+    assert sizes == sorted(sizes) and sizes[-1] >= 2500  # replay never shrank
+
+
+def test_killed_replay_is_restored_from_its_snapshot_and_the_loss_reported(tiny, ray_local, tmp_path):
+    config = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "sac", "total_steps": 3000, "checkpoint_interval": 500,
+                                  "log_interval": 100})
+    run_dir = tmp_path / "run"
+    runtime = RayRuntime(config, run_dir)
+    thread, outcome = run_in_thread(runtime)
+    wait_until(lambda: list_checkpoints(run_dir) and runtime.env_step > 900, 180, "a checkpoint")
+    os.kill(runtime.pids["replay"], signal.SIGKILL)
+    thread.join(300)
+    assert "error" not in outcome, outcome.get("error")
+    (restored,) = [e for e in events(run_dir) if e["event"] == "replay restarted"]
+    assert restored["restored_transitions"] >= 500
+    assert restored["lost_transitions"] == restored["env_step"] - restored["restored_transitions"] >= 0
+    assert pq.read_table(run_dir / "metrics.parquet").to_pylist()[-1]["env_step"] >= 3000
