@@ -36,6 +36,7 @@ from afterstate_rl.envs import make_vector, real_next_obs
 from afterstate_rl.learners import Policy, build
 
 MAX_INFLIGHT = 2  # outstanding calls per producer or consumer: back-pressure, not a full object store
+WEIGHT_POLL_S = 0.2  # consumers ask the WeightStore for a newer version at most this often
 
 
 class NonFiniteTransitionError(RuntimeError):
@@ -162,6 +163,7 @@ class EnvWorker:
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
         self.version = -1
+        self._last_poll = -float("inf")
         self.inserted = 0
         self.env_steps = 0
         self.blocked_s = 0.0
@@ -171,6 +173,9 @@ class EnvWorker:
         self._stop = threading.Event()
 
     def _pull_weights(self) -> None:
+        if time.monotonic() - self._last_poll < WEIGHT_POLL_S and self.version >= 0:
+            return
+        self._last_poll = time.monotonic()
         found = ray.get(self.store.get.remote("actor", self.version))
         if found is not None:
             self.version, (ref,) = found
@@ -252,6 +257,7 @@ class Learner:
         if state is not None:
             self._load(state)
         self.model_version = -1
+        self._last_poll = -float("inf")
         self.losses: dict[str, float] = {}
         self.loss_count = 0
         self.blocked_s = 0.0
@@ -294,6 +300,9 @@ class Learner:
             self.store.publish.remote(f"{self.role}_state", self.version, self.state())
 
     def _pull_model(self) -> None:
+        if time.monotonic() - self._last_poll < WEIGHT_POLL_S:
+            return
+        self._last_poll = time.monotonic()
         found = ray.get(self.store.get.remote("model", self.model_version))
         if found is not None:
             self.model_version, (ref,) = found

@@ -160,6 +160,8 @@ class RayRuntime:
             if key in self.pids and l["pid"] != self.pids[key]:
                 self._event(bar, f"{role} learner restarted", from_version=l["version"], updates=l["updates"])
             self.pids[key] = l["pid"]
+        if not any(e["event"] == "actors placed" for e in self.events):
+            self._event(bar, "actors placed", worker_nodes=[w["node"] for w in workers])
         self.env_step = replay["inserted"]
         return {"replay": replay, "workers": workers, "learners": learners}
 

@@ -620,7 +620,9 @@ def _run_cluster(root: Path, bin_dir: Path, ray_bin: Path):
         RAY_AUTH_TOKEN=token,
         PYTHONUNBUFFERED="1",
     )
-    test_only = ["--node-ip-address=127.0.0.1", "--num-cpus=1",
+    # env_slot: a custom resource, one per node, so that `worker_resource=env_slot` puts one env
+    # worker on each node.
+    test_only = ["--node-ip-address=127.0.0.1", "--num-cpus=1", '--resources={"env_slot": 1}',
                  "--min-worker-port=0", "--max-worker-port=0", "--block"]
 
     head_argv = [
@@ -805,16 +807,15 @@ def test_seed_sweep_spreads_over_both_nodes(cluster):
     assert len(drivers) == 2, f"both seeds ran on one node: {drivers}"
 
 
-@pytest.mark.slow
 def test_ray_runtime_job_spans_both_nodes(cluster):
     """The distributed runtime inside a job: `--runtime ray --address auto` joins the
-    cluster the job runs on, and its actors land on both nodes (about 30 s here; slow
-    because it exercises the Ray runtime, which is tested on its own elsewhere)."""
+    cluster the job runs on, and the env workers, each needing one unit of the custom
+    resource env_slot that each node offers once, land one on each node (about 30 s here)."""
     run_dir = cluster["root"] / "runs" / "ray-runtime"
     result = _submit_cli(cluster, [
         "afterstate", "train", "--algo", "sac", "--env", "Pendulum-v1", "--steps", "300",
         "--seed", "0", "--runtime", "ray", "--address", "auto", "--no-progress",
-        "--run-dir", str(run_dir),
+        "--run-dir", str(run_dir), "--num-workers", "2", "--set", "worker_resource=env_slot",
     ], timeout=400)
     assert result.returncode == 0, result.stdout[-6000:] + result.stderr[-3000:]
     assert (run_dir / "config.yaml").is_file() and (run_dir / "metrics.parquet").is_file()
@@ -825,3 +826,6 @@ def test_ray_runtime_job_spans_both_nodes(cluster):
     nodes = {a["node_id"] for a in actors
              if a.get("job_id") == job["job_id"] and a.get("class_name") != "JobSupervisor"}
     assert len(nodes) == 2, f"the run's actors used {len(nodes)} node(s)"
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    (placed,) = [e for e in events if e["event"] == "actors placed"]
+    assert len(set(placed["worker_nodes"])) == 2, placed

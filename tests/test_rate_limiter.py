@@ -69,13 +69,19 @@ def test_replay_actor_holds_the_ratio_when_one_side_is_slow(ray_local, tmp_path,
 
     def insert_loop():
         while not stop.is_set():
-            ray.get(replay.insert.remote(rows(CHUNK)))
+            try:
+                ray.get(replay.insert.remote(rows(CHUNK)))
+            except ray.exceptions.RayActorError:  # killed at the end of the test while waiting
+                return
             if slow_side == "inserter":
                 time.sleep(0.02)
 
     def sample_loop():
         while not stop.is_set():
-            ray.get(replay.sample.remote("policy", SAMPLE, 1))
+            try:
+                ray.get(replay.sample.remote("policy", SAMPLE, 1))
+            except ray.exceptions.RayActorError:
+                return
             if slow_side == "sampler":
                 time.sleep(0.02)
 

@@ -92,3 +92,19 @@ def test_killed_replay_is_restored_from_its_snapshot_and_the_loss_reported(tiny,
     assert restored["restored_transitions"] >= 500
     assert restored["lost_transitions"] == restored["env_step"] - restored["restored_transitions"] >= 0
     assert pq.read_table(run_dir / "metrics.parquet").to_pylist()[-1]["env_step"] >= 3000
+
+
+def test_resume_continues_with_the_replay_of_the_checkpoint(tiny, ray_local, tmp_path):
+    run_dir = tmp_path / "run"
+    first = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "td3", "total_steps": 500})
+    RayRuntime(first, run_dir).run()
+    (ckpt,) = list_checkpoints(run_dir)[-1:]
+    held = int(ckpt.name.removeprefix("step_"))
+    resumed = RayRuntime(first.replace(total_steps=held + 400), run_dir, resume=True)
+    assert resumed.env_step == held
+    resumed.run()
+    rows = pq.read_table(run_dir / "metrics.parquet").to_pylist()
+    steps = [r["env_step"] for r in rows]
+    assert steps == sorted(steps) and steps[-1] >= held + 400
+    resumed_rows = [r for r in rows if r["env_step"] > held]
+    assert min(r["replay_size"] for r in resumed_rows) > held  # started from the checkpoint's replay, not empty
