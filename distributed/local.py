@@ -69,6 +69,16 @@ def write_run_config(run_dir: Path, config: RunConfig) -> None:
     (run_dir / "config.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
 
 
+def open_run_folder(run_dir: Path, config: RunConfig, resume_step: int | None) -> MetricsLog:
+    """Prepare the run folder: a fresh run writes config.yaml; a resumed one (resume_step, the
+    checkpoint's env step, already validated) keeps it and its metrics up to that step."""
+    if resume_step is None:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_run_config(run_dir, config)
+    (run_dir / "eval").mkdir(exist_ok=True)
+    return MetricsLog(run_dir / "metrics.parquet", resume_step=resume_step)
+
+
 @dataclass
 class _Window:
     """What happened since the last metrics row."""
@@ -104,12 +114,7 @@ class LocalRuntime:
         self.last_eval: float | None = None
         if resume:
             self._restore()  # reads and validates everything before the run folder is touched
-            self.metrics = MetricsLog(self.run_dir / "metrics.parquet", resume_step=self.env_step)
-        else:
-            self.run_dir.mkdir(parents=True, exist_ok=True)
-            write_run_config(self.run_dir, config)
-            self.metrics = MetricsLog(self.run_dir / "metrics.parquet")
-        (self.run_dir / "eval").mkdir(exist_ok=True)
+        self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
 
     # ----- checkpoints ---------------------------------------------------------------------
     @property

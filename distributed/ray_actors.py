@@ -67,6 +67,26 @@ class WeightStore:
         return item[0], [item[1]]
 
 
+class Subscription:
+    """A consumer's view of one name in the WeightStore: asks at most every WEIGHT_POLL_S and
+    returns a state dict only when a newer version than the one it holds was published."""
+
+    def __init__(self, store: Any, name: str) -> None:
+        self.store, self.name = store, name
+        self.version = -1
+        self._last_poll = -float("inf")
+
+    def newer(self) -> dict | None:
+        if self.version >= 0 and time.monotonic() - self._last_poll < WEIGHT_POLL_S:
+            return None
+        self._last_poll = time.monotonic()
+        found = ray.get(self.store.get.remote(self.name, self.version))
+        if found is None:
+            return None
+        self.version, (ref,) = found
+        return ray.get(ref)
+
+
 @ray.remote(num_cpus=0.25)
 class ReplayActor:
     """The shared ReplayBuffer behind Ray, with a per-learner samples-per-insert rate limiter.
@@ -162,8 +182,7 @@ class EnvWorker:
         self.policy = Policy(config.algo, int(np.prod(self.env.single_observation_space.shape)), self.act_dim)
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
-        self.version = -1
-        self._last_poll = -float("inf")
+        self.actor_weights = Subscription(store, "actor")
         self.inserted = 0
         self.env_steps = 0
         self.blocked_s = 0.0
@@ -173,17 +192,13 @@ class EnvWorker:
         self._stop = threading.Event()
 
     def _pull_weights(self) -> None:
-        if time.monotonic() - self._last_poll < WEIGHT_POLL_S and self.version >= 0:
-            return
-        self._last_poll = time.monotonic()
-        found = ray.get(self.store.get.remote("actor", self.version))
-        if found is not None:
-            self.version, (ref,) = found
-            self.policy.actor.load_state_dict(ray.get(ref))
+        state = self.actor_weights.newer()
+        if state is not None:
+            self.policy.actor.load_state_dict(state)
 
     def _chunk(self) -> dict[str, np.ndarray]:
         steps = self.config.insert_chunk // self.n
-        warmup = self.inserted < self.config.runtime.warmup_steps or self.version < 0
+        warmup = self.inserted < self.config.runtime.warmup_steps or self.actor_weights.version < 0
         out = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
         for _ in range(steps):
             if warmup:
@@ -231,7 +246,7 @@ class EnvWorker:
         with self._lock:
             finished, self._finished = self._finished, []
         return {"env_steps": self.env_steps, "episode_returns": finished, "blocked_s": self.blocked_s,
-                "pid": os.getpid(), "node": ray.get_runtime_context().get_node_id(), "version": self.version}
+                "pid": os.getpid(), "node": ray.get_runtime_context().get_node_id(), "version": self.actor_weights.version}
 
 
 MODEL_PARTS = ("model", "model_opt")
@@ -256,8 +271,7 @@ class Learner:
         self.version = published[0] if published is not None else 0
         if state is not None:
             self._load(state)
-        self.model_version = -1
-        self._last_poll = -float("inf")
+        self.model_weights = Subscription(store, "model")
         self.losses: dict[str, float] = {}
         self.loss_count = 0
         self.blocked_s = 0.0
@@ -300,13 +314,9 @@ class Learner:
             self.store.publish.remote(f"{self.role}_state", self.version, self.state())
 
     def _pull_model(self) -> None:
-        if time.monotonic() - self._last_poll < WEIGHT_POLL_S:
-            return
-        self._last_poll = time.monotonic()
-        found = ray.get(self.store.get.remote("model", self.model_version))
-        if found is not None:
-            self.model_version, (ref,) = found
-            self.agent.model.load_state_dict(ray.get(ref))
+        state = self.model_weights.newer()
+        if state is not None:
+            self.agent.model.load_state_dict(state)
 
     def run(self) -> int:
         rt, batch_size = self.config.runtime, self.config.algo.batch_size

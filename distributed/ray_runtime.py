@@ -23,8 +23,7 @@ from tqdm import tqdm
 
 from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, save_checkpoint
 from afterstate_rl.distributed.config import RunConfig
-from afterstate_rl.distributed.local import EVAL_SEED_OFFSET, NonFiniteEnvError, env_dims, evaluate, write_run_config
-from afterstate_rl.distributed.metrics import MetricsLog
+from afterstate_rl.distributed.local import EVAL_SEED_OFFSET, NonFiniteEnvError, env_dims, evaluate, open_run_folder
 from afterstate_rl.distributed.ray_actors import EnvWorker, Learner, NonFiniteTransitionError, ReplayActor, WeightStore
 from afterstate_rl.distributed.replay import transition_fields
 from afterstate_rl.envs import make_eval_vector
@@ -71,12 +70,7 @@ class RayRuntime:
             self.env_step = int(s["env_step"])
             self.next_eval, self.next_log = int(s["next_eval"]), int(s["next_log"])
             self.next_checkpoint, self.last_eval = int(s["next_checkpoint"]), s["last_eval"]
-            self.metrics = MetricsLog(self.run_dir / "metrics.parquet", resume_step=self.env_step)
-        else:
-            self.run_dir.mkdir(parents=True, exist_ok=True)
-            write_run_config(self.run_dir, config)
-            self.metrics = MetricsLog(self.run_dir / "metrics.parquet")
-        (self.run_dir / "eval").mkdir(exist_ok=True)
+        self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
         self.events: list[dict] = []
 
     @property
