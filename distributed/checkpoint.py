@@ -87,6 +87,14 @@ def load_checkpoint(path: Path, expect: dict[str, Any]) -> Checkpoint:
     return Checkpoint(meta, state["agent"], state["runtime"], replay, path)
 
 
+def load_agent_state(agent: Any, ckpt: Checkpoint) -> None:
+    """Load the checkpoint's agent state into `agent`, or CheckpointError if it does not fit."""
+    try:
+        agent.load_state_dict(ckpt.agent)
+    except (RuntimeError, ValueError, KeyError) as exc:
+        raise CheckpointError(f"checkpoint {ckpt.path} does not fit this agent: {exc}") from exc
+
+
 def latest_checkpoint(run_dir: Path, expect: dict[str, Any]) -> Checkpoint:
     found = list_checkpoints(run_dir)
     if not found:

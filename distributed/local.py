@@ -20,8 +20,8 @@ import torch
 import yaml
 from tqdm import tqdm
 
-from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, save_checkpoint
-from afterstate_rl.distributed.config import ConfigError, RunConfig, flatten_yaml
+from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, load_agent_state, save_checkpoint
+from afterstate_rl.distributed.config import KEY_SECTION, SECTIONS, ConfigError, RunConfig, flatten_yaml
 from afterstate_rl.distributed.metrics import MetricsLog
 from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
 from afterstate_rl.envs import make_eval_vector, make_vector, real_next_obs
@@ -61,11 +61,8 @@ def read_run_config(run_dir: Path) -> RunConfig:
 
 
 def write_run_config(run_dir: Path, config: RunConfig) -> None:
-    sections = {"task": "task", "algo": "algo", "runtime": "runtime"}
     flat = config.to_flat()
-    from afterstate_rl.distributed.config import KEY_SECTION
-
-    doc = {s: {k: v for k, v in flat.items() if KEY_SECTION[k] == s} for s in sections}
+    doc = {s: {k: v for k, v in flat.items() if KEY_SECTION[k] == s} for s in SECTIONS}
     (run_dir / "config.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
 
 
@@ -135,10 +132,7 @@ class LocalRuntime:
         ckpt = latest_checkpoint(self.run_dir, self.meta)
         if ckpt.replay.fields != self.replay.fields or ckpt.replay.capacity != self.replay.capacity:
             raise CheckpointError(f"checkpoint {ckpt.path} replay has capacity {ckpt.replay.capacity}, this run {self.replay.capacity}")
-        try:
-            self.agent.load_state_dict(ckpt.agent)
-        except (RuntimeError, ValueError, KeyError) as exc:
-            raise CheckpointError(f"checkpoint {ckpt.path} does not fit this agent: {exc}") from exc
+        load_agent_state(self.agent, ckpt)
         s = ckpt.runtime
         self.replay = ckpt.replay
         self.env_step, self.updates, self.update_credit = int(s["env_step"]), int(s["updates"]), float(s["update_credit"])
@@ -288,10 +282,7 @@ def evaluate_run(run_dir: str | Path, episodes: int, seed: int | None = None) ->
     obs_dim, act_dim = env_dims(env)
     agent = build(config.algo, obs_dim, act_dim, config.task.env)
     ckpt = latest_checkpoint(run_dir, {"algo": config.algo.algo, "env": config.task.env, "obs_dim": obs_dim, "act_dim": act_dim})
-    try:
-        agent.load_state_dict(ckpt.agent)
-    except (RuntimeError, ValueError, KeyError) as exc:
-        raise CheckpointError(f"checkpoint {ckpt.path} does not fit this agent: {exc}") from exc
+    load_agent_state(agent, ckpt)
     returns = evaluate(agent.policy, env, seed)
     step = int(ckpt.runtime["env_step"])
     record = {"env_step": step, "episodes": episodes, "seed": seed, "mean": float(returns.mean()),

@@ -21,7 +21,7 @@ import torch
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm
 
-from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, save_checkpoint
+from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state, save_checkpoint
 from afterstate_rl.distributed.config import RunConfig
 from afterstate_rl.distributed.local import EVAL_SEED_OFFSET, NonFiniteEnvError, env_dims, evaluate, open_run_folder
 from afterstate_rl.distributed.ray_actors import EnvWorker, Learner, NonFiniteTransitionError, ReplayActor, WeightStore
@@ -61,10 +61,8 @@ class RayRuntime:
         self.last_eval: float | None = None
         if resume:
             ckpt = latest_checkpoint(self.run_dir, self.meta)
-            try:  # prove the state fits before anything is started or written
-                build(config.algo, self.obs_dim, self.act_dim, config.task.env).load_state_dict(ckpt.agent)
-            except (RuntimeError, ValueError, KeyError) as exc:
-                raise CheckpointError(f"checkpoint {ckpt.path} does not fit this agent: {exc}") from exc
+            # Prove the state fits before anything is started or written.
+            load_agent_state(build(config.algo, self.obs_dim, self.act_dim, config.task.env), ckpt)
             self.initial_state = ckpt.agent
             s = ckpt.runtime
             self.env_step = int(s["env_step"])
