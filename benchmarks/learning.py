@@ -9,6 +9,7 @@ warm-up) and is evaluated by the same function on the same eval episodes.
 
     python benchmarks/learning.py --seeds 5 --jobs 2 --out benchmarks/results/learning
     python benchmarks/learning.py --report --out benchmarks/results/learning   # table only
+    python benchmarks/learning.py --seeds 5 --jobs 1 --variants as-sac-ray   # Ray parity; one at a time
 
 Reports per algorithm: final eval return mean ± std over seeds, env steps to first reach a
 mean eval return of -200 (mean ± std over the seeds that reach it, and how many do), and the
@@ -33,6 +34,9 @@ VARIANTS = {
     "as-td3": {"algo": "as-td3"},
     "ddpg": {"algo": "ddpg"},
     "as-ddpg": {"algo": "as-ddpg"},
+    # Learning parity of the distributed runtime: AS-SAC through Ray actors (2 env workers, the
+    # rate limiter at the same 1 update per env step), against "as-sac" on the local runtime.
+    "as-sac-ray": {"algo": "as-sac", "runtime": "ray"},
 }
 THRESHOLD = -200.0
 EVAL_EVERY = 1_000
@@ -51,8 +55,14 @@ def run_ours(variant: str, seed: int, out: Path, steps: int) -> dict:
     flat.update(VARIANTS[variant], seed=seed, total_steps=steps, eval_interval=EVAL_EVERY, progress=False,
                 checkpoint_interval=steps, keep_checkpoints=1)
     run_dir = out / f"{variant}-s{seed}"
+    config = RunConfig.from_flat(flat)
     start = time.perf_counter()
-    LocalRuntime(RunConfig.from_flat(flat), run_dir).run()
+    if config.runtime.runtime == "ray":
+        from afterstate_rl.distributed.ray_runtime import RayRuntime
+
+        RayRuntime(config, run_dir).run()
+    else:
+        LocalRuntime(config, run_dir).run()
     curve = [json.loads(p.read_text()) for p in sorted((run_dir / "eval").glob("step_*.json"))]
     return {"variant": variant, "seed": seed, "wall_s": time.perf_counter() - start,
             "steps": [c["env_step"] for c in curve], "returns": [c["mean"] for c in curve]}
@@ -136,6 +146,8 @@ def main() -> None:
     if not args.report:
         todo = [(v, s, str(args.out), args.steps) for s in range(args.seeds) for v in args.variants
                 if not (args.out / f"{v}-s{s}.json").exists()]
+        if args.jobs > 1 and any(VARIANTS.get(v, {}).get("runtime") == "ray" for v, *_ in todo):
+            parser.error("Ray variants start their own 2-CPU Ray instance each: run them with --jobs 1")
         with mp.get_context("spawn").Pool(args.jobs, maxtasksperchild=1) as pool:
             for _ in pool.imap_unordered(_job, todo):
                 pass

@@ -1,0 +1,29 @@
+"""PaintGym: paint a target image with quadratic Bézier strokes (paper section 4.2).
+
+`renderer` rasterises strokes (batched torch, differentiable; an OpenCV reference), `datasets`
+loads target images, `env` is the environment (single and natively batched), registered with
+Gymnasium as ``afterstate_rl/PaintGym-v0``.
+"""
+
+import gymnasium as gym
+
+from afterstate_rl.envs.paint.datasets import DATASETS, DatasetError, ImageSet, load_images
+from afterstate_rl.envs.paint.env import (
+    ENV_ID,
+    PaintEnv,
+    PaintVectorEnv,
+    l2_distance,
+    l2_reward,
+    observation_planes,
+    planes_dynamics,
+    planes_reward,
+)
+from afterstate_rl.envs.paint.renderer import STROKE_DIM, render, render_reference
+
+if ENV_ID not in gym.registry:
+    gym.register(ENV_ID, entry_point=PaintEnv, vector_entry_point=PaintVectorEnv)
+
+__all__ = [
+    "DATASETS", "DatasetError", "ENV_ID", "ImageSet", "PaintEnv", "PaintVectorEnv", "STROKE_DIM", "l2_distance",
+    "l2_reward", "load_images", "observation_planes", "planes_dynamics", "planes_reward", "render", "render_reference",
+]
