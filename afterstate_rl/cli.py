@@ -14,6 +14,7 @@ from afterstate_rl.distributed import CheckpointError, ConfigError, LocalRuntime
 from afterstate_rl.distributed.config import flatten_yaml
 from afterstate_rl.distributed.local import evaluate_run
 from afterstate_rl.envs import TASKS
+from afterstate_rl.envs.paint import DatasetError
 from afterstate_rl.learners import ALGOS
 
 EPILOG = f"algorithms: {', '.join(ALGOS)}\ntasks: {', '.join(TASKS)}"
@@ -95,6 +96,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 from afterstate_rl.distributed.ray_runtime import RayRuntime
 
                 runtime = RayRuntime(config, run_dir, resume=resume)
+            elif config.task.is_paint:
+                from afterstate_rl.distributed.paint_runtime import PaintRuntime
+
+                runtime = PaintRuntime(config, run_dir, resume=resume)
             else:
                 runtime = LocalRuntime(config, run_dir, resume=resume)
             last = runtime.run()
@@ -102,7 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             record = evaluate_run(args.run_dir, args.episodes, args.seed)
             print(f"{args.run_dir} at env step {record['env_step']}: return {record['mean']:.2f} ± {record['std']:.2f} over {record['episodes']} episodes")
-    except (ConfigError, CheckpointError) as exc:
+    except (ConfigError, CheckpointError, DatasetError) as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)
         return 2
     except NonFiniteEnvError as exc:

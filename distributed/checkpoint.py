@@ -32,7 +32,7 @@ class Checkpoint:
     meta: dict[str, Any]  # format, algo, env, obs_dim, act_dim
     agent: dict[str, Any]
     runtime: dict[str, Any]  # env_step, counters, RNG states
-    replay: ReplayBuffer
+    replay: Any  # what `load_replay` returned: a ReplayBuffer, or a CanvasReplay for PaintGym
     path: Path
 
 
@@ -63,8 +63,9 @@ def save_checkpoint(run_dir: Path, env_step: int, meta: dict, agent: dict, runti
     return final
 
 
-def load_checkpoint(path: Path, expect: dict[str, Any]) -> Checkpoint:
-    """Read and validate a checkpoint directory. `expect`: meta entries that must match."""
+def load_checkpoint(path: Path, expect: dict[str, Any], load_replay: Callable[[Path], Any] = ReplayBuffer.load) -> Checkpoint:
+    """Read and validate a checkpoint directory. `expect`: meta entries that must match;
+    `load_replay(path)` reads the replay snapshot (raising ReplayError when it is bad)."""
     state_file = path / "state.pt"
     try:
         state = torch.load(state_file, map_location="cpu", weights_only=True)
@@ -81,7 +82,7 @@ def load_checkpoint(path: Path, expect: dict[str, Any]) -> Checkpoint:
         if meta.get(key) != value:
             raise CheckpointError(f"checkpoint {path} was written for {key}={meta.get(key)!r}, this run has {key}={value!r}")
     try:
-        replay = ReplayBuffer.load(path / "replay.arrow")
+        replay = load_replay(path / "replay.arrow")
     except ReplayError as exc:
         raise CheckpointError(str(exc)) from exc
     return Checkpoint(meta, state["agent"], state["runtime"], replay, path)
@@ -95,8 +96,8 @@ def load_agent_state(agent: Any, ckpt: Checkpoint) -> None:
         raise CheckpointError(f"checkpoint {ckpt.path} does not fit this agent: {exc}") from exc
 
 
-def latest_checkpoint(run_dir: Path, expect: dict[str, Any]) -> Checkpoint:
+def latest_checkpoint(run_dir: Path, expect: dict[str, Any], load_replay: Callable[[Path], Any] = ReplayBuffer.load) -> Checkpoint:
     found = list_checkpoints(run_dir)
     if not found:
         raise CheckpointError(f"{run_dir} holds no checkpoint (looked for {run_dir / 'checkpoints' / 'step_<N>'})")
-    return load_checkpoint(found[-1], expect)
+    return load_checkpoint(found[-1], expect, load_replay)

@@ -154,6 +154,12 @@ class RunConfig:
                                           self.insert_chunk, self.algo.batch_size * self.runtime.sample_batches)
             except RateLimiterConfigError as exc:
                 raise ConfigError(str(exc)) from exc
+        if self.task.is_paint and self.runtime.runtime == "ray":
+            raise ConfigError("env=afterstate_rl/PaintGym-v0 runs on runtime='local' only: the Ray env workers and "
+                              "replay actor carry vector observations, not the canvas replay")
+        if self.task.is_paint and self.algo.critic_input == "state-latent":
+            raise ConfigError("critic_input='state-latent' is not available on PaintGym: the cVAE's latent is inferred "
+                              "from the next canvas, which imagination does not have; use state-afterstate or afterstate")
         if self.algo.batch_size > self.runtime.buffer_size:
             raise ConfigError(f"batch_size={self.algo.batch_size} is larger than buffer_size={self.runtime.buffer_size}")
         if self.algo.afterstate and self.algo.models == "ground-truth":

@@ -34,8 +34,12 @@ class NonFiniteEnvError(RuntimeError):
     pass
 
 
-def env_dims(env: gym.vector.VectorEnv) -> tuple[int, int]:
+def env_dims(env: gym.vector.VectorEnv) -> tuple[int | tuple[int, int, int], int]:
+    """(observation size, action size); PaintGym's observations are the learners' (7, S, S) planes."""
     obs_space, act_space = env.single_observation_space, env.single_action_space
+    if isinstance(obs_space, gym.spaces.Dict) and "canvas" in obs_space.spaces and isinstance(act_space, gym.spaces.Box):
+        size = obs_space["canvas"].shape[0]
+        return (7, size, size), int(np.prod(act_space.shape))
     if not isinstance(obs_space, gym.spaces.Box) or not isinstance(act_space, gym.spaces.Box):
         raise ConfigError(f"only Box observation and action spaces are supported, got {obs_space} and {act_space}")
     return int(np.prod(obs_space.shape)), int(np.prod(act_space.shape))
@@ -97,11 +101,10 @@ class LocalRuntime:
         torch.set_num_threads(rt.torch_threads)
         torch.manual_seed(rt.seed)
         self.rng = np.random.default_rng(rt.seed)
-        self.env = make_vector(task.env, task.num_envs, rt.seed, task.max_episode_steps)
-        self.eval_env = make_eval_vector(task, rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
+        self.env, self.eval_env = self._make_envs()
         self.obs_dim, self.act_dim = env_dims(self.env)
-        self.agent: Agent = build(config.algo, self.obs_dim, self.act_dim, task.env)
-        self.replay = ReplayBuffer(rt.buffer_size, transition_fields(self.obs_dim, self.act_dim))
+        self.agent: Agent = build(config.algo, self.obs_dim, self.act_dim, task.spec())
+        self.replay = self._make_replay()
         self.env_step = 0
         self.updates = 0
         self.update_credit = 0.0
@@ -112,6 +115,22 @@ class LocalRuntime:
         if resume:
             self._restore()  # reads and validates everything before the run folder is touched
         self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
+
+    # ----- what differs per kind of task (PaintRuntime overrides these) ---------------------
+    def _make_envs(self) -> tuple[gym.vector.VectorEnv, gym.vector.VectorEnv]:
+        task, rt = self.config.task, self.config.runtime
+        return (make_vector(task.env, task.num_envs, rt.seed, task.max_episode_steps),
+                make_eval_vector(task, rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET))
+
+    def _make_replay(self) -> ReplayBuffer:
+        return ReplayBuffer(self.config.runtime.buffer_size, transition_fields(self.obs_dim, self.act_dim))
+
+    def _load_replay(self, path: Path) -> ReplayBuffer:
+        return ReplayBuffer.load(path)
+
+    def _batch(self) -> dict[str, torch.Tensor]:
+        """One uniformly sampled replay batch as the Agent's tensors."""
+        return {k: torch.from_numpy(v) for k, v in self.replay.sample(self.config.algo.batch_size, self.rng).items()}
 
     # ----- checkpoints ---------------------------------------------------------------------
     @property
@@ -129,8 +148,8 @@ class LocalRuntime:
                                self.replay.save, self.config.runtime.keep_checkpoints)
 
     def _restore(self) -> None:
-        ckpt = latest_checkpoint(self.run_dir, self.meta)
-        if ckpt.replay.fields != self.replay.fields or ckpt.replay.capacity != self.replay.capacity:
+        ckpt = latest_checkpoint(self.run_dir, self.meta, self._load_replay)
+        if getattr(ckpt.replay, "fields", None) != getattr(self.replay, "fields", None) or ckpt.replay.capacity != self.replay.capacity:
             raise CheckpointError(f"checkpoint {ckpt.path} replay has capacity {ckpt.replay.capacity}, this run {self.replay.capacity}")
         load_agent_state(self.agent, ckpt)
         s = ckpt.runtime
@@ -162,7 +181,7 @@ class LocalRuntime:
                 f"the run stopped and checkpoint {path} holds everything before that step")
 
     def _update(self, window: _Window) -> None:
-        batch = {k: torch.from_numpy(v) for k, v in self.replay.sample(self.config.algo.batch_size, self.rng).items()}
+        batch = self._batch()
         metrics = self.agent.model_update(batch)
         metrics.update(self.agent.policy_update(batch))
         for k, v in metrics.items():

@@ -10,6 +10,7 @@ not a transition; keeping it out of replay is the classic Gymnasium 1.x bug this
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Callable
 
@@ -17,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from afterstate_rl.envs import pendulum_gt
+from afterstate_rl.envs import paint, pendulum_gt
 from afterstate_rl.envs.termination import (
     TerminationFn,
     ant_terminated,
@@ -38,6 +39,16 @@ class TaskSpec:
     termination_fn: TerminationFn
     gt_dynamics: ModelFn | None = None  # (obs, normalised action) -> next obs
     gt_reward: ModelFn | None = None  # (obs, normalised action) -> reward, shape (B,)
+    episode_steps: int | None = None  # fixed episode length (PaintGym: its step plane advances by 1/episode_steps)
+
+
+PAINT_EPISODE_STEPS = 50
+
+
+def paint_spec(episode_steps: int) -> TaskSpec:
+    """PaintGym's spec for episodes of `episode_steps` steps: GT = the renderer and its L2 reward."""
+    return TaskSpec(paint.ENV_ID, never_terminates, functools.partial(paint.planes_dynamics, episode_steps=episode_steps),
+                    functools.partial(paint.planes_reward, episode_steps=episode_steps), episode_steps)
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -52,6 +63,7 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("Reacher-v5", never_terminates),
         TaskSpec("Swimmer-v5", never_terminates),
         TaskSpec("Walker2d-v5", walker2d_terminated),
+        paint_spec(PAINT_EPISODE_STEPS),
     ]
 }
 
@@ -75,12 +87,24 @@ class TaskConfig:
         None keeps Gymnasium's default (200 for Pendulum-v1, 1000 for most MuJoCo tasks).
     eval_max_episode_steps: evaluation episode length; None keeps Gymnasium's default, so eval
         returns compare with other libraries whatever the training cut.
+
+    PaintGym only (``env: afterstate_rl/PaintGym-v0``; its episodes are `max_episode_steps` long,
+    default 50, for training and evaluation alike):
+    canvas_size: canvas side in pixels (64 is the CPU preset, 128 the paper's); a multiple of 16.
+    strokes_per_step: strokes per action (13 values each).
+    dataset, data_path, dataset_limit: the target images (envs.paint.datasets.load_images);
+        evaluation paints the held-out test split.
     """
 
     env: str = "Pendulum-v1"
     num_envs: int = 16
     max_episode_steps: int | None = None
     eval_max_episode_steps: int | None = None
+    canvas_size: int = 64
+    strokes_per_step: int = 1
+    dataset: str = "synthetic"
+    data_path: str | None = None
+    dataset_limit: int | None = None
 
     def __post_init__(self) -> None:
         task_spec(self.env)
@@ -90,6 +114,30 @@ class TaskConfig:
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise ValueError(f"{name} must be >= 1 or null, got {value}")
+        if self.is_paint:
+            if self.canvas_size < 16 or self.canvas_size % 16:
+                raise ValueError(f"canvas_size must be a multiple of 16 (16, 32, 64, 128, ...), got {self.canvas_size}")
+            if self.strokes_per_step < 1:
+                raise ValueError(f"strokes_per_step must be >= 1, got {self.strokes_per_step}")
+            if self.dataset not in paint.DATASETS:
+                raise ValueError(f"dataset={self.dataset!r} is not one of {', '.join(paint.DATASETS)}")
+            if self.dataset in ("mnist", "cub", "folder") and not self.data_path:
+                raise ValueError(f"dataset={self.dataset!r} needs data_path (the folder that holds it)")
+            if self.eval_max_episode_steps is not None and self.eval_max_episode_steps != self.max_episode_steps:
+                raise ValueError("PaintGym evaluates with the training episode length; leave eval_max_episode_steps unset")
+
+    @property
+    def is_paint(self) -> bool:
+        return self.env == paint.ENV_ID
+
+    @property
+    def episode_steps(self) -> int:
+        """PaintGym's episode length."""
+        return self.max_episode_steps or PAINT_EPISODE_STEPS
+
+    def spec(self) -> TaskSpec:
+        """What the learners may know about this task, with its options applied."""
+        return paint_spec(self.episode_steps) if self.is_paint else task_spec(self.env)
 
 
 def make_vector(

@@ -3,8 +3,9 @@
 `model_update(batch)` trains the world model (a no-op for the plain baselines and for GT);
 `policy_update(batch)` does one critic step and, on its schedule, one actor (and temperature)
 step plus the target-network updates. The maths is in `losses`; this file only wires inputs.
-A batch is a dict of float32 tensors: obs (B, obs_dim), action (B, act_dim) in [-1, 1],
-reward (B,), next_obs (B, obs_dim), terminated (B,) in {0, 1}.
+A batch is a dict of float32 tensors: obs (B, *obs_shape), action (B, act_dim) in [-1, 1],
+reward (B,), next_obs (B, *obs_shape), terminated (B,) in {0, 1}. obs_shape is (obs_dim,) for
+vector observations (MLP networks) or (C, H, W) for images (conv networks, PaintGym).
 """
 
 from __future__ import annotations
@@ -20,11 +21,12 @@ from torch import nn
 from afterstate_rl.envs import TaskSpec
 from afterstate_rl.learners import losses
 from afterstate_rl.learners.config import AlgoConfig
-from afterstate_rl.learners.networks import DeterministicActor, EnsembleCritic, GaussianActor
+from afterstate_rl.learners.networks import DeterministicActor, GaussianActor, ObsShape, make_critic, obs_shape
 from afterstate_rl.learners.world_model import GroundTruthModel, WorldModel
 
 Batch = dict[str, torch.Tensor]
 Metrics = dict[str, torch.Tensor]
+CriticInput = tuple[torch.Tensor, torch.Tensor | None]  # critic(x, extra)
 
 
 @contextlib.contextmanager
@@ -53,17 +55,17 @@ def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
 class Policy:
     """The acting half of an agent: the actor network and how it explores.
 
-    Env workers hold only this. `act` takes observations (N, obs_dim) and returns normalised
+    Env workers hold only this. `act` takes observations (N, *obs_shape) and returns normalised
     actions (N, act_dim) in [-1, 1]: SAC samples π(·|s), TD3/DDPG add Gaussian noise to μ(s);
     `deterministic=True` returns μ(s) (tanh of the mean for SAC), as evaluation uses.
     """
 
-    def __init__(self, config: AlgoConfig, obs_dim: int, act_dim: int) -> None:
+    def __init__(self, config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int) -> None:
         self.stochastic = config.base == "sac"
         self.noise = config.exploration_noise
         self.act_dim = act_dim
         actor_cls = GaussianActor if self.stochastic else DeterministicActor
-        self.actor: nn.Module = actor_cls(obs_dim, act_dim, config.hidden_sizes)
+        self.actor: nn.Module = actor_cls(obs_dim, act_dim, config.hidden_sizes, config.encoder)
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
@@ -80,38 +82,49 @@ class Policy:
 class Agent:
     """One of sac, td3, ddpg, as-sac, as-td3, as-ddpg, built from its config and the task."""
 
-    def __init__(self, config: AlgoConfig, obs_dim: int, act_dim: int, task: TaskSpec) -> None:
+    def __init__(self, config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int, task: TaskSpec) -> None:
         self.config, self.obs_dim, self.act_dim, self.task = config, obs_dim, act_dim, task
         c = config
+        shape = obs_shape(obs_dim)
+        images = len(shape) == 3
         self.is_sac = c.base == "sac"
         self.policy = Policy(c, obs_dim, act_dim)
         self.actor = self.policy.actor
         self.actor_target = None if self.is_sac else copy.deepcopy(self.actor).requires_grad_(False)
         self.actor_every = c.policy_delay if c.base == "td3" else 1
 
-        self.model: WorldModel | GroundTruthModel | None = None
-        if c.afterstate and c.models == "learned":
-            self.model = WorldModel(obs_dim, act_dim, c.model_hidden, c.model_latent)
+        self.model: nn.Module | None = None  # WorldModel, PaintWorldModel or GroundTruthModel
+        self.learned_model = c.afterstate and c.models == "learned"
+        if c.afterstate and c.models == "learned" and images:
+            from afterstate_rl.learners.paint_model import PaintWorldModel
+
+            if c.critic_input == "state-latent":
+                raise ValueError("critic_input='state-latent' is not available for image observations: "
+                                 "the cVAE's latent is inferred from the next canvas, which imagination does not have")
+            self.model = PaintWorldModel(shape, act_dim, task.episode_steps, c.model_latent)
+        elif c.afterstate and c.models == "learned":
+            self.model = WorldModel(shape[0], act_dim, c.model_hidden, c.model_latent)
         elif c.afterstate:
             if task.gt_dynamics is None or task.gt_reward is None:
                 raise ValueError(f"models='ground-truth' needs exact models; task {task.task_id} has none (only Pendulum-v1 does)")
             self.model = GroundTruthModel(task.gt_dynamics, task.gt_reward)
 
+        # Critic inputs: (observations stacked, vector appended).
         if not c.afterstate:
-            critic_in = obs_dim + act_dim  # Q(s, a)
+            copies, extra = 1, act_dim  # Q(s, a)
         elif c.critic_input == "afterstate":
-            critic_in = obs_dim  # V(s₁), SingleInput
+            copies, extra = 1, 0  # V(s₁), SingleInput
         elif c.critic_input == "state-latent":
-            critic_in = obs_dim + c.model_latent  # V(s, z), Latent
+            copies, extra = 1, c.model_latent  # V(s, z), Latent
         else:
-            critic_in = 2 * obs_dim  # V(s, s₁)
+            copies, extra = 2, 0  # V(s, s₁)
         heads = 1 if c.base == "ddpg" else 2
-        self.critic = EnsembleCritic(heads, critic_in, c.hidden_sizes)
+        self.critic = make_critic(heads, shape, copies, extra, c.hidden_sizes, c.encoder)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
 
         self.actor_opt = adam(self.actor.parameters(), c.actor_lr)
         self.critic_opt = adam(self.critic.parameters(), c.critic_lr)
-        self.model_opt = adam(self.model.parameters(), c.model_lr) if isinstance(self.model, WorldModel) else None
+        self.model_opt = adam(self.model.parameters(), c.model_lr) if self.learned_model else None
         self.log_alpha = torch.tensor(float(np.log(c.init_alpha)), requires_grad=self.is_sac)
         self.alpha_opt = adam([self.log_alpha], c.alpha_lr) if self.is_sac else None
         self.target_entropy = -float(act_dim) if c.target_entropy is None else c.target_entropy
@@ -119,19 +132,25 @@ class Agent:
         self.model_updates = 0
 
     # ----- critic inputs -------------------------------------------------------------------
-    def _afterstate_input(self, obs: torch.Tensor, afterstate: torch.Tensor) -> torch.Tensor:
-        return afterstate if self.config.critic_input == "afterstate" else torch.cat([obs, afterstate], -1)
+    def _afterstate_input(self, obs: torch.Tensor, afterstate: torch.Tensor) -> CriticInput:
+        """(stacked observations, appended vector): s₁ (SingleInput), (s, s₁) stacked (features or
+        image channels), or s with the latent z appended (Latent)."""
+        if self.config.critic_input == "afterstate":
+            return afterstate, None
+        if self.config.critic_input == "state-latent":
+            return obs, afterstate
+        return torch.cat([obs, afterstate], 1), None
 
-    def _real_input(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+    def _real_input(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> CriticInput:
         """Critic input of a replayed transition: (s, a) plain; (s, s₁), s₁ or (s, z) afterstate."""
         if not self.config.afterstate:
-            return torch.cat([obs, action], -1)
+            return obs, action
         if self.config.critic_input == "state-latent":
             with torch.no_grad():
                 return self._afterstate_input(obs, self.model.latent(obs, action))
         return self._afterstate_input(obs, next_obs)
 
-    def _imagine(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | float]:
+    def _imagine(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[CriticInput, torch.Tensor, torch.Tensor | float]:
         """One imagined step: (critic input of x̂ = f_trans(s, a) or z, f_rew(s, a), d̂ of x̂)."""
         next_obs = self.model.next_obs(obs, action)
         if self.config.critic_input == "state-latent":
@@ -175,9 +194,9 @@ class Agent:
         next_action, next_log_prob = self._next_action(next_obs)
         if c.afterstate:
             x2, next_reward, terminal2 = self._imagine(next_obs, next_action)
-            next_value = self.target_critic(x2).min(0).values
+            next_value = self.target_critic(*x2).min(0).values
             return losses.afterstate_target(terminated, next_reward, next_value, terminal2, next_log_prob, c.gamma, alpha)
-        next_q = self.target_critic(torch.cat([next_obs, next_action], -1)).min(0).values
+        next_q = self.target_critic(next_obs, next_action).min(0).values
         return losses.q_target(batch["reward"], terminated, next_q, next_log_prob, c.gamma, alpha)
 
     def actor_loss(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | float]:
@@ -194,11 +213,11 @@ class Agent:
                 action, log_prob = self.actor(obs), 0.0
             if c.afterstate:
                 x1, reward1, terminal1 = self._imagine(obs, action)
-                values = self.critic(x1)
+                values = self.critic(*x1)
                 value = values.min(0).values if self.is_sac else values[0]  # TD3 and DDPG ascend head 1
                 loss = losses.afterstate_actor_loss(value, reward1 if c.reward_in_actor else 0.0, terminal1, log_prob, c.gamma, alpha)
             else:
-                values = self.critic(torch.cat([obs, action], -1))
+                values = self.critic(obs, action)
                 loss = losses.actor_loss(values.min(0).values if self.is_sac else values[0], log_prob, alpha)
         return loss, log_prob
 
@@ -207,7 +226,7 @@ class Agent:
         c = self.config
         obs, action, next_obs = batch["obs"], batch["action"], batch["next_obs"]
         target = self.td_target(batch)
-        critic_loss = losses.critic_loss(self.critic(self._real_input(obs, action, next_obs)), target)
+        critic_loss = losses.critic_loss(self.critic(*self._real_input(obs, action, next_obs)), target)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
@@ -238,7 +257,7 @@ class Agent:
         named = {"actor": self.actor, "critic": self.critic, "critic_target": self.target_critic}
         if self.actor_target is not None:
             named["actor_target"] = self.actor_target
-        if isinstance(self.model, WorldModel):
+        if self.learned_model:
             named["model"] = self.model
         return named
 

@@ -8,6 +8,7 @@ ALGOS = ("sac", "td3", "ddpg", "as-sac", "as-td3", "as-ddpg")
 CRITIC_INPUTS = ("state-afterstate", "afterstate", "state-latent")
 MODELS = ("learned", "ground-truth")
 IMAGINED_TERMINATIONS = ("known", "value")
+ENCODERS = ("small", "resnet18")  # conv encoders for image observations (conv_networks)
 
 
 def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -53,12 +54,14 @@ class AlgoConfig:
     imagined_termination: str = "known"
     model_hidden: int = 256
     model_latent: int = 32
+    encoder: str = "small"  # image observations only: "small" (CPU) or "resnet18" (the paper's)
 
     def __post_init__(self) -> None:
         _check_choice("algo", self.algo, ALGOS)
         _check_choice("critic_input", self.critic_input, CRITIC_INPUTS)
         _check_choice("models", self.models, MODELS)
         _check_choice("imagined_termination", self.imagined_termination, IMAGINED_TERMINATIONS)
+        _check_choice("encoder", self.encoder, ENCODERS)
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
         if not 0.0 < self.tau <= 1.0:

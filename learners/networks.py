@@ -1,9 +1,11 @@
-"""Actor and critic networks. Critics are ensembles evaluated in one batched matmul per layer."""
+"""Actor and critic networks. MLP critics are ensembles evaluated in one batched matmul per layer;
+image observations get the conv networks of `conv_networks`."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -45,18 +47,49 @@ class EnsembleCritic(nn.Module):
         dims = (in_dim, *hidden, 1)
         self.layers = nn.ModuleList(EnsembleLinear(n, a, b) for a, b in zip(dims[:-1], dims[1:]))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+        """x (B, in_dim − E) and an optional extra (B, E) appended to it (the action of Q(s, a))."""
+        if extra is not None:
+            x = torch.cat([x, extra], -1)
         for layer in self.layers[:-1]:
             x = F.relu(layer(x))
         return self.layers[-1](x).squeeze(-1)
 
 
+ObsShape = tuple[int, ...]  # (obs_dim,) for vector observations, (C, H, W) for images
+
+
+def obs_shape(obs_dim: int | ObsShape) -> ObsShape:
+    """(obs_dim,) for an int, else the shape as a tuple of ints."""
+    return (int(obs_dim),) if isinstance(obs_dim, (int, np.integer)) else tuple(int(d) for d in obs_dim)
+
+
+def actor_body(obs_dim: int | ObsShape, out_dim: int, hidden: tuple[int, ...], encoder: str) -> nn.Module:
+    """An MLP on vector observations; a conv encoder then an MLP on images."""
+    obs_shape_ = obs_shape(obs_dim)
+    if len(obs_shape_) == 1:
+        return mlp(obs_shape_[0], hidden, out_dim)
+    from afterstate_rl.learners.conv_networks import FEATURES, ConvEncoder
+
+    return nn.Sequential(ConvEncoder(obs_shape_[0], obs_shape_[-1], encoder), mlp(FEATURES, hidden, out_dim))
+
+
+def make_critic(heads: int, obs_shape: ObsShape, copies: int, extra_dim: int, hidden: tuple[int, ...], encoder: str) -> nn.Module:
+    """`heads` critics on `copies` observations stacked (features of vectors, channels of images)
+    plus an `extra_dim` vector; called as critic(x, extra) -> (heads, B)."""
+    if len(obs_shape) == 1:
+        return EnsembleCritic(heads, copies * obs_shape[0] + extra_dim, hidden)
+    from afterstate_rl.learners.conv_networks import ConvEnsembleCritic
+
+    return ConvEnsembleCritic(heads, copies * obs_shape[0], obs_shape[-1], extra_dim, hidden, encoder)
+
+
 class DeterministicActor(nn.Module):
     """μ(s) ∈ [-1, 1]^act_dim (TD3, DDPG)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> None:
+    def __init__(self, obs_dim: int | ObsShape, act_dim: int, hidden: tuple[int, ...], encoder: str = "small") -> None:
         super().__init__()
-        self.net = mlp(obs_dim, hidden, act_dim)
+        self.net = actor_body(obs_dim, act_dim, hidden, encoder)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.net(obs))
@@ -65,9 +98,9 @@ class DeterministicActor(nn.Module):
 class GaussianActor(nn.Module):
     """Tanh-squashed Gaussian π(·|s) (SAC). `sample` returns (action (B, A), log π (B,))."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> None:
+    def __init__(self, obs_dim: int | ObsShape, act_dim: int, hidden: tuple[int, ...], encoder: str = "small") -> None:
         super().__init__()
-        self.net = mlp(obs_dim, hidden, 2 * act_dim)
+        self.net = actor_body(obs_dim, 2 * act_dim, hidden, encoder)
 
     def _mean_log_std(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mean, log_std = self.net(obs).chunk(2, dim=-1)

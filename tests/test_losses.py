@@ -51,7 +51,8 @@ class ConstantCritic(nn.Module):
         super().__init__()
         self.w = nn.Parameter(torch.tensor([1.0, 2.0]))
 
-    def forward(self, x):
+    def forward(self, x, extra=None):
+        assert extra is None  # afterstate critics take the stacked states only
         return self.w[:, None] * x.sum(-1)[None]
 
 

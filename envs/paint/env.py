@@ -135,6 +135,11 @@ class PaintVectorEnv(gym.vector.VectorEnv):
             self._rng = np.random.default_rng(seed)
             self.action_space.seed(seed)
         self._new_episodes(np.ones(self.num_envs, bool))
+        if options and "target_index" in options:  # paint these targets (evaluation on fixed images)
+            chosen = np.asarray(options["target_index"], np.int64)
+            if chosen.shape != (self.num_envs,) or chosen.min() < 0 or chosen.max() >= len(self.images):
+                raise ValueError(f"options['target_index'] must be {self.num_envs} indices in [0, {len(self.images)}), got {chosen}")
+            self.target_index[:] = chosen
         return self._observation(self.canvas, self.target_index, self.step_index), {"target_index": self.target_index.copy()}
 
     def step(self, actions: np.ndarray) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
@@ -192,3 +197,18 @@ class PaintEnv(gym.Env):
 
 def _first(obs: dict[str, np.ndarray]) -> dict[str, Any]:
     return {"canvas": obs["canvas"][0], "target": obs["target"][0], "step": int(obs["step"][0])}
+
+
+def save_grid(path: str, targets: np.ndarray, canvases: np.ndarray, columns: int = 10) -> None:
+    """A PNG like the paper's Fig. 3: each block is a row of targets over the row of their final
+    canvases; targets, canvases (N, H, W, 3) uint8 RGB."""
+    import cv2
+
+    n, height, width, _ = targets.shape
+    blocks = []
+    for start in range(0, n, columns):
+        pad = np.zeros((columns - min(columns, n - start), height, width, 3), np.uint8)
+        rows = [np.concatenate([*targets[start : start + columns], *pad], 1), np.concatenate([*canvases[start : start + columns], *pad], 1)]
+        blocks.append(np.concatenate(rows, 0))
+    if not cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(blocks, 0), cv2.COLOR_RGB2BGR)):
+        raise OSError(f"could not write {path}")

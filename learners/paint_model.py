@@ -1,0 +1,78 @@
+"""The learned PaintGym world model: a conditional VAE of the next canvas (paper appendix D.3).
+
+State planes (B, 7, H, W): canvas C, target I, step plane (envs.paint.observation_planes).
+
+- Posterior q(z | C, C₁, a): conv encoder over the two canvases, joined with the stroke
+  parameters a, to the mean and log-variance of z (`latent` dims).
+- Decoder p(C₁ | z, a, C): a Linear from (z, a) to an 8×-downsampled map, three upsampling
+  convolutions, then a 3×3 convolution that also sees C, to a stroke opacity map A and a colour
+  map K (both sigmoids). The predicted canvas is C·(1 − A) + A·K: the compositing rule of the
+  renderer is built in, what the stroke covers and with which colour is learned.
+- Loss: BCE(Ĉ₁, C₁) (canvas values in [0, 1]) + β·KL(q ‖ N(0, I)), summed over pixels and
+  averaged over the batch, as a VAE's ELBO.
+- Prediction (imagination) decodes the prior mean z = 0, so f_trans is deterministic and
+  differentiable in a. The target plane is copied, the step plane advances by 1/episode_steps.
+- f_rew is the task's exact L2 reward of the predicted canvas: the reward is a known function
+  of (C, C₁, I), so only the dynamics need learning.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from afterstate_rl.envs.paint import l2_reward
+
+
+class PaintWorldModel(nn.Module):
+    def __init__(self, obs_shape: tuple[int, ...], act_dim: int, episode_steps: int | None, latent: int = 32,
+                 width: int = 32, kl_weight: float = 1.0) -> None:
+        super().__init__()
+        channels, size, _ = obs_shape
+        if channels != 7 or size % 8:
+            raise ValueError(f"PaintWorldModel needs PaintGym planes (7, S, S) with S a multiple of 8, got {obs_shape}")
+        if episode_steps is None:
+            raise ValueError("PaintWorldModel needs the task's episode length (TaskSpec.episode_steps)")
+        self.step_increment = 1.0 / episode_steps
+        self.latent_dim, self.kl_weight, self.cells = latent, kl_weight, size // 8
+        self.posterior = nn.Sequential(
+            nn.Conv2d(6, width, 4, 2, 1), nn.ReLU(), nn.Conv2d(width, 2 * width, 4, 2, 1), nn.ReLU(),
+            nn.Conv2d(2 * width, 2 * width, 4, 2, 1), nn.ReLU(), nn.Flatten())
+        self.posterior_head = nn.Linear(2 * width * self.cells**2 + act_dim, 2 * latent)
+        self.decoder_in = nn.Linear(latent + act_dim, 2 * width * self.cells**2)
+        self.decoder = nn.Sequential(
+            nn.ReLU(), nn.Upsample(scale_factor=2), nn.Conv2d(2 * width, 2 * width, 3, 1, 1), nn.ReLU(),
+            nn.Upsample(scale_factor=2), nn.Conv2d(2 * width, width, 3, 1, 1), nn.ReLU(),
+            nn.Upsample(scale_factor=2), nn.Conv2d(width, width, 3, 1, 1), nn.ReLU())
+        self.output = nn.Conv2d(width + 3, 4, 3, 1, 1)  # opacity logit and colour logits, also seeing C
+
+    def _decode(self, z: torch.Tensor, canvas: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        hidden = self.decoder_in(torch.cat([z, action], -1)).view(z.shape[0], -1, self.cells, self.cells)
+        maps = self.output(torch.cat([self.decoder(hidden), canvas], 1))
+        opacity, colour = torch.sigmoid(maps[:, :1]), torch.sigmoid(maps[:, 1:])
+        return canvas * (1 - opacity) + opacity * colour
+
+    def _next_planes(self, obs: torch.Tensor, canvas: torch.Tensor) -> torch.Tensor:
+        return torch.cat([canvas, obs[:, 3:6], obs[:, 6:7] + self.step_increment], 1)
+
+    def next_obs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        z = obs.new_zeros(obs.shape[0], self.latent_dim)
+        return self._next_planes(obs, self._decode(z, obs[:, :3], action))
+
+    def reward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return l2_reward(obs[:, :3], self.next_obs(obs, action)[:, :3], obs[:, 3:6])
+
+    def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        canvas, next_canvas = obs[:, :3], next_obs[:, :3]
+        stats = self.posterior_head(torch.cat([self.posterior(torch.cat([canvas, next_canvas], 1)), action], -1))
+        mean, log_var = stats.chunk(2, -1)
+        log_var = log_var.clamp(-10.0, 10.0)
+        z = mean + torch.randn_like(mean) * (0.5 * log_var).exp()
+        predicted = self._decode(z, canvas, action).clamp(1e-6, 1 - 1e-6)
+        batch = obs.shape[0]
+        reconstruction = F.binary_cross_entropy(predicted, next_canvas, reduction="sum") / batch
+        kl = 0.5 * (mean.pow(2) + log_var.exp() - 1.0 - log_var).sum() / batch
+        with torch.no_grad():
+            mse = (self.next_obs(obs, action)[:, :3] - next_canvas).pow(2).mean()
+        return reconstruction + self.kl_weight * kl, {"dynamics_loss": reconstruction.detach(), "kl": kl.detach(), "canvas_mse": mse}

@@ -1,0 +1,61 @@
+"""PaintGym end to end: AS-DDPG (learned cVAE and GT renderer) and DDPG train at 32×32 through
+the local runtime, evaluation writes the Fig. 3 grid, runs resume, bad data paths fail early."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from afterstate_rl.cli import main
+from afterstate_rl.distributed import RunConfig
+from afterstate_rl.distributed.paint_runtime import PaintRuntime
+
+PAINT = dict(env="afterstate_rl/PaintGym-v0", canvas_size=32, dataset_limit=48, num_envs=4, max_episode_steps=10,
+             batch_size=16, hidden_sizes=[32], buffer_size=2_000, warmup_steps=40, updates_per_step=0.25,
+             eval_episodes=4, progress=False)
+
+
+def _config(**overrides):
+    return RunConfig.from_flat({**PAINT, **overrides})
+
+
+@pytest.mark.parametrize("algo,models", [("as-ddpg", "learned"), ("ddpg", "learned"), ("as-ddpg", "ground-truth")])
+def test_paint_trains_end_to_end_and_writes_the_grid(tmp_path, algo, models):
+    steps = 120 if models == "ground-truth" else 240
+    runtime = PaintRuntime(_config(algo=algo, models=models, total_steps=steps, eval_interval=steps, checkpoint_interval=steps), tmp_path)
+    row = runtime.run()
+    assert runtime.env_step == steps and runtime.updates == int(0.25 * (steps - 40))
+    assert len(runtime.replay) == steps
+    assert np.isfinite(row["critic_loss"]) and np.isfinite(row["actor_loss"])
+    if algo == "as-ddpg" and models == "learned":
+        assert np.isfinite(row["dynamics_loss"]) and row["canvas_mse"] < 0.5
+    record = json.loads((tmp_path / "eval" / f"step_{steps:012d}.json").read_text())
+    assert 0.0 <= record["relative_l2"] < 10 and len(record["returns"]) == 4
+    assert record["relative_l2"] == pytest.approx(1 - record["mean"])
+    grid = cv2.imread(str(tmp_path / "eval" / f"step_{steps:012d}.png"))
+    assert grid.shape == (64, 32 * 10, 3)  # a row of targets over a row of canvases, 10 columns
+    assert grid[:32, : 4 * 32].max() > 0  # the targets are there
+
+
+def test_paint_run_resumes_with_its_canvas_replay(tmp_path):
+    first = PaintRuntime(_config(algo="as-ddpg", total_steps=80, eval_interval=80, checkpoint_interval=80), tmp_path)
+    first.run()
+    resumed = PaintRuntime(_config(algo="as-ddpg", total_steps=120, eval_interval=80, checkpoint_interval=80), tmp_path, resume=True)
+    assert resumed.env_step == 80 and resumed.replay.same_contents(first.replay)
+    resumed.run()
+    assert resumed.env_step == 120 and len(resumed.replay) == 120
+
+
+def test_bad_paint_configs_fail_before_any_work(tmp_path, capsys):
+    base = ["train", "--env", "afterstate_rl/PaintGym-v0", "--no-progress"]
+    missing = tmp_path / "nowhere"
+    assert main([*base, "--run-dir", str(tmp_path / "a"), "--set", "dataset=folder", "--set", f"data_path={missing}"]) == 2
+    assert str(missing) in capsys.readouterr().err
+    assert main([*base, "--run-dir", str(tmp_path / "b"), "--set", "dataset=folder"]) == 2
+    assert "needs data_path" in capsys.readouterr().err
+    assert main([*base, "--run-dir", str(tmp_path / "c"), "--runtime", "ray"]) == 2
+    assert "runtime='local' only" in capsys.readouterr().err
+    assert main([*base, "--run-dir", str(tmp_path / "d"), "--set", "canvas_size=40"]) == 2
+    assert "multiple of 16" in capsys.readouterr().err
+    assert not any((tmp_path / name).exists() for name in "abcd")
