@@ -107,7 +107,7 @@ class Agent:
         elif c.afterstate:
             if task.gt_dynamics is None or task.gt_reward is None:
                 raise ValueError(f"models='ground-truth' needs exact models; task {task.task_id} has none (only Pendulum-v1 does)")
-            self.model = GroundTruthModel(task.gt_dynamics, task.gt_reward)
+            self.model = GroundTruthModel(task.gt_dynamics, task.gt_reward, task.gt_transition_reward)
 
         # Critic inputs: (observations stacked, vector appended).
         if not c.afterstate:
@@ -152,7 +152,7 @@ class Agent:
 
     def _imagine(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[CriticInput, torch.Tensor, torch.Tensor | float]:
         """One imagined step: (critic input of x̂ = f_trans(s, a) or z, f_rew(s, a), d̂ of x̂)."""
-        next_obs = self.model.next_obs(obs, action)
+        next_obs, reward = self.model.step(obs, action)
         if self.config.critic_input == "state-latent":
             x = self._afterstate_input(obs, self.model.latent(obs, action))
         else:
@@ -160,7 +160,7 @@ class Agent:
         terminal: torch.Tensor | float = 0.0
         if self.config.imagined_termination == "known":
             terminal = self.task.termination_fn(next_obs.detach()).float()
-        return x, self.model.reward(obs, action), terminal
+        return x, reward, terminal
 
     # ----- updates -------------------------------------------------------------------------
     def model_update(self, batch: Batch) -> Metrics:

@@ -4,8 +4,8 @@ State planes (B, 7, H, W): canvas C, target I, step plane (envs.paint.observatio
 
 - Posterior q(z | C, C₁, a): conv encoder over the two canvases, joined with the stroke
   parameters a, to the mean and log-variance of z (`latent` dims).
-- Decoder p(C₁ | z, a, C): a Linear from (z, a) to an 8×-downsampled map, three upsampling
-  convolutions, then a 3×3 convolution that also sees C, to a stroke opacity map A and a colour
+- Decoder p(C₁ | z, a, C): a Linear from (z, a) to an 8×-downsampled map, a convolution and
+  three upsampling convolutions (64, 32, 16, 8 channels), then a 3×3 convolution that also sees C, to a stroke opacity map A and a colour
   map K (both sigmoids). The predicted canvas is C·(1 − A) + A·K: the compositing rule of the
   renderer is built in, what the stroke covers and with which colour is learned.
 - Loss: BCE(Ĉ₁, C₁) (canvas values in [0, 1]) + β·KL(q ‖ N(0, I)), summed over pixels and
@@ -40,12 +40,14 @@ class PaintWorldModel(nn.Module):
             nn.Conv2d(6, width, 4, 2, 1), nn.ReLU(), nn.Conv2d(width, 2 * width, 4, 2, 1), nn.ReLU(),
             nn.Conv2d(2 * width, 2 * width, 4, 2, 1), nn.ReLU(), nn.Flatten())
         self.posterior_head = nn.Linear(2 * width * self.cells**2 + act_dim, 2 * latent)
+        # Channels halve as the resolution doubles: full-resolution convolutions dominate the cost.
         self.decoder_in = nn.Linear(latent + act_dim, 2 * width * self.cells**2)
         self.decoder = nn.Sequential(
-            nn.ReLU(), nn.Upsample(scale_factor=2), nn.Conv2d(2 * width, 2 * width, 3, 1, 1), nn.ReLU(),
+            nn.ReLU(), nn.Conv2d(2 * width, 2 * width, 3, 1, 1), nn.ReLU(),
             nn.Upsample(scale_factor=2), nn.Conv2d(2 * width, width, 3, 1, 1), nn.ReLU(),
-            nn.Upsample(scale_factor=2), nn.Conv2d(width, width, 3, 1, 1), nn.ReLU())
-        self.output = nn.Conv2d(width + 3, 4, 3, 1, 1)  # opacity logit and colour logits, also seeing C
+            nn.Upsample(scale_factor=2), nn.Conv2d(width, width // 2, 3, 1, 1), nn.ReLU(),
+            nn.Upsample(scale_factor=2), nn.Conv2d(width // 2, width // 4, 3, 1, 1), nn.ReLU())
+        self.output = nn.Conv2d(width // 4 + 3, 4, 3, 1, 1)  # opacity logit and colour logits, also seeing C
 
     def _decode(self, z: torch.Tensor, canvas: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         hidden = self.decoder_in(torch.cat([z, action], -1)).view(z.shape[0], -1, self.cells, self.cells)
@@ -61,7 +63,11 @@ class PaintWorldModel(nn.Module):
         return self._next_planes(obs, self._decode(z, obs[:, :3], action))
 
     def reward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return l2_reward(obs[:, :3], self.next_obs(obs, action)[:, :3], obs[:, 3:6])
+        return self.step(obs, action)[1]
+
+    def step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        next_obs = self.next_obs(obs, action)
+        return next_obs, l2_reward(obs[:, :3], next_obs[:, :3], obs[:, 3:6])
 
     def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         canvas, next_canvas = obs[:, :3], next_obs[:, :3]

@@ -86,6 +86,12 @@ class WorldModel(nn.Module):
     def reward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.reward_norm.denormalize(self.reward_model(self._inputs(obs, action))).squeeze(-1)
 
+    def step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(f_trans(s, a), f_rew(s, a)), sharing the normalised input."""
+        x = self._inputs(obs, action)
+        next_obs = obs + self.delta_norm.denormalize(self.dynamics(x))
+        return next_obs, self.reward_norm.denormalize(self.reward_model(x)).squeeze(-1)
+
     def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """MSE of both models in normalised units; updates the running statistics first."""
         delta = next_obs - obs
@@ -101,12 +107,20 @@ class WorldModel(nn.Module):
 class GroundTruthModel(nn.Module):
     """GT variant: the task's exact, differentiable dynamics and reward in place of learned ones."""
 
-    def __init__(self, dynamics: ModelFn, reward: ModelFn) -> None:
+    def __init__(self, dynamics: ModelFn, reward: ModelFn, transition_reward: ModelFn | None = None) -> None:
         super().__init__()
-        self._dynamics, self._reward = dynamics, reward
+        self._dynamics, self._reward, self._transition_reward = dynamics, reward, transition_reward
 
     def next_obs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self._dynamics(obs, action)
 
     def reward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self._reward(obs, action)
+
+    def step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(f_trans(s, a), f_rew(s, a)); the reward from (s, s₁) when the task has that form,
+        so PaintGym renders each imagined stroke once."""
+        next_obs = self._dynamics(obs, action)
+        if self._transition_reward is not None:
+            return next_obs, self._transition_reward(obs, next_obs)
+        return next_obs, self._reward(obs, action)

@@ -17,6 +17,7 @@ from afterstate_rl.envs.paint.env import (
     observation_planes,
     planes_dynamics,
     planes_reward,
+    planes_transition_reward,
     save_grid,
 )
 from afterstate_rl.envs.paint.renderer import STROKE_DIM, render, render_reference
@@ -26,5 +27,5 @@ if ENV_ID not in gym.registry:
 
 __all__ = [
     "DATASETS", "DatasetError", "ENV_ID", "ImageSet", "PaintEnv", "PaintVectorEnv", "STROKE_DIM", "l2_distance",
-    "l2_reward", "load_images", "observation_planes", "planes_dynamics", "planes_reward", "render", "render_reference", "save_grid",
+    "l2_reward", "load_images", "observation_planes", "planes_dynamics", "planes_reward", "planes_transition_reward", "render", "render_reference", "save_grid",
 ]

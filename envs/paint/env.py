@@ -68,9 +68,14 @@ def planes_dynamics(planes: torch.Tensor, action: torch.Tensor, episode_steps: i
     return torch.cat([canvas, planes[:, 3:6], planes[:, 6:7] + 1.0 / episode_steps], 1)
 
 
+def planes_transition_reward(planes: torch.Tensor, next_planes: torch.Tensor) -> torch.Tensor:
+    """The L2 reward of going from `planes` to `next_planes` (same target), (B,)."""
+    return l2_reward(planes[:, :3], next_planes[:, :3], planes[:, 3:6])
+
+
 def planes_reward(planes: torch.Tensor, action: torch.Tensor, episode_steps: int) -> torch.Tensor:
     """GT f_rew on learner planes: the exact L2 reward of painting `action`."""
-    return l2_reward(planes[:, :3], planes_dynamics(planes, action, episode_steps)[:, :3], planes[:, 3:6])
+    return planes_transition_reward(planes, planes_dynamics(planes, action, episode_steps))
 
 
 class PaintVectorEnv(gym.vector.VectorEnv):
