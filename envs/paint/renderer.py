@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 STROKE_DIM = 13
-TILE = 4  # pixels per side of the tiles that are culled as a whole when the stroke is far from them
+TILE = 8  # pixels per side of the tiles that are culled as a whole when the stroke is far from them
 TILE_ITERATIONS, PIXEL_ITERATIONS = 5, 1  # Newton steps for the closest curve point (tile centre, pixel)
 INIT_SAMPLES = 8  # curve points the tile-level search starts from
 REFERENCE_DISCS = 100
@@ -117,28 +117,28 @@ def render(canvas: torch.Tensor, strokes: torch.Tensor) -> torch.Tensor:
         near = (dx * dx + dy * dy).sqrt() <= reach[b] + TILE * 0.7072
         b, tx, ty, u = b[near], tx[near], ty[near], u[near]
 
-        # Pixels of the surviving tiles, starting from their tile's u.
+        # Pixels of the surviving tiles as (tiles, TILE²): per-tile values broadcast over their
+        # pixels, so nothing is gathered per pixel. Each pixel starts Newton from its tile's u.
         cell = torch.arange(TILE * TILE, device=device)
-        px = (tx[:, None] * TILE + cell % TILE).reshape(-1)
-        py = (ty[:, None] * TILE + cell // TILE).reshape(-1)
-        b = b.repeat_interleave(TILE * TILE)
-        u = u.repeat_interleave(TILE * TILE)
-        if width % TILE or height % TILE:  # tiles at the right and bottom edges overhang the canvas
-            inside = (px < width) & (py < height)
-            b, px, py, u = b[inside], px[inside], py[inside], u[inside]
-        fx, fy = px.to(canvas.dtype), py.to(canvas.dtype)
-        t = torch.index_select(columns[:6], 1, b)
-        u = _closest(u, t[0] - fx, t[1] - fy, t[2], t[3], t[4], t[5], PIXEL_ITERATIONS)
+        cx, cy = (cell % TILE).to(canvas.dtype), (cell // TILE).to(canvas.dtype)
+        ox, oy = (tx * TILE).to(canvas.dtype)[:, None] + cx, (ty * TILE).to(canvas.dtype)[:, None] + cy
+        t = torch.index_select(columns[:6], 1, b)[:, :, None]
+        u = _closest(u[:, None].expand(-1, TILE * TILE), t[0] - ox, t[1] - oy, t[2], t[3], t[4], t[5], PIXEL_ITERATIONS)
 
-    t = torch.index_select(columns, 1, b)  # with gradients from here on
-    dx, dy = _offset(u, t[0] - fx, t[1] - fy, t[2], t[3], t[4], t[5])
+    t = torch.index_select(columns, 1, b)[:, :, None]  # (13, tiles, 1), with gradients from here on
+    dx, dy = _offset(u, t[0] - ox, t[1] - oy, t[2], t[3], t[4], t[5])
     edge = torch.addcmul(dx * dx, dy, dy).add(1e-12).sqrt() - torch.addcmul(t[6], u, t[7])  # < 0 inside the stroke
     coverage = (0.5 - edge).clamp(0.0, 1.0)
-    hit = torch.nonzero(coverage > 0).squeeze(1)  # pixels the stroke misses stay as they are
-    amount = (coverage * torch.addcmul(t[8], u, t[9])).index_select(0, hit)
-    colour = t[10:13].index_select(1, hit)  # (3, P)
+    covered = coverage > 0  # pixels the stroke misses stay as they are
+    if width % TILE or height % TILE:  # tiles at the right and bottom edges overhang the canvas
+        covered &= (ox < width) & (oy < height)
+    hit = torch.nonzero(covered.reshape(-1)).squeeze(1)
+    amount = (coverage * torch.addcmul(t[8], u, t[9])).reshape(-1).index_select(0, hit)
+    tile = hit // (TILE * TILE)
+    colour = t[10:13, :, 0].index_select(1, tile)  # (3, P)
     # Flat indices of the (3, P) channel values of the hit pixels in the (B, 3, H, W) canvas.
-    pixel = (b * (3 * height * width) + py * width + px).index_select(0, hit)
+    corner = b * (3 * height * width) + ty * TILE * width + tx * TILE
+    pixel = (corner[:, None] + (cell // TILE) * width + cell % TILE).reshape(-1).index_select(0, hit)
     index = pixel[None] + torch.arange(3, device=device)[:, None] * (height * width)
     flat = canvas.reshape(-1)
     old = flat.take(index)
