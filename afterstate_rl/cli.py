@@ -47,6 +47,7 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("run_dir", type=Path)
     ev.add_argument("--episodes", type=int, default=10)
     ev.add_argument("--seed", type=int, help="eval seed (default: the run's eval seed)")
+    ev.add_argument("--video", type=Path, help="PaintGym: write an MP4 of the first episode, stroke by stroke")
     return parser
 
 
@@ -105,7 +106,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             last = runtime.run()
             print(f"run folder: {run_dir}  env steps: {runtime.env_step}  last eval return: {last.get('eval_return')}")
         else:
-            record = evaluate_run(args.run_dir, args.episodes, args.seed)
+            record = evaluate_run(args.run_dir, args.episodes, args.seed, args.video)
             print(f"{args.run_dir} at env step {record['env_step']}: return {record['mean']:.2f} ± {record['std']:.2f} over {record['episodes']} episodes")
     except (ConfigError, CheckpointError, DatasetError) as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)

@@ -287,16 +287,23 @@ class LocalRuntime:
         return self.metrics.rows[-1] if self.metrics.rows else {}
 
 
-def evaluate_run(run_dir: str | Path, episodes: int, seed: int | None = None) -> dict[str, Any]:
+def evaluate_run(run_dir: str | Path, episodes: int, seed: int | None = None, video: Path | None = None) -> dict[str, Any]:
     """Evaluate the latest checkpoint of a run folder: `episodes` deterministic episodes.
 
-    Writes eval/checkpoint_step_<N>.json into the run folder and returns the same record.
+    Writes eval/checkpoint_step_<N>.json into the run folder and returns the same record
+    (PaintGym: also the PNG grid, and `video`, an MP4 of the first episode).
     """
     run_dir = Path(run_dir)
     if episodes < 1:
         raise ConfigError(f"episodes must be >= 1, got {episodes}")
     config = read_run_config(run_dir)
     seed = config.runtime.seed + EVAL_SEED_OFFSET if seed is None else seed
+    if config.task.is_paint:
+        from afterstate_rl.distributed.paint_runtime import paint_evaluate_run
+
+        return paint_evaluate_run(run_dir, config, episodes, seed, video)
+    if video is not None:
+        raise ConfigError("--video is available for PaintGym runs only")
     env = make_eval_vector(config.task, episodes, seed)
     obs_dim, act_dim = env_dims(env)
     agent = build(config.algo, obs_dim, act_dim, config.task.env)

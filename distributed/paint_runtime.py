@@ -17,11 +17,12 @@ import numpy as np
 import torch
 
 from afterstate_rl.distributed.canvas_replay import CanvasReplay
+from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state
 from afterstate_rl.distributed.config import RunConfig
-from afterstate_rl.distributed.local import EVAL_SEED_OFFSET, LocalRuntime
+from afterstate_rl.distributed.local import EVAL_SEED_OFFSET, LocalRuntime, env_dims
 from afterstate_rl.envs import TaskConfig
 from afterstate_rl.envs.paint import PaintVectorEnv, load_images, observation_planes, save_grid
-from afterstate_rl.learners import Policy
+from afterstate_rl.learners import Policy, build
 
 GRID_IMAGES = 20  # targets shown in each evaluation's PNG
 
@@ -37,9 +38,11 @@ def planes(obs: dict[str, np.ndarray], episode_steps: int) -> np.ndarray:
                               torch.from_numpy(np.asarray(obs["step"])), episode_steps).numpy()
 
 
-def paint_evaluate(policy: Policy, env: gym.vector.VectorEnv, episode_steps: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def paint_evaluate(policy: Policy, env: gym.vector.VectorEnv, episode_steps: int, seed: int,
+                   frames: list[np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One deterministic episode per lane on test targets 0..N−1 (cycled): (returns (N,),
-    targets (N, S, S, 3), final canvases (N, S, S, 3)). A return is 1 − L_T / L_0."""
+    targets (N, S, S, 3), final canvases (N, S, S, 3)). A return is 1 − L_T / L_0. With
+    `frames`, lane 0's canvas after every step is appended to it."""
     base = env.unwrapped
     chosen = np.arange(env.num_envs) % len(base.images)
     obs, _ = env.reset(seed=seed, options={"target_index": chosen})
@@ -47,7 +50,47 @@ def paint_evaluate(policy: Policy, env: gym.vector.VectorEnv, episode_steps: int
     for _ in range(episode_steps):
         obs, reward, terminated, truncated, info = env.step(policy.act(planes(obs, episode_steps), deterministic=True))
         returns += reward
+        if frames is not None:
+            frames.append(info["final_obs"]["canvas"][0] if truncated[0] else obs["canvas"][0])
     return returns, base.images[chosen], info["final_obs"]["canvas"]
+
+
+def write_video(path: Path, target: np.ndarray, frames: list[np.ndarray], fps: int = 5) -> None:
+    """An MP4 of one episode stroke by stroke: the target on the left, the canvas on the right."""
+    import cv2
+
+    height, width, _ = target.shape
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (2 * width, height))
+    if not writer.isOpened():
+        raise OSError(f"OpenCV cannot write the video {path}")
+    for frame in frames:
+        writer.write(cv2.cvtColor(np.concatenate([target, frame], 1), cv2.COLOR_RGB2BGR))
+    writer.release()
+
+
+def paint_evaluate_run(run_dir: Path, config: RunConfig, episodes: int, seed: int, video: Path | None = None) -> dict:
+    """`afterstate eval` of a PaintGym run: its latest checkpoint paints `episodes` held-out
+    targets; writes eval/checkpoint_step_<N>.json and .png (and `video`, an MP4 of episode 0)."""
+    task = config.task
+    images = load_images(task.dataset, task.data_path, task.canvas_size, seed=config.runtime.seed, limit=task.dataset_limit)
+    env = paint_vector(task, episodes, images.test)
+    obs_shape, act_dim = env_dims(env)
+    agent = build(config.algo, obs_shape, act_dim, task.spec())
+    meta = {"algo": config.algo.algo, "env": task.env, "obs_dim": obs_shape, "act_dim": act_dim}
+    ckpt = latest_checkpoint(run_dir, meta, lambda path: CanvasReplay.load(path, images.train))
+    load_agent_state(agent, ckpt)
+    frames: list[np.ndarray] | None = [] if video is not None else None
+    returns, targets, canvases = paint_evaluate(agent.policy, env, task.episode_steps, seed, frames)
+    step = int(ckpt.runtime["env_step"])
+    relative_l2 = 1.0 - returns
+    record = {"env_step": step, "episodes": episodes, "seed": seed, "mean": float(returns.mean()), "std": float(returns.std()),
+              "returns": returns.tolist(), "relative_l2": float(relative_l2.mean()), "relative_l2_std": float(relative_l2.std())}
+    (run_dir / "eval").mkdir(exist_ok=True)
+    (run_dir / "eval" / f"checkpoint_step_{step:012d}.json").write_text(json.dumps(record))
+    save_grid(run_dir / "eval" / f"checkpoint_step_{step:012d}.png", targets[:GRID_IMAGES], canvases[:GRID_IMAGES])
+    if video is not None:
+        write_video(video, targets[0], frames)
+    return record
 
 
 class PaintRuntime(LocalRuntime):

@@ -46,6 +46,15 @@ def test_paint_run_resumes_with_its_canvas_replay(tmp_path):
     resumed.run()
     assert resumed.env_step == 120 and len(resumed.replay) == 120
 
+    # `afterstate eval` paints held-out targets with the latest checkpoint, writes the grid and a video.
+    video = tmp_path / "episode.mp4"
+    assert main(["eval", str(tmp_path), "--episodes", "3", "--video", str(video)]) == 0
+    record = json.loads((tmp_path / "eval" / "checkpoint_step_000000000120.json").read_text())
+    assert record["episodes"] == 3 and record["relative_l2"] == pytest.approx(1 - record["mean"])
+    assert cv2.imread(str(tmp_path / "eval" / "checkpoint_step_000000000120.png")).shape == (64, 320, 3)
+    frames = cv2.VideoCapture(str(video))
+    assert int(frames.get(cv2.CAP_PROP_FRAME_COUNT)) == 10  # one frame per step of the 10-step episode
+
 
 def test_bad_paint_configs_fail_before_any_work(tmp_path, capsys):
     base = ["train", "--env", "afterstate_rl/PaintGym-v0", "--no-progress"]

@@ -1,0 +1,90 @@
+"""PaintGym learning on the embedded synthetic targets at 64×64 on CPU: AS-DDPG against DDPG.
+
+Each run: configs/paint-synthetic.yaml (16 envs, 50 one-stroke steps per episode, small CNN,
+cVAE world model for AS-DDPG, a quarter update per env step), the same env steps for both
+algorithms. Every evaluation paints the 20 held-out test targets; the figure of merit is the
+final canvas's L2 relative to the blank canvas's, L_T / L_0 (lower is better; 1 = no better than
+a blank canvas), mean ± std over seeds of the last evaluation. The last Fig. 3 grid of each run
+is copied next to its result.
+
+    python benchmarks/paint_learning.py --seeds 3 --jobs 2 --steps 6000
+    python benchmarks/paint_learning.py --report
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+PRESET = "configs/paint-synthetic.yaml"
+VARIANTS = {"as-ddpg": {"algo": "as-ddpg"}, "ddpg": {"algo": "ddpg"}, "as-ddpg-gt": {"algo": "as-ddpg", "models": "ground-truth"}}
+
+
+def _job(args: tuple[str, int, str, int]) -> None:
+    variant, seed, out, steps = args
+    import torch
+    import yaml
+
+    from afterstate_rl.distributed import RunConfig
+    from afterstate_rl.distributed.config import flatten_yaml
+    from afterstate_rl.distributed.paint_runtime import PaintRuntime
+
+    torch.set_num_threads(1)
+    flat = flatten_yaml(yaml.safe_load(Path(PRESET).read_text()), PRESET)
+    flat.update(VARIANTS[variant], seed=seed, total_steps=steps, eval_interval=max(steps // 3, 1), progress=False,
+                checkpoint_interval=steps, keep_checkpoints=1)
+    out_path = Path(out)
+    run_dir = out_path / "runs" / f"{variant}-s{seed}"
+    start = time.perf_counter()
+    runtime = PaintRuntime(RunConfig.from_flat(flat), run_dir)
+    runtime.run()
+    evals = sorted((run_dir / "eval").glob("step_*.json"))
+    curve = [json.loads(p.read_text()) for p in evals]
+    shutil.copy(evals[-1].with_suffix(".png"), out_path / f"{variant}-s{seed}.png")
+    result = {"variant": variant, "seed": seed, "env_steps": steps, "updates": runtime.updates,
+              "wall_s": time.perf_counter() - start, "steps": [c["env_step"] for c in curve],
+              "relative_l2": [c["relative_l2"] for c in curve]}
+    (out_path / f"{variant}-s{seed}.json").write_text(json.dumps(result))
+    print(f"{variant} seed {seed}: relative L2 {result['relative_l2'][-1]:.3f} in {result['wall_s']:.0f} s", flush=True)
+
+
+def report(out: Path) -> str:
+    lines = ["| algorithm | seeds | env steps | updates | final L_T/L_0 | best L_T/L_0 | wall s/run |", "|---|---|---|---|---|---|---|"]
+    for variant in VARIANTS:
+        runs = [json.loads(p.read_text()) for p in sorted(out.glob(f"{variant}-s*.json"))]
+        if not runs:
+            continue
+        final = np.array([r["relative_l2"][-1] for r in runs])
+        best = np.array([min(r["relative_l2"]) for r in runs])
+        lines.append(f"| {variant} | {len(runs)} | {runs[0]['env_steps']} | {runs[0]['updates']} | {final.mean():.3f} ± {final.std():.3f} | "
+                     f"{best.mean():.3f} ± {best.std():.3f} | {np.mean([r['wall_s'] for r in runs]):.0f} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--steps", type=int, default=6_000, help="env steps per run")
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--variants", nargs="*", default=["as-ddpg", "ddpg"])
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/paint_learning"))
+    parser.add_argument("--report", action="store_true")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    if not args.report:
+        todo = [(v, s, str(args.out), args.steps) for s in range(args.seeds) for v in args.variants
+                if not (args.out / f"{v}-s{s}.json").exists()]
+        with mp.get_context("spawn").Pool(args.jobs, maxtasksperchild=1) as pool:
+            for _ in pool.imap_unordered(_job, todo):
+                pass
+    print(report(args.out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,29 @@
+# PaintGym, CPU preset: the embedded synthetic targets (no download), 64×64 canvas, one stroke
+# per step, 50-step episodes, the small CoordConv CNN, the cVAE world model. Updates are the
+# cost on a CPU (~1 s per AS-DDPG update at batch 32 on one core), so a quarter update per env
+# step. Evaluation paints 20 held-out targets and writes eval/step_<N>.png (Fig. 3).
+task:
+  env: afterstate_rl/PaintGym-v0
+  num_envs: 16
+  max_episode_steps: 50
+  canvas_size: 64
+  strokes_per_step: 1
+  dataset: synthetic
+algo:
+  algo: as-ddpg
+  encoder: small
+  gamma: 0.95
+  batch_size: 32
+  hidden_sizes: [256]
+  actor_lr: 3.0e-4
+  critic_lr: 1.0e-3
+  model_lr: 1.0e-3
+  exploration_noise: 0.2
+runtime:
+  total_steps: 20000
+  buffer_size: 100000
+  warmup_steps: 1000
+  updates_per_step: 0.25
+  eval_interval: 2000
+  eval_episodes: 20
+  checkpoint_interval: 10000
