@@ -46,6 +46,7 @@ class RuntimeConfig:
     checkpoint_interval: int = 10_000
     keep_checkpoints: int = 2
     torch_threads: int = 1
+    device: str = "cpu"  # the local runtime's learner (and PaintGym renderer): "cpu", "cuda", "cuda:N" or "auto"
     progress: bool = True
     # --- the Ray runtime only ---
     address: str | None = None  # None: start a local Ray instance; "auto", "ray://host:port" or "host:port"
@@ -65,6 +66,8 @@ class RuntimeConfig:
                      "log_interval", "checkpoint_interval", "keep_checkpoints", "torch_threads"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if not (self.device in ("cpu", "cuda", "auto") or (self.device.startswith("cuda:") and self.device[5:].isdigit())):
+            raise ConfigError(f"device={self.device!r} is not one of cpu, cuda, cuda:N, auto")
         if self.warmup_steps < 0:
             raise ConfigError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
         if self.updates_per_step <= 0:
@@ -154,6 +157,9 @@ class RunConfig:
                                           self.insert_chunk, self.algo.batch_size * self.runtime.sample_batches)
             except RateLimiterConfigError as exc:
                 raise ConfigError(str(exc)) from exc
+        if self.runtime.runtime == "ray" and self.runtime.device != "cpu":
+            raise ConfigError(f"device={self.runtime.device!r}: the Ray runtime's learners run on CPU; use device=cpu "
+                              "(or runtime=local for a GPU learner)")
         if self.task.is_paint and self.runtime.runtime == "ray":
             raise ConfigError("env=afterstate_rl/PaintGym-v0 runs on runtime='local' only: the Ray env workers and "
                               "replay actor carry vector observations, not the canvas replay")

@@ -34,6 +34,17 @@ class NonFiniteEnvError(RuntimeError):
     pass
 
 
+def resolve_device(device: str) -> str:
+    """The torch device a runtime config names ("auto": CUDA when a GPU is visible), or ConfigError."""
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda"):
+        index = int(device[5:]) if ":" in device else 0
+        if not torch.cuda.is_available() or index >= torch.cuda.device_count():
+            raise ConfigError(f"device={device!r} but this machine has {torch.cuda.device_count()} visible CUDA GPU(s); use device=cpu or auto")
+    return device
+
+
 def env_dims(env: gym.vector.VectorEnv) -> tuple[int | tuple[int, int, int], int]:
     """(observation size, action size); PaintGym's observations are the learners' (7, S, S) planes."""
     obs_space, act_space = env.single_observation_space, env.single_action_space
@@ -101,9 +112,10 @@ class LocalRuntime:
         torch.set_num_threads(rt.torch_threads)
         torch.manual_seed(rt.seed)
         self.rng = np.random.default_rng(rt.seed)
+        self.device = resolve_device(rt.device)
         self.env, self.eval_env = self._make_envs()
         self.obs_dim, self.act_dim = env_dims(self.env)
-        self.agent: Agent = build(config.algo, self.obs_dim, self.act_dim, task.spec())
+        self.agent: Agent = build(config.algo, self.obs_dim, self.act_dim, task.spec(), self.device)
         self.replay = self._make_replay()
         self.env_step = 0
         self.updates = 0
@@ -130,7 +142,8 @@ class LocalRuntime:
 
     def _batch(self) -> dict[str, torch.Tensor]:
         """One uniformly sampled replay batch as the Agent's tensors."""
-        return {k: torch.from_numpy(v) for k, v in self.replay.sample(self.config.algo.batch_size, self.rng).items()}
+        return {k: torch.from_numpy(v).to(self.device, non_blocking=True)
+                for k, v in self.replay.sample(self.config.algo.batch_size, self.rng).items()}
 
     # ----- checkpoints ---------------------------------------------------------------------
     @property

@@ -27,9 +27,10 @@ from afterstate_rl.learners import Policy, build
 GRID_IMAGES = 20  # targets shown in each evaluation's PNG
 
 
-def paint_vector(task: TaskConfig, num_envs: int, images: np.ndarray) -> gym.vector.VectorEnv:
-    """PaintGym's batched env over `images`, taking the agents' actions in [-1, 1]."""
-    env = PaintVectorEnv(num_envs, episode_steps=task.episode_steps, strokes_per_step=task.strokes_per_step, images=images)
+def paint_vector(task: TaskConfig, num_envs: int, images: np.ndarray, device: str = "cpu") -> gym.vector.VectorEnv:
+    """PaintGym's batched env over `images` (rendering on `device`), taking the agents' actions in [-1, 1]."""
+    env = PaintVectorEnv(num_envs, episode_steps=task.episode_steps, strokes_per_step=task.strokes_per_step, images=images,
+                         device=device)
     return gym.wrappers.vector.RescaleAction(env, np.float32(-1.0), np.float32(1.0))
 
 
@@ -105,7 +106,8 @@ class PaintRuntime(LocalRuntime):
 
     def _make_envs(self) -> tuple[gym.vector.VectorEnv, gym.vector.VectorEnv]:
         task, rt = self.config.task, self.config.runtime
-        return paint_vector(task, task.num_envs, self.images.train), paint_vector(task, rt.eval_episodes, self.images.test)
+        return (paint_vector(task, task.num_envs, self.images.train, self.device),
+                paint_vector(task, rt.eval_episodes, self.images.test, self.device))
 
     def _make_replay(self) -> CanvasReplay:
         size = self.config.task.canvas_size
@@ -119,10 +121,11 @@ class PaintRuntime(LocalRuntime):
         s = self.replay.sample(self.config.algo.batch_size, self.rng)
         canvas, next_canvas, target = (torch.from_numpy(s[k]) for k in ("canvas", "next_canvas", "target"))
         step = torch.from_numpy(s["step"])
-        return {"obs": observation_planes(canvas, target, step, self.episode_steps),
-                "next_obs": observation_planes(next_canvas, target, step + 1, self.episode_steps),
-                "action": torch.from_numpy(s["action"]), "reward": torch.from_numpy(s["reward"]),
-                "terminated": torch.from_numpy(s["terminated"])}
+        batch = {"obs": observation_planes(canvas, target, step, self.episode_steps),
+                 "next_obs": observation_planes(next_canvas, target, step + 1, self.episode_steps),
+                 "action": torch.from_numpy(s["action"]), "reward": torch.from_numpy(s["reward"]),
+                 "terminated": torch.from_numpy(s["terminated"])}
+        return {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
 
     def _reset_obs(self) -> dict[str, np.ndarray]:
         seed = self.config.runtime.seed

@@ -60,35 +60,39 @@ class Policy:
     `deterministic=True` returns μ(s) (tanh of the mean for SAC), as evaluation uses.
     """
 
-    def __init__(self, config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int) -> None:
+    def __init__(self, config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int, device: str | torch.device = "cpu") -> None:
         self.stochastic = config.base == "sac"
         self.noise = config.exploration_noise
         self.act_dim = act_dim
+        self.device = torch.device(device)
         actor_cls = GaussianActor if self.stochastic else DeterministicActor
-        self.actor: nn.Module = actor_cls(obs_dim, act_dim, config.hidden_sizes, config.encoder)
+        self.actor: nn.Module = actor_cls(obs_dim, act_dim, config.hidden_sizes, config.encoder).to(self.device)
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        o = torch.as_tensor(obs, dtype=torch.float32)
+        o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
         if deterministic:
             action = self.actor(o)
         elif self.stochastic:
             action = self.actor.sample(o)[0]
         else:
-            action = (self.actor(o) + self.noise * torch.randn(o.shape[0], self.act_dim)).clamp(-1.0, 1.0)
-        return action.numpy()
+            action = (self.actor(o) + self.noise * torch.randn(o.shape[0], self.act_dim, device=self.device)).clamp(-1.0, 1.0)
+        return action.cpu().numpy()
 
 
 class Agent:
     """One of sac, td3, ddpg, as-sac, as-td3, as-ddpg, built from its config and the task."""
 
-    def __init__(self, config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int, task: TaskSpec) -> None:
+    def __init__(self, config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int, task: TaskSpec,
+                 device: str | torch.device = "cpu") -> None:
+        """`device`: where the networks live and the updates run; batches must be moved there."""
         self.config, self.obs_dim, self.act_dim, self.task = config, obs_dim, act_dim, task
+        self.device = torch.device(device)
         c = config
         shape = obs_shape(obs_dim)
         images = len(shape) == 3
         self.is_sac = c.base == "sac"
-        self.policy = Policy(c, obs_dim, act_dim)
+        self.policy = Policy(c, obs_dim, act_dim, self.device)
         self.actor = self.policy.actor
         self.actor_target = None if self.is_sac else copy.deepcopy(self.actor).requires_grad_(False)
         self.actor_every = c.policy_delay if c.base == "td3" else 1
@@ -120,12 +124,15 @@ class Agent:
             copies, extra = 2, 0  # V(s, s₁)
         heads = 1 if c.base == "ddpg" else 2
         self.critic = make_critic(heads, shape, copies, extra, c.hidden_sizes, c.encoder)
+        self.critic.to(self.device)
+        if self.model is not None:
+            self.model.to(self.device)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
 
         self.actor_opt = adam(self.actor.parameters(), c.actor_lr)
         self.critic_opt = adam(self.critic.parameters(), c.critic_lr)
         self.model_opt = adam(self.model.parameters(), c.model_lr) if self.learned_model else None
-        self.log_alpha = torch.tensor(float(np.log(c.init_alpha)), requires_grad=self.is_sac)
+        self.log_alpha = torch.tensor(float(np.log(c.init_alpha)), device=self.device, requires_grad=self.is_sac)
         self.alpha_opt = adam([self.log_alpha], c.alpha_lr) if self.is_sac else None
         self.target_entropy = -float(act_dim) if c.target_entropy is None else c.target_entropy
         self.policy_updates = 0

@@ -55,6 +55,8 @@ def test_preset_and_overrides(tmp_path, tiny):
         (["--env", "HalfCheetah-v5", "--set", "models=ground-truth"], "needs exact models"),
         (["--set", "critic_input=latent"], "critic_input='latent' is not one of"),
         (["--config", "nowhere.yaml"], "nowhere.yaml: no such file"),
+        (["--set", "device=tpu"], "device='tpu' is not one of cpu, cuda, cuda:N, auto"),
+        (["--runtime", "ray", "--set", "device=cuda"], "the Ray runtime's learners run on CPU"),
     ],
 )
 def test_bad_input_fails_before_any_work(args, message, tmp_path, capsys):
@@ -92,3 +94,14 @@ def test_afterstate_variants_train(variant, tiny, tmp_path):
     run = tmp_path / "run"
     assert main(["train", "--algo", "as-sac", "--steps", "200", "--run-dir", str(run), *sets({**tiny, **variant})]) == 0
     assert pq.read_table(run / "metrics.parquet").to_pylist()[-1]["critic_loss"] is not None
+
+
+def test_a_missing_gpu_is_reported_before_any_work(tmp_path, capsys):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    run = tmp_path / "run"
+    assert main(["train", "--run-dir", str(run), "--set", "device=cuda"]) == 2
+    assert "device='cuda' but this machine has 0 visible CUDA GPU(s)" in capsys.readouterr().err
+    assert not run.exists()
