@@ -18,13 +18,12 @@ early area: the mean eval return over the evaluations from 1k to 5k env steps.
 
 from __future__ import annotations
 
-import argparse
 import json
-import multiprocessing as mp
 import time
 from pathlib import Path
 
 import numpy as np
+from sweep import missing_runs, run_all, sweep_parser
 
 VARIANTS = {
     "sac": {"algo": "sac"},
@@ -134,23 +133,13 @@ def report(out: Path) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--steps", type=int, default=10_000, help="env steps per run")
-    parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--variants", nargs="*", default=[*VARIANTS, "sb3-sac"])
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/learning"))
-    parser.add_argument("--report", action="store_true", help="only print the table of finished runs")
+    parser = sweep_parser(5, 10_000, [*VARIANTS, "sb3-sac"], "benchmarks/results/learning")
     args = parser.parse_args()
-    args.out.mkdir(parents=True, exist_ok=True)
     if not args.report:
-        todo = [(v, s, str(args.out), args.steps) for s in range(args.seeds) for v in args.variants
-                if not (args.out / f"{v}-s{s}.json").exists()]
+        todo = missing_runs(args)
         if args.jobs > 1 and any(VARIANTS.get(v, {}).get("runtime") == "ray" for v, *_ in todo):
             parser.error("Ray variants start their own 2-CPU Ray instance each: run them with --jobs 1")
-        with mp.get_context("spawn").Pool(args.jobs, maxtasksperchild=1) as pool:
-            for _ in pool.imap_unordered(_job, todo):
-                pass
+        run_all(_job, todo, args.jobs)
     print(report(args.out))
 
 

@@ -13,14 +13,13 @@ is copied next to its result.
 
 from __future__ import annotations
 
-import argparse
 import json
-import multiprocessing as mp
 import shutil
 import time
 from pathlib import Path
 
 import numpy as np
+from sweep import missing_runs, run_all, sweep_parser
 
 PRESET = "configs/paint-synthetic.yaml"
 VARIANTS = {"as-ddpg": {"algo": "as-ddpg"}, "ddpg": {"algo": "ddpg"}, "as-ddpg-gt": {"algo": "as-ddpg", "models": "ground-truth"}}
@@ -68,21 +67,9 @@ def report(out: Path) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--steps", type=int, default=6_000, help="env steps per run")
-    parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--variants", nargs="*", default=["as-ddpg", "ddpg"])
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/paint_learning"))
-    parser.add_argument("--report", action="store_true")
-    args = parser.parse_args()
-    args.out.mkdir(parents=True, exist_ok=True)
+    args = sweep_parser(3, 6_000, ["as-ddpg", "ddpg"], "benchmarks/results/paint_learning").parse_args()
     if not args.report:
-        todo = [(v, s, str(args.out), args.steps) for s in range(args.seeds) for v in args.variants
-                if not (args.out / f"{v}-s{s}.json").exists()]
-        with mp.get_context("spawn").Pool(args.jobs, maxtasksperchild=1) as pool:
-            for _ in pool.imap_unordered(_job, todo):
-                pass
+        run_all(_job, missing_runs(args), args.jobs)
     print(report(args.out))
 
 
