@@ -68,3 +68,27 @@ def test_bad_paint_configs_fail_before_any_work(tmp_path, capsys):
     assert main([*base, "--run-dir", str(tmp_path / "d"), "--set", "canvas_size=40"]) == 2
     assert "multiple of 16" in capsys.readouterr().err
     assert not any((tmp_path / name).exists() for name in "abcd")
+
+
+@pytest.mark.parametrize("algo,encoder", [("sac", "small"), ("td3", "small"), ("as-sac", "small"), ("as-td3", "small"),
+                                          ("as-ddpg", "resnet18")])
+def test_every_algorithm_updates_on_paint_planes(algo, encoder):
+    """One model and one policy update of each agent on a batch of 32×32 PaintGym planes; the
+    actor's weights move and every loss is finite (SAC/TD3 and ResNet-18 are not in the runs above)."""
+    import torch
+
+    from afterstate_rl.envs import TaskConfig
+    from afterstate_rl.learners import AlgoConfig, build
+
+    torch.manual_seed(0)
+    task = TaskConfig(env="afterstate_rl/PaintGym-v0", canvas_size=32, max_episode_steps=10)
+    agent = build(AlgoConfig(algo=algo, encoder=encoder, hidden_sizes=(32,), batch_size=4, policy_delay=1), (7, 32, 32), 13, task.spec())
+    planes = torch.rand(4, 7, 32, 32)
+    batch = {"obs": planes, "next_obs": torch.cat([torch.rand(4, 3, 32, 32), planes[:, 3:6], planes[:, 6:7] + 0.1], 1),
+             "action": torch.rand(4, 13) * 2 - 1, "reward": torch.randn(4), "terminated": torch.zeros(4)}
+    before = [p.detach().clone() for p in agent.actor.parameters()]
+    metrics = {**agent.model_update(batch), **agent.policy_update(batch)}
+    assert all(torch.isfinite(v).all() for v in metrics.values()) and "actor_loss" in metrics
+    assert ("dynamics_loss" in metrics) == algo.startswith("as-")
+    assert any(not torch.equal(a, b) for a, b in zip(before, agent.actor.parameters()))
+    assert agent.policy.act(planes.numpy()).shape == (4, 13)
