@@ -1,4 +1,6 @@
 """The local runtime on PaintGym: Algorithm 1 unchanged, with image observations and replay.
+The helpers above `PaintRuntime` (env, replay rows, planes batches, evaluation) serve the Ray
+actors too.
 
 What differs from `LocalRuntime` is only what images need: the native batched env (one renderer
 call per step for all canvases), a `CanvasReplay` that stores each canvas once and the target as
@@ -39,6 +41,38 @@ def planes(obs: dict[str, np.ndarray], episode_steps: int) -> np.ndarray:
                               torch.from_numpy(np.asarray(obs["step"])), episode_steps).numpy()
 
 
+def transition_rows(obs: dict[str, np.ndarray], obs_target: np.ndarray, action: np.ndarray, next_obs: dict[str, np.ndarray],
+                    reward: np.ndarray, terminated: np.ndarray, truncated: np.ndarray, info: dict) -> dict[str, np.ndarray]:
+    """One vector step of PaintGym as CanvasReplay rows; s₁'s canvas is `final_obs`'s where an
+    episode just ended (same-step autoreset). `obs_target`: the targets of `obs`."""
+    done = terminated | truncated
+    next_canvas = np.where(done[:, None, None, None], info["final_obs"]["canvas"], next_obs["canvas"]) if done.any() else next_obs["canvas"]
+    return {"canvas": obs["canvas"], "next_canvas": next_canvas, "target_index": obs_target,
+            "step": np.asarray(obs["step"], np.int64), "action": action.astype(np.float32, copy=False),
+            "reward": reward.astype(np.float32), "terminated": terminated.astype(np.float32)}
+
+
+def planes_batch(sample: dict[str, np.ndarray], episode_steps: int) -> dict[str, torch.Tensor]:
+    """A CanvasReplay sample as the Agent's batch: (B, 7, S, S) planes for s and s₁."""
+    canvas, next_canvas, target = (torch.from_numpy(np.ascontiguousarray(sample[k])) for k in ("canvas", "next_canvas", "target"))
+    step = torch.from_numpy(np.ascontiguousarray(sample["step"]))
+    return {"obs": observation_planes(canvas, target, step, episode_steps),
+            "next_obs": observation_planes(next_canvas, target, step + 1, episode_steps),
+            "action": torch.from_numpy(np.ascontiguousarray(sample["action"])), "reward": torch.from_numpy(np.ascontiguousarray(sample["reward"])),
+            "terminated": torch.from_numpy(np.ascontiguousarray(sample["terminated"]))}
+
+
+def task_images(task: TaskConfig, seed: int):
+    """The run's target images (train and held-out test splits)."""
+    return load_images(task.dataset, task.data_path, task.canvas_size, seed=seed, limit=task.dataset_limit)
+
+
+def canvas_replay(config: RunConfig, images: np.ndarray, max_lanes: int) -> CanvasReplay:
+    size = config.task.canvas_size
+    return CanvasReplay(config.runtime.buffer_size, (size, size, 3), 13 * config.task.strokes_per_step, images,
+                        episode_steps=config.task.episode_steps, max_lanes=max_lanes)
+
+
 def paint_evaluate(policy: Policy, env: gym.vector.VectorEnv, episode_steps: int, seed: int,
                    frames: list[np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One deterministic episode per lane on test targets 0..N−1 (cycled): (returns (N,),
@@ -73,7 +107,7 @@ def paint_evaluate_run(run_dir: Path, config: RunConfig, episodes: int, seed: in
     """`afterstate eval` of a PaintGym run: its latest checkpoint paints `episodes` held-out
     targets; writes eval/checkpoint_step_<N>.json and .png (and `video`, an MP4 of episode 0)."""
     task = config.task
-    images = load_images(task.dataset, task.data_path, task.canvas_size, seed=config.runtime.seed, limit=task.dataset_limit)
+    images = task_images(task, config.runtime.seed)
     env = paint_vector(task, episodes, images.test)
     obs_shape, act_dim = env_dims(env)
     agent = build(config.algo, obs_shape, act_dim, task.spec())
@@ -99,7 +133,7 @@ class PaintRuntime(LocalRuntime):
 
     def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False) -> None:
         task = config.task
-        self.images = load_images(task.dataset, task.data_path, task.canvas_size, seed=config.runtime.seed, limit=task.dataset_limit)
+        self.images = task_images(task, config.runtime.seed)
         self.episode_steps = task.episode_steps
         self._obs_target: np.ndarray | None = None
         super().__init__(config, run_dir, resume)
@@ -110,21 +144,13 @@ class PaintRuntime(LocalRuntime):
                 paint_vector(task, rt.eval_episodes, self.images.test, self.device))
 
     def _make_replay(self) -> CanvasReplay:
-        size = self.config.task.canvas_size
-        return CanvasReplay(self.config.runtime.buffer_size, (size, size, 3), self.act_dim, self.images.train,
-                            episode_steps=self.episode_steps, max_lanes=max(self.env.num_envs, 1))
+        return canvas_replay(self.config, self.images.train, self.env.num_envs)
 
     def _load_replay(self, path: Path) -> CanvasReplay:
         return CanvasReplay.load(path, self.images.train)
 
     def _batch(self) -> dict[str, torch.Tensor]:
-        s = self.replay.sample(self.config.algo.batch_size, self.rng)
-        canvas, next_canvas, target = (torch.from_numpy(s[k]) for k in ("canvas", "next_canvas", "target"))
-        step = torch.from_numpy(s["step"])
-        batch = {"obs": observation_planes(canvas, target, step, self.episode_steps),
-                 "next_obs": observation_planes(next_canvas, target, step + 1, self.episode_steps),
-                 "action": torch.from_numpy(s["action"]), "reward": torch.from_numpy(s["reward"]),
-                 "terminated": torch.from_numpy(s["terminated"])}
+        batch = planes_batch(self.replay.sample(self.config.algo.batch_size, self.rng), self.episode_steps)
         return {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
 
     def _reset_obs(self) -> dict[str, np.ndarray]:
@@ -144,12 +170,9 @@ class PaintRuntime(LocalRuntime):
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         if not np.isfinite(reward).all():
             raise RuntimeError(f"PaintGym returned a non-finite reward at env step {self.env_step}: {reward}")
-        done = terminated | truncated
-        next_canvas = np.where(done[:, None, None, None], info["final_obs"]["canvas"], next_obs["canvas"]) if done.any() else next_obs["canvas"]
-        self.replay.add({"canvas": obs["canvas"], "next_canvas": next_canvas, "target_index": self._obs_target,
-                         "step": np.asarray(obs["step"], np.int64), "action": action, "reward": reward.astype(np.float32),
-                         "terminated": terminated.astype(np.float32)}, lanes=n)
+        self.replay.add(transition_rows(obs, self._obs_target, action, next_obs, reward, terminated, truncated, info), lanes=n)
         self._obs_target = info["target_index"]
+        done = terminated | truncated
         self.env_step += n
         episode_return += reward
         finished = None

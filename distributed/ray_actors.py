@@ -28,8 +28,10 @@ import numpy as np
 import ray
 import torch
 
+from afterstate_rl.distributed.canvas_replay import CanvasReplay
 from afterstate_rl.distributed.checkpoint import list_checkpoints
 from afterstate_rl.distributed.config import RunConfig
+from afterstate_rl.distributed.paint_runtime import canvas_replay, paint_vector, planes, planes_batch, task_images, transition_rows
 from afterstate_rl.distributed.rate_limiter import SampleToInsertRatio
 from afterstate_rl.distributed.replay import FieldSpec, ReplayBuffer
 from afterstate_rl.envs import make_vector, real_next_obs
@@ -95,13 +97,23 @@ class ReplayActor:
     the actor, so the other side's calls still get through and release it.
     """
 
-    def __init__(self, capacity: int, fields: FieldSpec, limiter: tuple[float, float] | None, min_size: int,
-                 consumers: tuple[str, ...], seed: int, run_dir: str) -> None:
+    def __init__(self, capacity: int, fields: FieldSpec | None, limiter: tuple[float, float] | None, min_size: int,
+                 consumers: tuple[str, ...], seed: int, run_dir: str, paint_config: dict | None = None) -> None:
+        """`fields` of a ReplayBuffer; or, for PaintGym, `paint_config` (the run's flat config)
+        and a CanvasReplay over the run's training images, loaded here."""
+        self.canvas = paint_config is not None
+        if self.canvas:
+            config = RunConfig.from_flat(paint_config)
+            images = task_images(config.task, config.runtime.seed).train
+            self.buffer = canvas_replay(config, images, config.envs_per_worker)
+            load = lambda path: CanvasReplay.load(path, images)  # noqa: E731
+        else:
+            self.buffer = ReplayBuffer(capacity, fields)
+            load = ReplayBuffer.load
         # A fresh start (or a restart after a crash) begins from the newest checkpoint's snapshot.
-        self.buffer = ReplayBuffer(capacity, fields)
         snapshots = list_checkpoints(Path(run_dir))
         if snapshots:
-            self.buffer = ReplayBuffer.load(snapshots[-1] / "replay.arrow")
+            self.buffer = load(snapshots[-1] / "replay.arrow")
         self.restored_inserted = self.buffer.inserted
         self.min_size = min_size
         self.limiter = None
@@ -120,16 +132,20 @@ class ReplayActor:
             self._cond = asyncio.Condition()
         return self._cond
 
-    async def insert(self, rows: dict[str, np.ndarray]) -> int:
+    async def insert(self, rows: dict[str, np.ndarray], lanes: int | None = None, source: int = 0) -> int:
         """Store n rows, waiting while the limiter says the learners are too far behind.
-        Returns the number of transitions ever inserted."""
-        n = len(rows["obs"])
+        Returns the number of transitions ever inserted. (PaintGym rows come with their
+        producer's `lanes` and `source`, which the canvas replay needs to store canvases once.)"""
+        n = len(rows["action"])
         cond = self._condition()
         start = time.perf_counter()
         async with cond:
             await cond.wait_for(lambda: self.limiter is None or self.limiter.can_insert(n, len(self.buffer)))
             self.blocked["insert"] += time.perf_counter() - start
-            self.buffer.add(rows)
+            if self.canvas:
+                self.buffer.add(rows, lanes, source)
+            else:
+                self.buffer.add(rows)
             if self.limiter is not None:
                 self.limiter.inserts += n
             cond.notify_all()
@@ -149,6 +165,9 @@ class ReplayActor:
             self.blocked["sample"] += time.perf_counter() - start
             self.samples[consumer] += n
             cond.notify_all()
+        if self.canvas:
+            batches = [self.buffer.sample(batch_size, self.rng) for _ in range(num_batches)]
+            return {k: np.stack([b[k] for b in batches]) for k in batches[0]}
         return self.buffer.sample(batch_size, self.rng, num_batches)
 
     def save(self, path: str) -> int:
@@ -176,10 +195,19 @@ class EnvWorker:
         entropy = [config.runtime.seed, index] + ([os.getpid(), time.time_ns()] if _reconstructed() else [])
         seed = int(np.random.SeedSequence(entropy).generate_state(1)[0] % 2**31)
         self.n = config.envs_per_worker
-        self.env = make_vector(config.task.env, self.n, seed, config.task.max_episode_steps)
-        self.obs = self.env.reset(seed=seed)[0].astype(np.float32)
+        self.paint = config.task.is_paint
+        if self.paint:
+            self.env = paint_vector(config.task, self.n, task_images(config.task, config.runtime.seed).train)
+            self.obs, info = self.env.reset(seed=seed)
+            self.obs_target = info["target_index"]
+            size = config.task.canvas_size
+            obs_shape: int | tuple[int, ...] = (7, size, size)
+        else:
+            self.env = make_vector(config.task.env, self.n, seed, config.task.max_episode_steps)
+            self.obs = self.env.reset(seed=seed)[0].astype(np.float32)
+            obs_shape = int(np.prod(self.env.single_observation_space.shape))
         self.act_dim = int(np.prod(self.env.single_action_space.shape))
-        self.policy = Policy(config.algo, int(np.prod(self.env.single_observation_space.shape)), self.act_dim)
+        self.policy = Policy(config.algo, obs_shape, self.act_dim)
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
         self.actor_weights = Subscription(store, "actor")
@@ -196,9 +224,34 @@ class EnvWorker:
         if state is not None:
             self.policy.actor.load_state_dict(state)
 
+    def _count_returns(self, reward: np.ndarray, done: np.ndarray) -> None:
+        self.episode_return += reward
+        if done.any():
+            with self._lock:
+                self._finished.extend(self.episode_return[done].tolist())
+            self.episode_return[done] = 0.0
+        self.env_steps += self.n
+
+    def _paint_chunk(self, steps: int, warmup: bool) -> dict[str, np.ndarray]:
+        rows = []
+        for _ in range(steps):
+            if warmup:
+                action = self.rng.uniform(-1.0, 1.0, (self.n, self.act_dim)).astype(np.float32)
+            else:
+                action = self.policy.act(planes(self.obs, self.config.task.episode_steps))
+            next_obs, reward, terminated, truncated, info = self.env.step(action)
+            if not np.isfinite(reward).all():
+                raise NonFiniteTransitionError(f"worker {self.index} emitted a non-finite reward at its env step {self.env_steps}")
+            rows.append(transition_rows(self.obs, self.obs_target, action, next_obs, reward, terminated, truncated, info))
+            self.obs, self.obs_target = next_obs, info["target_index"]
+            self._count_returns(reward, terminated | truncated)
+        return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
+
     def _chunk(self) -> dict[str, np.ndarray]:
         steps = self.config.insert_chunk // self.n
         warmup = self.inserted < self.config.runtime.warmup_steps or self.actor_weights.version < 0
+        if self.paint:
+            return self._paint_chunk(steps, warmup)
         out = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
         for _ in range(steps):
             if warmup:
@@ -215,14 +268,8 @@ class EnvWorker:
                     f"at its env step {self.env_steps}")
             for k, v in (("obs", self.obs), ("action", action), ("reward", reward), ("next_obs", final_obs), ("terminated", terminated)):
                 out[k].append(v)
-            self.episode_return += reward
-            done = terminated | truncated
-            if done.any():
-                with self._lock:
-                    self._finished.extend(self.episode_return[done].tolist())
-                self.episode_return[done] = 0.0
+            self._count_returns(reward, terminated | truncated)
             self.obs = next_obs
-            self.env_steps += self.n
         return {k: np.concatenate(v).astype(np.float32, copy=False) for k, v in out.items()}
 
     def run(self) -> int:
@@ -230,7 +277,8 @@ class EnvWorker:
         inflight: collections.deque = collections.deque()
         while not self._stop.is_set() and self.inserted < self.config.runtime.total_steps:
             self._pull_weights()
-            inflight.append(self.replay.insert.remote(self._chunk()))
+            chunk = self._chunk()
+            inflight.append(self.replay.insert.remote(chunk, self.n, self.index) if self.paint else self.replay.insert.remote(chunk))
             if len(inflight) >= MAX_INFLIGHT:
                 start = time.perf_counter()
                 self.inserted = ray.get(inflight.popleft())
@@ -259,13 +307,13 @@ class Learner:
     Both call the Agent's `model_update` / `policy_update`, exactly as the local runtime does.
     """
 
-    def __init__(self, role: str, flat_config: dict, obs_dim: int, act_dim: int, replay: Any, store: Any,
+    def __init__(self, role: str, flat_config: dict, obs_dim: int | tuple[int, ...], act_dim: int, replay: Any, store: Any,
                  initial_state: list | None) -> None:
         torch.set_num_threads(1)
         self.role, self.replay, self.store = role, replay, store
         self.config = config = RunConfig.from_flat(flat_config)
         torch.manual_seed(config.runtime.seed + (1 if role == "model" else 2))
-        self.agent = build(config.algo, obs_dim, act_dim, config.task.env)
+        self.agent = build(config.algo, obs_dim, act_dim, config.task.spec())
         published = ray.get(store.get.remote(f"{role}_state"))
         state = ray.get(published[1][0]) if published is not None else (ray.get(initial_state[0]) if initial_state else None)
         self.version = published[0] if published is not None else 0
@@ -337,7 +385,10 @@ class Learner:
                 self._pull_model()
             with self._lock:
                 for i in range(rt.sample_batches):
-                    metrics = update({k: torch.from_numpy(v[i].copy()) for k, v in batches.items()})
+                    if self.config.task.is_paint:
+                        metrics = update(planes_batch({k: v[i] for k, v in batches.items()}, self.config.task.episode_steps))
+                    else:
+                        metrics = update({k: torch.from_numpy(v[i].copy()) for k, v in batches.items()})
                     for k, v in metrics.items():
                         self.losses[k] = self.losses.get(k, 0.0) + float(v)
                     self.loss_count += 1

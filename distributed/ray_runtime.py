@@ -25,7 +25,10 @@ from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_s
 from afterstate_rl.distributed.config import RunConfig
 from afterstate_rl.distributed.local import EVAL_SEED_OFFSET, NonFiniteEnvError, env_dims, evaluate, open_run_folder
 from afterstate_rl.distributed.ray_actors import EnvWorker, Learner, NonFiniteTransitionError, ReplayActor, WeightStore
-from afterstate_rl.distributed.replay import transition_fields
+from afterstate_rl.distributed.canvas_replay import CanvasReplay
+from afterstate_rl.distributed.paint_runtime import GRID_IMAGES, paint_evaluate, paint_vector, task_images
+from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
+from afterstate_rl.envs.paint import save_grid
 from afterstate_rl.envs import make_eval_vector
 from afterstate_rl.learners import Policy, build
 
@@ -51,18 +54,23 @@ class RayRuntime:
         rt = config.runtime
         torch.set_num_threads(rt.torch_threads)
         self.rng = np.random.default_rng(rt.seed)
-        self.eval_env = make_eval_vector(config.task, rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
+        self.paint_images = task_images(config.task, rt.seed) if config.task.is_paint else None
+        if self.paint_images is not None:  # PaintGym evaluates on the held-out targets
+            self.eval_env = paint_vector(config.task, rt.eval_episodes, self.paint_images.test)
+        else:
+            self.eval_env = make_eval_vector(config.task, rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
         self.obs_dim, self.act_dim = env_dims(self.eval_env)
         self.policy = Policy(config.algo, self.obs_dim, self.act_dim)  # the driver's copy, for evaluation
-        self.has_model_learner = "model" in build(config.algo, self.obs_dim, self.act_dim, config.task.env).modules()
+        self.has_model_learner = "model" in build(config.algo, self.obs_dim, self.act_dim, config.task.spec()).modules()
         self.initial_state: dict | None = None
         self.env_step = 0
         self.next_eval, self.next_log, self.next_checkpoint = rt.eval_interval, rt.log_interval, rt.checkpoint_interval
         self.last_eval: float | None = None
         if resume:
-            ckpt = latest_checkpoint(self.run_dir, self.meta)
+            load_replay = (lambda path: CanvasReplay.load(path, self.paint_images.train)) if self.paint_images is not None else ReplayBuffer.load
+            ckpt = latest_checkpoint(self.run_dir, self.meta, load_replay)
             # Prove the state fits before anything is started or written.
-            load_agent_state(build(config.algo, self.obs_dim, self.act_dim, config.task.env), ckpt)
+            load_agent_state(build(config.algo, self.obs_dim, self.act_dim, config.task.spec()), ckpt)
             self.initial_state = ckpt.agent
             s = ckpt.runtime
             self.env_step = int(s["env_step"])
@@ -83,9 +91,10 @@ class RayRuntime:
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
         self.store = WeightStore.options(**RESTART, scheduling_strategy=here).remote()
         # The replay lives on the driver's node: it restores from snapshots in the run folder.
+        paint = c.task.is_paint
         self.replay = ReplayActor.options(**RESTART, scheduling_strategy=here).remote(
-            rt.buffer_size, transition_fields(self.obs_dim, self.act_dim), c.rate_limiter(), c.min_replay_size,
-            roles, rt.seed, str(self.run_dir))
+            rt.buffer_size, None if paint else transition_fields(self.obs_dim, self.act_dim), c.rate_limiter(), c.min_replay_size,
+            roles, rt.seed, str(self.run_dir), flat if paint else None)
         initial = [ray.put(self.initial_state)] if self.initial_state is not None else None
         self.learners = {role: Learner.options(**RESTART).remote(role, flat, self.obs_dim, self.act_dim, self.replay, self.store, initial)
                          for role in roles}
@@ -163,10 +172,17 @@ class RayRuntime:
         if found is None:
             return None
         self.policy.actor.load_state_dict(ray.get(found[1][0]))
-        returns = evaluate(self.policy, self.eval_env, self.config.runtime.seed + EVAL_SEED_OFFSET)
+        seed = self.config.runtime.seed + EVAL_SEED_OFFSET
+        extra: dict[str, Any] = {}
+        if self.paint_images is not None:
+            returns, targets, canvases = paint_evaluate(self.policy, self.eval_env, self.config.task.episode_steps, seed)
+            extra = {"relative_l2": float((1.0 - returns).mean()), "relative_l2_std": float((1.0 - returns).std())}
+            save_grid(self.run_dir / "eval" / f"step_{self.env_step:012d}.png", targets[:GRID_IMAGES], canvases[:GRID_IMAGES])
+        else:
+            returns = evaluate(self.policy, self.eval_env, seed)
         self.last_eval = float(returns.mean())
         record = {"env_step": self.env_step, "mean": self.last_eval, "std": float(returns.std()), "returns": returns.tolist(),
-                  "actor_version": found[0]}
+                  "actor_version": found[0], **extra}
         (self.run_dir / "eval" / f"step_{self.env_step:012d}.json").write_text(json.dumps(record))
         return self.last_eval
 

@@ -63,8 +63,8 @@ def test_bad_paint_configs_fail_before_any_work(tmp_path, capsys):
     assert str(missing) in capsys.readouterr().err
     assert main([*base, "--run-dir", str(tmp_path / "b"), "--set", "dataset=folder"]) == 2
     assert "needs data_path" in capsys.readouterr().err
-    assert main([*base, "--run-dir", str(tmp_path / "c"), "--runtime", "ray"]) == 2
-    assert "runtime='local' only" in capsys.readouterr().err
+    assert main([*base, "--run-dir", str(tmp_path / "c"), "--set", "critic_input=state-latent"]) == 2
+    assert "not available on PaintGym" in capsys.readouterr().err
     assert main([*base, "--run-dir", str(tmp_path / "d"), "--set", "canvas_size=40"]) == 2
     assert "multiple of 16" in capsys.readouterr().err
     assert not any((tmp_path / name).exists() for name in "abcd")

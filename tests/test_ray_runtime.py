@@ -108,3 +108,20 @@ def test_resume_continues_with_the_replay_of_the_checkpoint(tiny, ray_local, tmp
     assert steps == sorted(steps) and steps[-1] >= held + 400
     resumed_rows = [r for r in rows if r["env_step"] > held]
     assert min(r["replay_size"] for r in resumed_rows) > held  # started from the checkpoint's replay, not empty
+
+
+def test_paintgym_through_the_ray_runtime(ray_local, tmp_path):
+    """PaintGym's env runs inside the Ray env workers unchanged; the replay actor stores canvases once."""
+    run = tmp_path / "run"
+    paint = {"canvas_size": 32, "dataset_limit": 48, "num_envs": 4, "max_episode_steps": 10, "batch_size": 16,
+             "hidden_sizes": [32, 32], "buffer_size": 2000, "warmup_steps": 80, "eval_episodes": 4, "eval_interval": 240,
+             "log_interval": 120, "checkpoint_interval": 240}
+    args = ["train", "--algo", "as-ddpg", "--env", "afterstate_rl/PaintGym-v0", "--steps", "240", "--run-dir", str(run),
+            "--runtime", "ray", "--num-workers", "2", "--no-progress", *as_sets({**paint, **RAY_TINY, "chunk_size": 16})]
+    assert main(args) == 0
+    last = pq.read_table(run / "metrics.parquet").to_pylist()[-1]
+    assert last["env_step"] >= 240 and last["policy_updates"] > 0 and last["model_updates"] > 0
+    assert last["replay_size"] == last["env_step"]
+    record = json.loads(sorted((run / "eval").glob("step_*.json"))[-1].read_text())
+    assert "relative_l2" in record and sorted((run / "eval").glob("step_*.png"))
+    assert main(["eval", str(run), "--episodes", "2"]) == 0  # the checkpoint (canvas replay included) reads back
