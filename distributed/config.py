@@ -160,6 +160,9 @@ class RunConfig:
         if self.runtime.runtime == "ray" and self.runtime.device != "cpu":
             raise ConfigError(f"device={self.runtime.device!r}: the Ray runtime's learners run on CPU; use device=cpu "
                               "(or runtime=local for a GPU learner)")
+        if self.task.is_paint and self.task.reward == "wgan" and self.runtime.runtime == "ray":
+            raise ConfigError("reward='wgan' runs on runtime='local' only: the Ray env workers would need the "
+                              "discriminator, which is trained alongside, broadcast to them")
         if self.task.is_paint and self.algo.critic_input == "state-latent":
             raise ConfigError("critic_input='state-latent' is not available on PaintGym: the cVAE's latent is inferred "
                               "from the next canvas, which imagination does not have; use state-afterstate or afterstate")

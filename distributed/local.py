@@ -140,6 +140,13 @@ class LocalRuntime:
     def _load_replay(self, path: Path) -> ReplayBuffer:
         return ReplayBuffer.load(path)
 
+    def _extra_state(self) -> dict[str, Any]:
+        """Further state a checkpoint keeps (tensors and plain containers)."""
+        return {}
+
+    def _restore_extra(self, state: dict[str, Any]) -> None:
+        pass
+
     def _batch(self) -> dict[str, torch.Tensor]:
         """One uniformly sampled replay batch as the Agent's tensors."""
         return {k: torch.from_numpy(v).to(self.device, non_blocking=True)
@@ -155,7 +162,7 @@ class LocalRuntime:
             "env_step": self.env_step, "updates": self.updates, "update_credit": self.update_credit,
             "next_eval": self.next_eval, "next_log": self.next_log, "next_checkpoint": self.next_checkpoint,
             "last_eval": self.last_eval, "numpy_rng": json.dumps(self.rng.bit_generator.state),
-            "torch_rng": torch.get_rng_state(),
+            "torch_rng": torch.get_rng_state(), **self._extra_state(),
         }
         return save_checkpoint(self.run_dir, self.env_step, self.meta, self.agent.state_dict(), runtime_state,
                                self.replay.save, self.config.runtime.keep_checkpoints)
@@ -172,6 +179,7 @@ class LocalRuntime:
         self.last_eval = s["last_eval"]
         self.rng.bit_generator.state = json.loads(s["numpy_rng"])
         torch.set_rng_state(s["torch_rng"])
+        self._restore_extra(s)
 
     # ----- the loop ------------------------------------------------------------------------
     def _reset_obs(self) -> np.ndarray:

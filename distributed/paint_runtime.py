@@ -21,18 +21,20 @@ import torch
 from afterstate_rl.distributed.canvas_replay import CanvasReplay
 from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state
 from afterstate_rl.distributed.config import RunConfig
-from afterstate_rl.distributed.local import EVAL_SEED_OFFSET, LocalRuntime, env_dims
+from afterstate_rl.distributed.local import EVAL_SEED_OFFSET, LocalRuntime, env_dims, resolve_device
 from afterstate_rl.envs import TaskConfig
-from afterstate_rl.envs.paint import PaintVectorEnv, load_images, observation_planes, save_grid
+from afterstate_rl.envs.paint import PaintVectorEnv, WGANReward, load_images, observation_planes, save_grid
 from afterstate_rl.learners import Policy, build
 
 GRID_IMAGES = 20  # targets shown in each evaluation's PNG
 
 
-def paint_vector(task: TaskConfig, num_envs: int, images: np.ndarray, device: str = "cpu") -> gym.vector.VectorEnv:
-    """PaintGym's batched env over `images` (rendering on `device`), taking the agents' actions in [-1, 1]."""
+def paint_vector(task: TaskConfig, num_envs: int, images: np.ndarray, device: str = "cpu",
+                 wgan: WGANReward | None = None) -> gym.vector.VectorEnv:
+    """PaintGym's batched env over `images` (rendering on `device`), taking the agents' actions in
+    [-1, 1]; with task.reward = "wgan", rewarded by `wgan` (a fresh discriminator if None)."""
     env = PaintVectorEnv(num_envs, episode_steps=task.episode_steps, strokes_per_step=task.strokes_per_step, images=images,
-                         device=device)
+                         device=device, reward=task.reward, wgan=wgan)
     return gym.wrappers.vector.RescaleAction(env, np.float32(-1.0), np.float32(1.0))
 
 
@@ -71,6 +73,12 @@ def canvas_replay(config: RunConfig, images: np.ndarray, max_lanes: int) -> Canv
     size = config.task.canvas_size
     return CanvasReplay(config.runtime.buffer_size, (size, size, 3), 13 * config.task.strokes_per_step, images,
                         episode_steps=config.task.episode_steps, max_lanes=max_lanes)
+
+
+def relative_l2(targets: np.ndarray, canvases: np.ndarray) -> np.ndarray:
+    """L_T / L_0 per image: the final canvas's mean squared error over the blank canvas's, (N,)."""
+    t, c = targets.astype(np.float64) / 255.0, canvases.astype(np.float64) / 255.0
+    return ((c - t) ** 2).reshape(len(t), -1).mean(1) / ((t**2).reshape(len(t), -1).mean(1) + 1e-8)
 
 
 def paint_evaluate(policy: Policy, env: gym.vector.VectorEnv, episode_steps: int, seed: int,
@@ -114,12 +122,14 @@ def paint_evaluate_run(run_dir: Path, config: RunConfig, episodes: int, seed: in
     meta = {"algo": config.algo.algo, "env": task.env, "obs_dim": obs_shape, "act_dim": act_dim}
     ckpt = latest_checkpoint(run_dir, meta, lambda path: CanvasReplay.load(path, images.train))
     load_agent_state(agent, ckpt)
+    if "wgan" in ckpt.runtime:
+        env.unwrapped.wgan.load_state_dict(ckpt.runtime["wgan"])
     frames: list[np.ndarray] | None = [] if video is not None else None
     returns, targets, canvases = paint_evaluate(agent.policy, env, task.episode_steps, seed, frames)
     step = int(ckpt.runtime["env_step"])
-    relative_l2 = 1.0 - returns
+    relative = relative_l2(targets, canvases)
     record = {"env_step": step, "episodes": episodes, "seed": seed, "mean": float(returns.mean()), "std": float(returns.std()),
-              "returns": returns.tolist(), "relative_l2": float(relative_l2.mean()), "relative_l2_std": float(relative_l2.std())}
+              "returns": returns.tolist(), "relative_l2": float(relative.mean()), "relative_l2_std": float(relative.std())}
     (run_dir / "eval").mkdir(exist_ok=True)
     (run_dir / "eval" / f"checkpoint_step_{step:012d}.json").write_text(json.dumps(record))
     save_grid(run_dir / "eval" / f"checkpoint_step_{step:012d}.png", targets[:GRID_IMAGES], canvases[:GRID_IMAGES])
@@ -136,12 +146,34 @@ class PaintRuntime(LocalRuntime):
         self.images = task_images(task, config.runtime.seed)
         self.episode_steps = task.episode_steps
         self._obs_target: np.ndarray | None = None
+        # reward="wgan": one discriminator rewards the env and the imagined steps; trained per update.
+        self.wgan = WGANReward(resolve_device(config.runtime.device)) if task.reward == "wgan" else None
+        self._last_batch: dict[str, torch.Tensor] | None = None
         super().__init__(config, run_dir, resume)
+        if self.wgan is not None and self.agent.model is not None:
+            self.agent.model.transition_reward = self._wgan_planes_reward
+
+    def _wgan_planes_reward(self, obs: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+        return self.wgan.reward(obs[:, :3], next_obs[:, :3], obs[:, 3:6])
+
+    def _extra_state(self) -> dict:
+        return {"wgan": self.wgan.state_dict()} if self.wgan is not None else {}
+
+    def _restore_extra(self, state: dict) -> None:
+        if self.wgan is not None:
+            self.wgan.load_state_dict(state["wgan"])
+
+    def _update(self, window) -> None:
+        super()._update(window)
+        if self.wgan is not None:  # the discriminator learns from the canvases the batch's strokes made
+            batch = self._last_batch
+            for k, v in self.wgan.update(batch["next_obs"][:, :3], batch["obs"][:, 3:6]).items():
+                window.losses[k] = window.losses.get(k, 0.0) + v
 
     def _make_envs(self) -> tuple[gym.vector.VectorEnv, gym.vector.VectorEnv]:
         task, rt = self.config.task, self.config.runtime
-        return (paint_vector(task, task.num_envs, self.images.train, self.device),
-                paint_vector(task, rt.eval_episodes, self.images.test, self.device))
+        return (paint_vector(task, task.num_envs, self.images.train, self.device, self.wgan),
+                paint_vector(task, rt.eval_episodes, self.images.test, self.device, self.wgan))
 
     def _make_replay(self) -> CanvasReplay:
         return canvas_replay(self.config, self.images.train, self.env.num_envs)
@@ -151,7 +183,8 @@ class PaintRuntime(LocalRuntime):
 
     def _batch(self) -> dict[str, torch.Tensor]:
         batch = planes_batch(self.replay.sample(self.config.algo.batch_size, self.rng), self.episode_steps)
-        return {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        self._last_batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        return self._last_batch
 
     def _reset_obs(self) -> dict[str, np.ndarray]:
         seed = self.config.runtime.seed
@@ -185,9 +218,9 @@ class PaintRuntime(LocalRuntime):
         seed = self.config.runtime.seed + EVAL_SEED_OFFSET
         returns, targets, canvases = paint_evaluate(self.agent.policy, self.eval_env, self.episode_steps, seed)
         self.last_eval = float(returns.mean())
-        relative_l2 = 1.0 - returns
+        relative = relative_l2(targets, canvases)
         record = {"env_step": self.env_step, "mean": self.last_eval, "std": float(returns.std()), "returns": returns.tolist(),
-                  "relative_l2": float(relative_l2.mean()), "relative_l2_std": float(relative_l2.std())}
+                  "relative_l2": float(relative.mean()), "relative_l2_std": float(relative.std())}
         (self.run_dir / "eval" / f"step_{self.env_step:012d}.json").write_text(json.dumps(record))
         save_grid(self.run_dir / "eval" / f"step_{self.env_step:012d}.png", targets[:GRID_IMAGES], canvases[:GRID_IMAGES])
         return self.last_eval

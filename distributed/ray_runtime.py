@@ -26,7 +26,7 @@ from afterstate_rl.distributed.config import RunConfig
 from afterstate_rl.distributed.local import EVAL_SEED_OFFSET, NonFiniteEnvError, env_dims, evaluate, open_run_folder
 from afterstate_rl.distributed.ray_actors import EnvWorker, Learner, NonFiniteTransitionError, ReplayActor, WeightStore
 from afterstate_rl.distributed.canvas_replay import CanvasReplay
-from afterstate_rl.distributed.paint_runtime import GRID_IMAGES, paint_evaluate, paint_vector, task_images
+from afterstate_rl.distributed.paint_runtime import GRID_IMAGES, paint_evaluate, paint_vector, relative_l2, task_images
 from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
 from afterstate_rl.envs.paint import save_grid
 from afterstate_rl.envs import make_eval_vector
@@ -176,7 +176,8 @@ class RayRuntime:
         extra: dict[str, Any] = {}
         if self.paint_images is not None:
             returns, targets, canvases = paint_evaluate(self.policy, self.eval_env, self.config.task.episode_steps, seed)
-            extra = {"relative_l2": float((1.0 - returns).mean()), "relative_l2_std": float((1.0 - returns).std())}
+            relative = relative_l2(targets, canvases)
+            extra = {"relative_l2": float(relative.mean()), "relative_l2_std": float(relative.std())}
             save_grid(self.run_dir / "eval" / f"step_{self.env_step:012d}.png", targets[:GRID_IMAGES], canvases[:GRID_IMAGES])
         else:
             returns = evaluate(self.policy, self.eval_env, seed)

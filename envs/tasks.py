@@ -96,6 +96,8 @@ class TaskConfig:
     strokes_per_step: strokes per action (13 values each).
     dataset, data_path, dataset_limit: the target images (envs.paint.datasets.load_images);
         evaluation paints the held-out test split.
+    reward: "l2" (normalised L2 progress) or "wgan" (D(C₁, I) − D(C, I), the discriminator
+        trained alongside, as Huang et al.).
     """
 
     env: str = "Pendulum-v1"
@@ -107,6 +109,7 @@ class TaskConfig:
     dataset: str = "synthetic"
     data_path: str | None = None
     dataset_limit: int | None = None
+    reward: str = "l2"
 
     def __post_init__(self) -> None:
         task_spec(self.env)
@@ -121,6 +124,8 @@ class TaskConfig:
                 raise ValueError(f"canvas_size must be a multiple of 16 (16, 32, 64, 128, ...), got {self.canvas_size}")
             if self.strokes_per_step < 1:
                 raise ValueError(f"strokes_per_step must be >= 1, got {self.strokes_per_step}")
+            if self.reward not in paint.REWARDS:
+                raise ValueError(f"reward={self.reward!r} is not one of {', '.join(paint.REWARDS)}")
             if self.dataset not in paint.DATASETS:
                 raise ValueError(f"dataset={self.dataset!r} is not one of {', '.join(paint.DATASETS)}")
             if self.dataset in ("mnist", "cub", "folder") and not self.data_path:

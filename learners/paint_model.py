@@ -12,8 +12,8 @@ State planes (B, 7, H, W): canvas C, target I, step plane (envs.paint.observatio
   averaged over the batch, as a VAE's ELBO.
 - Prediction (imagination) decodes the prior mean z = 0, so f_trans is deterministic and
   differentiable in a. The target plane is copied, the step plane advances by 1/episode_steps.
-- f_rew is the task's exact L2 reward of the predicted canvas: the reward is a known function
-  of (C, C₁, I), so only the dynamics need learning.
+- f_rew is the task's reward of the predicted canvas (exact L2, or the current WGAN
+  discriminator's): the reward is a known function of (C, C₁, I), so only the dynamics are learned.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from afterstate_rl.envs.paint import l2_reward
+from afterstate_rl.envs.paint import planes_transition_reward
 
 
 class PaintWorldModel(nn.Module):
@@ -35,6 +35,7 @@ class PaintWorldModel(nn.Module):
         if episode_steps is None:
             raise ValueError("PaintWorldModel needs the task's episode length (TaskSpec.episode_steps)")
         self.step_increment = 1.0 / episode_steps
+        self.transition_reward = planes_transition_reward  # (obs, next obs) -> reward; PaintGym's WGAN swaps it
         self.latent_dim, self.kl_weight, self.cells = latent, kl_weight, size // 8
         self.posterior = nn.Sequential(
             nn.Conv2d(6, width, 4, 2, 1), nn.ReLU(), nn.Conv2d(width, 2 * width, 4, 2, 1), nn.ReLU(),
@@ -67,7 +68,7 @@ class PaintWorldModel(nn.Module):
 
     def step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         next_obs = self.next_obs(obs, action)
-        return next_obs, l2_reward(obs[:, :3], next_obs[:, :3], obs[:, 3:6])
+        return next_obs, self.transition_reward(obs, next_obs)
 
     def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         canvas, next_canvas = obs[:, :3], next_obs[:, :3]

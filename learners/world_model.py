@@ -109,7 +109,8 @@ class GroundTruthModel(nn.Module):
 
     def __init__(self, dynamics: ModelFn, reward: ModelFn, transition_reward: ModelFn | None = None) -> None:
         super().__init__()
-        self._dynamics, self._reward, self._transition_reward = dynamics, reward, transition_reward
+        self._dynamics, self._reward = dynamics, reward
+        self.transition_reward = transition_reward  # (obs, next obs) -> reward; a runtime may swap it (PaintGym's WGAN)
 
     def next_obs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self._dynamics(obs, action)
@@ -121,6 +122,6 @@ class GroundTruthModel(nn.Module):
         """(f_trans(s, a), f_rew(s, a)); the reward from (s, s₁) when the task has that form,
         so PaintGym renders each imagined stroke once."""
         next_obs = self._dynamics(obs, action)
-        if self._transition_reward is not None:
-            return next_obs, self._transition_reward(obs, next_obs)
+        if self.transition_reward is not None:
+            return next_obs, self.transition_reward(obs, next_obs)
         return next_obs, self._reward(obs, action)

@@ -92,3 +92,52 @@ def test_every_algorithm_updates_on_paint_planes(algo, encoder):
     assert ("dynamics_loss" in metrics) == algo.startswith("as-")
     assert any(not torch.equal(a, b) for a, b in zip(before, agent.actor.parameters()))
     assert agent.policy.act(planes.numpy()).shape == (4, 13)
+
+
+def test_wgan_discriminator_learns_to_tell_targets_from_canvases_and_rewards_through_it():
+    import torch
+
+    from afterstate_rl.envs.paint import PaintVectorEnv, WGANReward
+
+    torch.manual_seed(0)
+    wgan = WGANReward()
+    target, fake = torch.rand(16, 3, 32, 32), torch.rand(16, 3, 32, 32) * 0.2
+    first = wgan.update(fake, target)["wgan_distance"]
+    for _ in range(30):
+        last = wgan.update(fake, target)["wgan_distance"]
+    assert last > first + 0.1  # D(real) − D(fake) grows as D learns
+    # The reward is D(C₁, I) − D(C, I), differentiable in the canvas, with D's weights left alone.
+    canvas = fake.clone().requires_grad_(True)
+    wgan.optimizer.zero_grad(set_to_none=True)
+    reward = wgan.reward(canvas, target, target)
+    reward.sum().backward()
+    assert reward.mean() > 0 and canvas.grad.abs().sum() > 0
+    assert all(p.grad is None for p in wgan.discriminator.parameters())
+    # The env with reward="wgan" pays exactly that difference.
+    env = PaintVectorEnv(2, canvas_size=32, dataset_limit=8, episode_steps=4, reward="wgan", wgan=wgan)
+    obs, _ = env.reset(seed=0)
+    before = env.canvas.clone()
+    _, paid, *_ = env.step(np.random.default_rng(0).uniform(0, 1, (2, 13)).astype(np.float32))
+    targets = torch.from_numpy(obs["target"]).permute(0, 3, 1, 2).float() / 255
+    with torch.no_grad():
+        expected = wgan.reward(before, env.canvas, targets).numpy()
+    assert np.allclose(paid, expected, atol=1e-5)
+
+
+def test_wgan_reward_trains_alongside_and_is_checkpointed(tmp_path, capsys):
+    import torch
+
+    config = _config(algo="as-ddpg", models="ground-truth", reward="wgan", total_steps=80, eval_interval=80, checkpoint_interval=80)
+    first = PaintRuntime(config, tmp_path)
+    row = first.run()
+    assert first.wgan.updates == first.updates > 0 and np.isfinite(row["wgan_distance"])
+    assert first.agent.model.transition_reward == first._wgan_planes_reward  # imagined steps use the same D
+    resumed = PaintRuntime(config.replace(total_steps=120), tmp_path, resume=True)
+    for a, b in zip(first.wgan.discriminator.state_dict().values(), resumed.wgan.discriminator.state_dict().values()):
+        assert torch.equal(a, b)
+    assert main(["eval", str(tmp_path), "--episodes", "2"]) == 0
+    base = ["train", "--env", "afterstate_rl/PaintGym-v0", "--no-progress", "--run-dir", str(tmp_path / "ray")]
+    assert main([*base, "--runtime", "ray", "--set", "reward=wgan"]) == 2
+    assert "reward='wgan' runs on runtime='local' only" in capsys.readouterr().err
+    assert main([*base, "--set", "reward=gan"]) == 2
+    assert "reward='gan' is not one of l2, wgan" in capsys.readouterr().err

@@ -10,6 +10,7 @@ import gymnasium as gym
 from afterstate_rl.envs.paint.datasets import DATASETS, DatasetError, ImageSet, load_images
 from afterstate_rl.envs.paint.env import (
     ENV_ID,
+    REWARDS,
     PaintEnv,
     PaintVectorEnv,
     l2_distance,
@@ -21,11 +22,12 @@ from afterstate_rl.envs.paint.env import (
     save_grid,
 )
 from afterstate_rl.envs.paint.renderer import STROKE_DIM, render, render_reference
+from afterstate_rl.envs.paint.wgan import WGANReward
 
 if ENV_ID not in gym.registry:
     gym.register(ENV_ID, entry_point=PaintEnv, vector_entry_point=PaintVectorEnv)
 
 __all__ = [
-    "DATASETS", "DatasetError", "ENV_ID", "ImageSet", "PaintEnv", "PaintVectorEnv", "STROKE_DIM", "l2_distance",
-    "l2_reward", "load_images", "observation_planes", "planes_dynamics", "planes_reward", "planes_transition_reward", "render", "render_reference", "save_grid",
+    "DATASETS", "DatasetError", "ENV_ID", "REWARDS", "ImageSet", "PaintEnv", "PaintVectorEnv", "STROKE_DIM", "l2_distance",
+    "l2_reward", "load_images", "observation_planes", "planes_dynamics", "planes_reward", "planes_transition_reward", "render", "render_reference", "save_grid", "WGANReward",
 ]

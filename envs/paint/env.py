@@ -1,7 +1,8 @@
 """PaintGym (paper section 4.2): reconstruct a target image I by painting strokes on a canvas.
 
 State s_t = (C_t, I, t), C_0 black. An action is k strokes of 13 values in [0, 1] (renderer.py
-documents them); the transition renders them in order on C_t. Reward (the L2 option):
+documents them); the transition renders them in order on C_t. Reward "l2" (the default; "wgan"
+is D(C_{t+1}, I) − D(C_t, I) with the discriminator of wgan.py):
 
     r_t = (L_t − L_{t+1}) / L_0,   L_t = mean over pixels and channels of (C_t − I)², in [0, 1] units,
 
@@ -30,8 +31,9 @@ from gymnasium.vector.utils import batch_space
 
 from afterstate_rl.envs.paint.datasets import load_images
 from afterstate_rl.envs.paint.renderer import STROKE_DIM, render
+from afterstate_rl.envs.paint.wgan import WGANReward
 
-REWARDS = ("l2",)
+REWARDS = ("l2", "wgan")
 ENV_ID = "afterstate_rl/PaintGym-v0"
 
 
@@ -90,7 +92,7 @@ class PaintVectorEnv(gym.vector.VectorEnv):
     def __init__(self, num_envs: int = 1, canvas_size: int = 64, episode_steps: int = 50, strokes_per_step: int = 1,
                  reward: str = "l2", dataset: str = "synthetic", data_path: str | None = None, split: str = "train",
                  images: np.ndarray | None = None, dataset_limit: int | None = None, device: str = "cpu",
-                 max_episode_steps: int | None = None) -> None:
+                 max_episode_steps: int | None = None, wgan: "WGANReward | None" = None) -> None:
         if max_episode_steps is not None:  # gym.make's time-limit keyword means the episode length here
             episode_steps = max_episode_steps
         for name, value in (("num_envs", num_envs), ("episode_steps", episode_steps), ("strokes_per_step", strokes_per_step)):
@@ -98,6 +100,8 @@ class PaintVectorEnv(gym.vector.VectorEnv):
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if reward not in REWARDS:
             raise ValueError(f"reward={reward!r} is not one of {', '.join(REWARDS)}")
+        # reward="wgan": D(C₁, I) − D(C, I) from `wgan`, which whoever trains the agent also trains.
+        self.wgan = (wgan or WGANReward(device)) if reward == "wgan" else None
         if split not in ("train", "test"):
             raise ValueError(f"split={split!r} is not 'train' or 'test'")
         if images is None:
@@ -157,7 +161,12 @@ class PaintVectorEnv(gym.vector.VectorEnv):
         for k in range(self.strokes_per_step):
             canvas = render(canvas, strokes[:, k * STROKE_DIM : (k + 1) * STROKE_DIM])
         canvas = (canvas * 255.0).round() / 255.0  # the state is the uint8 canvas the agent sees
-        reward = l2_reward(self.canvas, canvas, target).cpu().numpy().astype(np.float32)
+        if self.wgan is None:
+            reward = l2_reward(self.canvas, canvas, target)
+        else:
+            with torch.no_grad():
+                reward = self.wgan.reward(self.canvas, canvas, target)
+        reward = reward.cpu().numpy().astype(np.float32)
         self.canvas = canvas
         self.step_index += 1
         truncated = self.step_index >= self.episode_steps
