@@ -63,9 +63,6 @@ class PaintWorldModel(nn.Module):
         z = obs.new_zeros(obs.shape[0], self.latent_dim)
         return self._next_planes(obs, self._decode(z, obs[:, :3], action))
 
-    def reward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.step(obs, action)[1]
-
     def step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         next_obs = self.next_obs(obs, action)
         return next_obs, self.transition_reward(obs, next_obs)

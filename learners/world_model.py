@@ -80,12 +80,6 @@ class WorldModel(nn.Module):
         """z = enc_trans(s, a), shape (B, latent)."""
         return self.dynamics.encoder(self._inputs(obs, action))
 
-    def next_obs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return obs + self.delta_norm.denormalize(self.dynamics(self._inputs(obs, action)))
-
-    def reward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.reward_norm.denormalize(self.reward_model(self._inputs(obs, action))).squeeze(-1)
-
     def step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(f_trans(s, a), f_rew(s, a)), sharing the normalised input."""
         x = self._inputs(obs, action)
@@ -111,12 +105,6 @@ class GroundTruthModel(nn.Module):
         super().__init__()
         self._dynamics, self._reward = dynamics, reward
         self.transition_reward = transition_reward  # (obs, next obs) -> reward; a runtime may swap it (PaintGym's WGAN)
-
-    def next_obs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self._dynamics(obs, action)
-
-    def reward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self._reward(obs, action)
 
     def step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(f_trans(s, a), f_rew(s, a)); the reward from (s, s₁) when the task has that form,
