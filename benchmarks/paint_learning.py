@@ -9,6 +9,8 @@ is copied next to its result.
 
     python benchmarks/paint_learning.py --seeds 3 --jobs 2 --steps 6000
     python benchmarks/paint_learning.py --report
+    python benchmarks/paint_learning.py --small --seeds 3 --steps 4000 --variants as-ddpg ddpg as-ddpg-gt \
+        --out benchmarks/results/paint_learning_small
 """
 
 from __future__ import annotations
@@ -22,11 +24,17 @@ import numpy as np
 from sweep import missing_runs, run_all, sweep_parser
 
 PRESET = "configs/paint-synthetic.yaml"
+# --small: the same task cut down until a CPU can show learning in minutes: 32×32 canvases,
+# 10-step episodes, γ 0.9, half an update per env step, evaluations every 800 env steps.
+SMALL = {"canvas_size": 32, "max_episode_steps": 10, "gamma": 0.9, "updates_per_step": 0.5, "warmup_steps": 480,
+         "buffer_size": 20_000, "dataset_limit": 500, "eval_interval": 800}
 VARIANTS = {"as-ddpg": {"algo": "as-ddpg"}, "ddpg": {"algo": "ddpg"}, "as-ddpg-gt": {"algo": "as-ddpg", "models": "ground-truth"}}
 
 
 def _job(args: tuple[str, int, str, int]) -> None:
     variant, seed, out, steps = args
+    overrides_file = Path(out) / "overrides.json"  # written by --small: the preset's keys it changes
+    overrides = json.loads(overrides_file.read_text()) if overrides_file.exists() else {}
     import torch
     import yaml
 
@@ -38,6 +46,7 @@ def _job(args: tuple[str, int, str, int]) -> None:
     flat = flatten_yaml(yaml.safe_load(Path(PRESET).read_text()), PRESET)
     flat.update(VARIANTS[variant], seed=seed, total_steps=steps, eval_interval=max(steps // 3, 1), progress=False,
                 checkpoint_interval=steps, keep_checkpoints=1)
+    flat.update(overrides)
     out_path = Path(out)
     run_dir = out_path / "runs" / f"{variant}-s{seed}"
     start = time.perf_counter()
@@ -67,7 +76,12 @@ def report(out: Path) -> str:
 
 
 def main() -> None:
-    args = sweep_parser(3, 6_000, ["as-ddpg", "ddpg"], "benchmarks/results/paint_learning").parse_args()
+    parser = sweep_parser(3, 6_000, ["as-ddpg", "ddpg"], "benchmarks/results/paint_learning")
+    parser.add_argument("--small", action="store_true", help="the SMALL cut of the preset (32x32, 10-step episodes)")
+    args = parser.parse_args()
+    if args.small:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "overrides.json").write_text(json.dumps(SMALL))
     if not args.report:
         run_all(_job, missing_runs(args), args.jobs)
     print(report(args.out))
