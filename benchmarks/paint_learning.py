@@ -25,8 +25,8 @@ from sweep import missing_runs, run_all, sweep_parser
 
 PRESET = "configs/paint-synthetic.yaml"
 # --small: the same task cut down until a CPU can show learning in minutes: 32×32 canvases,
-# 10-step episodes, γ 0.9, half an update per env step, evaluations every 800 env steps.
-SMALL = {"canvas_size": 32, "max_episode_steps": 10, "gamma": 0.9, "updates_per_step": 0.5, "warmup_steps": 480,
+# 10-step episodes, half an update per env step, evaluations every 800 env steps.
+SMALL = {"canvas_size": 32, "max_episode_steps": 10, "updates_per_step": 0.5, "warmup_steps": 480,
          "buffer_size": 20_000, "dataset_limit": 500, "eval_interval": 800}
 VARIANTS = {"as-ddpg": {"algo": "as-ddpg"}, "ddpg": {"algo": "ddpg"}, "as-ddpg-gt": {"algo": "as-ddpg", "models": "ground-truth"}}
 

@@ -12,7 +12,12 @@ task:
 algo:
   algo: as-ddpg
   encoder: small
-  gamma: 0.95
+  # γ = 0 and the pre-tanh penalty: at CPU budgets both made learning work where it did not
+  # (BENCHMARKS.md, PaintGym learning). With γ 0.9 the barely trained critic's gradient through
+  # the canvas outweighs the exact reward's, and without the penalty the actor's opacity
+  # saturates at 0: it paints nothing and gets no gradient to come back.
+  gamma: 0.0
+  action_penalty: 0.01
   batch_size: 32
   hidden_sizes: [256]
   actor_lr: 3.0e-4

@@ -220,8 +220,13 @@ class Agent:
         c = self.config
         alpha = self.log_alpha.detach().exp() if self.is_sac else 0.0
         with frozen(self.critic, self.model):
+            penalty: torch.Tensor | float = 0.0
             if self.is_sac:
                 action, log_prob = self.actor.sample(obs)
+            elif c.action_penalty:
+                pre_tanh = self.actor.pre_tanh(obs)
+                action, log_prob = torch.tanh(pre_tanh), 0.0
+                penalty = losses.action_penalty(pre_tanh, c.action_penalty)
             else:
                 action, log_prob = self.actor(obs), 0.0
             if c.afterstate:
@@ -232,7 +237,7 @@ class Agent:
             else:
                 values = self.critic(obs, action)
                 loss = losses.actor_loss(values.min(0).values if self.is_sac else values[0], log_prob, alpha)
-        return loss, log_prob
+        return loss + penalty, log_prob
 
     def policy_update(self, batch: Batch) -> Metrics:
         """One critic step; every `actor_every`-th call also an actor, temperature and target step."""

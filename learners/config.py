@@ -20,6 +20,10 @@ def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
 class AlgoConfig:
     """Hyper-parameters of one agent. Defaults follow the paper's Table 4 (Pendulum / MuJoCo).
 
+    action_penalty keeps a deterministic actor off the tanh bounds, where its gradient vanishes:
+      on PaintGym an actor whose opacity saturates at 0 paints nothing, gets no colour or position
+      gradient, and stays there (BENCHMARKS.md). 0 (off) elsewhere.
+
     Afterstate variants (only meaningful for the `as-*` algorithms):
       critic_input: "state-afterstate" V(s, s₁) (default); "afterstate" V(s₁) (SingleInput);
           "state-latent" V(s, z) with z = enc_trans(s, a), the dynamics encoder's 32-d latent (Latent).
@@ -45,6 +49,7 @@ class AlgoConfig:
     init_alpha: float = 1.0
     target_entropy: float | None = None  # None: −act_dim
     exploration_noise: float = 0.1  # TD3/DDPG: std of Gaussian noise on normalised actions
+    action_penalty: float = 0.0  # TD3/DDPG: weight λ of λ·mean(u²) on the actor's pre-tanh output u
     target_noise: float = 0.2  # TD3 target policy smoothing
     target_noise_clip: float = 0.5
     policy_delay: int = 2  # TD3; SAC and DDPG update the actor every step
@@ -74,6 +79,10 @@ class AlgoConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise ValueError(f"hidden_sizes must be a non-empty list of positive ints, got {self.hidden_sizes}")
+        if self.action_penalty < 0 or (self.action_penalty > 0 and self.base == "sac"):
+            raise ValueError(f"action_penalty={self.action_penalty} must be >= 0, and > 0 only for the deterministic "
+                             f"actors of td3, ddpg, as-td3 and as-ddpg (SAC's entropy term keeps its actions off the bounds); "
+                             f"algo is {self.algo!r}")
         if self.models == "ground-truth" and self.critic_input == "state-latent":
             raise ValueError("critic_input='state-latent' needs a learned dynamics encoder; it cannot be combined with models='ground-truth'")
 

@@ -65,6 +65,12 @@ def afterstate_actor_loss(
     return (alpha * log_prob - reward - gamma * (1.0 - imagined_terminated) * value).mean()
 
 
+def action_penalty(pre_tanh: torch.Tensor, weight: float) -> torch.Tensor:
+    """λ·E[u²] on a deterministic actor's pre-tanh output u (B, A): at |u| ≫ 1 tanh's gradient
+    vanishes, and an actor pushed there by a consistent gradient sign cannot come back."""
+    return weight * pre_tanh.pow(2).mean()
+
+
 def entropy_temperature_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
     """SAC's automatic temperature: minimise E[−log α · (log π(a|s) + H̄)]."""
     return -(log_alpha * (log_prob.detach() + target_entropy)).mean()

@@ -94,6 +94,10 @@ class DeterministicActor(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.net(obs))
 
+    def pre_tanh(self, obs: torch.Tensor) -> torch.Tensor:
+        """u with μ(s) = tanh(u), (B, act_dim)."""
+        return self.net(obs)
+
 
 class GaussianActor(nn.Module):
     """Tanh-squashed Gaussian π(·|s) (SAC). `sample` returns (action (B, A), log π (B,))."""

@@ -141,3 +141,32 @@ def test_sac_log_prob_matches_change_of_variables():
     expected = (normal.log_prob(pre) - torch.log(1 - action.pow(2) + 1e-12)).sum(-1)
     assert torch.allclose(log_prob, expected, atol=1e-3)
     assert math.isfinite(log_prob.sum().item())
+
+
+def test_action_penalty_adds_pre_tanh_l2_and_pulls_a_saturated_actor_back():
+    import dataclasses
+
+    agent = build(AlgoConfig(algo="ddpg", hidden_sizes=(16,), actor_lr=1e-2), 3, 1, "Pendulum-v1")
+    obs = torch.randn(32, 3)
+    plain, _ = agent.actor_loss(obs)
+    agent.config = dataclasses.replace(agent.config, action_penalty=0.5)
+    penalised, _ = agent.actor_loss(obs)
+    with torch.no_grad():
+        expected = 0.5 * agent.actor.pre_tanh(obs).pow(2).mean()
+    assert (penalised - plain).item() == pytest.approx(expected.item(), rel=1e-5)
+
+    with torch.no_grad():  # saturate: μ(s) = tanh(u) with u ≈ 8 for every s, where tanh' ≈ 5e-7
+        agent.actor.net[-1].bias.fill_(8.0)
+    for _ in range(300):
+        loss, _ = agent.actor_loss(obs)
+        agent.actor_opt.zero_grad()
+        loss.backward()
+        agent.actor_opt.step()
+    assert agent.actor.pre_tanh(obs).abs().mean().item() < 1.0  # without the penalty it stays at 5-16
+
+
+def test_action_penalty_is_refused_for_sac_and_negative():
+    with pytest.raises(ValueError, match="action_penalty"):
+        AlgoConfig(algo="as-sac", action_penalty=0.1)
+    with pytest.raises(ValueError, match="action_penalty=-1"):
+        AlgoConfig(algo="ddpg", action_penalty=-1.0)
