@@ -1,16 +1,17 @@
 """PaintGym learning on the embedded synthetic targets at 64×64 on CPU: AS-DDPG against DDPG.
 
 Each run: configs/paint-synthetic.yaml (16 envs, 50 one-stroke steps per episode, small CNN,
-cVAE world model for AS-DDPG, a quarter update per env step), the same env steps for both
-algorithms. Every evaluation paints the 20 held-out test targets; the figure of merit is the
-final canvas's L2 relative to the blank canvas's, L_T / L_0 (lower is better; 1 = no better than
-a blank canvas), mean ± std over seeds of the last evaluation. The last Fig. 3 grid of each run
-is copied next to its result.
+cVAE world model for AS-DDPG, γ 0, pre-tanh action penalty 0.01, a quarter update per env step),
+the same env steps for both algorithms. Every evaluation paints the 20 held-out test targets;
+the figure of merit is the final canvas's L2 relative to the blank canvas's, L_T / L_0 (lower is
+better; 1 = no better than a blank canvas), mean ± std over seeds of the last evaluation. The
+last Fig. 3 grid of each run is copied next to its result.
 
-    python benchmarks/paint_learning.py --seeds 3 --jobs 2 --steps 6000
+    python benchmarks/paint_learning.py --seeds 3 --jobs 2 --steps 16000
     python benchmarks/paint_learning.py --report
     python benchmarks/paint_learning.py --small --seeds 3 --steps 4000 --variants as-ddpg ddpg as-ddpg-gt \
         --out benchmarks/results/paint_learning_small
+    python benchmarks/paint_learning.py --small --seeds 1 --variants as-ddpg-gt --set gamma=0.9 --out /tmp/probe
 """
 
 from __future__ import annotations
@@ -31,26 +32,36 @@ SMALL = {"canvas_size": 32, "max_episode_steps": 10, "updates_per_step": 0.5, "w
 VARIANTS = {"as-ddpg": {"algo": "as-ddpg"}, "ddpg": {"algo": "ddpg"}, "as-ddpg-gt": {"algo": "as-ddpg", "models": "ground-truth"}}
 
 
-def _job(args: tuple[str, int, str, int]) -> None:
-    variant, seed, out, steps = args
-    overrides_file = Path(out) / "overrides.json"  # written by --small: the preset's keys it changes
-    overrides = json.loads(overrides_file.read_text()) if overrides_file.exists() else {}
-    import torch
+def run_config(variant: str, seed: int, out: str, steps: int, overrides: dict | None = None):
+    """The RunConfig of one run: the preset, the variant, then `overrides` (default: those saved in
+    OUT/overrides.json by --small and --set)."""
     import yaml
 
     from afterstate_rl.distributed import RunConfig
     from afterstate_rl.distributed.config import flatten_yaml
-    from afterstate_rl.distributed.paint_runtime import PaintRuntime
 
-    torch.set_num_threads(1)
+    if overrides is None:
+        overrides_file = Path(out) / "overrides.json"
+        overrides = json.loads(overrides_file.read_text()) if overrides_file.exists() else {}
     flat = flatten_yaml(yaml.safe_load(Path(PRESET).read_text()), PRESET)
     flat.update(VARIANTS[variant], seed=seed, total_steps=steps, eval_interval=max(steps // 3, 1), progress=False,
                 checkpoint_interval=steps, keep_checkpoints=1)
     flat.update(overrides)
+    return RunConfig.from_flat(flat)
+
+
+def _job(args: tuple[str, int, str, int]) -> None:
+    variant, seed, out, steps = args
+    import torch
+
+    from afterstate_rl.distributed.paint_runtime import PaintRuntime
+
+    torch.set_num_threads(1)
+    config = run_config(variant, seed, out, steps)
     out_path = Path(out)
     run_dir = out_path / "runs" / f"{variant}-s{seed}"
     start = time.perf_counter()
-    runtime = PaintRuntime(RunConfig.from_flat(flat), run_dir)
+    runtime = PaintRuntime(config, run_dir)
     runtime.run()
     evals = sorted((run_dir / "eval").glob("step_*.json"))
     curve = [json.loads(p.read_text()) for p in evals]
@@ -76,13 +87,22 @@ def report(out: Path) -> str:
 
 
 def main() -> None:
-    parser = sweep_parser(3, 6_000, ["as-ddpg", "ddpg"], "benchmarks/results/paint_learning")
+    parser = sweep_parser(3, 16_000, ["as-ddpg", "ddpg"], "benchmarks/results/paint_learning_gamma0")
     parser.add_argument("--small", action="store_true", help="the SMALL cut of the preset (32x32, 10-step episodes)")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="preset keys to change for every run, after --small's (e.g. gamma=0.9 action_penalty=0)")
     args = parser.parse_args()
-    if args.small:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "overrides.json").write_text(json.dumps(SMALL))
-    if not args.report:
+    overrides = dict(SMALL) if args.small else {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            parser.error(f"--set {item!r} is not KEY=VALUE")
+        overrides[key] = value
+    if overrides:
+        for variant in args.variants:  # a bad key or value fails here, before anything is written
+            run_config(variant, 0, str(args.out), args.steps, overrides)
+        args.out.mkdir(parents=True, exist_ok=True)  # saved with the results: a report says which settings made them
+        (args.out / "overrides.json").write_text(json.dumps(overrides))
         run_all(_job, missing_runs(args), args.jobs)
     print(report(args.out))
 

@@ -9,7 +9,13 @@
    over the same window of env steps after warm-up; and the ray runtime with the limiter off
    against the raw vector-env rate.
 
+3. PaintGym (`--paint`): configs/paint-synthetic.yaml (64×64, 16 envs, AS-DDPG with the cVAE, a
+   quarter update per env step), env steps/s and policy updates/s of the local PaintRuntime and
+   of the Ray runtime (2 env workers, replay actor with the canvas replay, model and policy
+   learners), over the same window of env steps after warm-up.
+
     python benchmarks/ray_throughput.py [--steps 4000] [--json out.json]
+    python benchmarks/ray_throughput.py --paint [--steps 2400] [--json out.json]
 """
 
 from __future__ import annotations
@@ -92,16 +98,20 @@ def window_rates(run_dir: Path, after: int) -> dict:
     return {"env_steps_per_s": (last["env_step"] - first["env_step"]) / dt, "updates_per_s": (last["updates"] - first["updates"]) / dt}
 
 
+def local_and_ray(local_runtime: type, base: dict, tmp: Path, after: int) -> dict:
+    """Rates (window_rates after env step `after`) of `local_runtime` and of the Ray runtime with
+    2 env workers, both on the flat config `base`."""
+    local_runtime(RunConfig.from_flat(base), tmp / "local").run()
+    RayRuntime(RunConfig.from_flat({**base, "runtime": "ray", "num_workers": 2}), tmp / "ray").run()
+    return {"local": window_rates(tmp / "local", after), "ray": window_rates(tmp / "ray", after)}
+
+
 def runtime_rates(steps: int) -> dict:
     base = {"env": "HalfCheetah-v5", "algo": "as-sac", "num_envs": 16, "total_steps": steps, "warmup_steps": 1000,
             "eval_interval": 10 * steps, "eval_episodes": 1, "eval_max_episode_steps": 10, "log_interval": 256,
             "checkpoint_interval": 10 * steps, "progress": False}
-    out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        LocalRuntime(RunConfig.from_flat(base), Path(tmp) / "local").run()
-        out["local"] = window_rates(Path(tmp) / "local", 1500)
-        RayRuntime(RunConfig.from_flat({**base, "runtime": "ray", "num_workers": 2}), Path(tmp) / "ray").run()
-        out["ray"] = window_rates(Path(tmp) / "ray", 1500)
+        out = local_and_ray(LocalRuntime, base, Path(tmp), 1500)
         RayRuntime(RunConfig.from_flat({**base, "runtime": "ray", "num_workers": 2, "samples_per_insert": 0,
                                         "total_steps": 25 * steps}), Path(tmp) / "ray_nolimit").run()
         out["ray_no_limiter"] = window_rates(Path(tmp) / "ray_nolimit", 1500)
@@ -117,12 +127,41 @@ def runtime_rates(steps: int) -> dict:
     return out
 
 
+def paint_rates(steps: int) -> dict:
+    import yaml
+
+    from afterstate_rl.distributed.config import flatten_yaml
+    from afterstate_rl.distributed.paint_runtime import PaintRuntime
+
+    preset = "configs/paint-synthetic.yaml"
+    base = {**flatten_yaml(yaml.safe_load(Path(preset).read_text()), preset), "total_steps": steps, "warmup_steps": 1000,
+            "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": 128, "checkpoint_interval": 10 * steps,
+            "progress": False}
+    with tempfile.TemporaryDirectory() as tmp:
+        return local_and_ray(PaintRuntime, base, Path(tmp), 1200)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--steps", type=int, default=4000)
     parser.add_argument("--json")
+    parser.add_argument("--paint", action="store_true", help="only the PaintGym runtimes (3.)")
     args = parser.parse_args()
     ray.init(num_cpus=2, include_dashboard=False)
+    if args.paint:
+        import torch
+
+        torch.set_num_threads(1)
+        results = {"date": time.strftime("%Y-%m-%d"), "paint": paint_rates(args.steps)}
+        ray.shutdown()
+        local, remote = results["paint"]["local"], results["paint"]["ray"]
+        for name, r in (("local", local), ("ray", remote)):
+            print(f"PaintGym {name}: {r['env_steps_per_s']:.0f} env steps/s, {r['updates_per_s']:.2f} policy updates/s")
+        print(f"ray / local: env steps {remote['env_steps_per_s'] / local['env_steps_per_s']:.2f}x, "
+              f"updates {remote['updates_per_s'] / local['updates_per_s']:.2f}x")
+        if args.json:
+            Path(args.json).write_text(json.dumps(results, indent=2))
+        return
     results = {"date": time.strftime("%Y-%m-%d"), "replay": {k: replay_rates(k) for k in SHAPES}}
     results["runtimes"] = runtime_rates(args.steps)
     ray.shutdown()
