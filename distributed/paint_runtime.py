@@ -56,12 +56,12 @@ def transition_rows(obs: dict[str, np.ndarray], obs_target: np.ndarray, action: 
 
 def planes_batch(sample: dict[str, np.ndarray], episode_steps: int) -> dict[str, torch.Tensor]:
     """A CanvasReplay sample as the Agent's batch: (B, 7, S, S) planes for s and s₁."""
-    canvas, next_canvas, target = (torch.from_numpy(np.ascontiguousarray(sample[k])) for k in ("canvas", "next_canvas", "target"))
-    step = torch.from_numpy(np.ascontiguousarray(sample["step"]))
+    # A sample that came through Ray is a read-only view of the object store; copy only those.
+    tensor = {k: torch.from_numpy(np.require(v, requirements="CW")) for k, v in sample.items()}
+    canvas, next_canvas, target, step = tensor["canvas"], tensor["next_canvas"], tensor["target"], tensor["step"]
     return {"obs": observation_planes(canvas, target, step, episode_steps),
             "next_obs": observation_planes(next_canvas, target, step + 1, episode_steps),
-            "action": torch.from_numpy(np.ascontiguousarray(sample["action"])), "reward": torch.from_numpy(np.ascontiguousarray(sample["reward"])),
-            "terminated": torch.from_numpy(np.ascontiguousarray(sample["terminated"]))}
+            "action": tensor["action"], "reward": tensor["reward"], "terminated": tensor["terminated"]}
 
 
 def task_images(task: TaskConfig, seed: int):
