@@ -103,6 +103,7 @@ def main() -> None:
             run_config(variant, 0, str(args.out), args.steps, overrides)
         args.out.mkdir(parents=True, exist_ok=True)  # saved with the results: a report says which settings made them
         (args.out / "overrides.json").write_text(json.dumps(overrides))
+    if not args.report:
         run_all(_job, missing_runs(args), args.jobs)
     print(report(args.out))
 
