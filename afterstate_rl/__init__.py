@@ -12,14 +12,17 @@ from afterstate_rl.distributed import (
     ReplayBuffer,
     RunConfig,
     RuntimeConfig,
-    evaluate,
+    Schedule,
+    evaluate_run,
+    make_replay,
 )
-from afterstate_rl.envs import TASKS, TaskConfig, make_vector
-from afterstate_rl.learners import ALGOS, Agent, AlgoConfig, build
+from afterstate_rl.envs import TASKS, Chunk, TaskConfig, make_vector, task_kind
+from afterstate_rl.learners import ALGOS, Agent, AlgoConfig, Batch, ModelLearner, PolicyLearner, build
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "ALGOS", "TASKS", "Agent", "AlgoConfig", "CheckpointError", "ConfigError", "LocalRuntime",
-    "NonFiniteEnvError", "ReplayBuffer", "RunConfig", "RuntimeConfig", "TaskConfig", "build", "evaluate", "make_vector",
+    "ALGOS", "TASKS", "Agent", "AlgoConfig", "Batch", "CheckpointError", "Chunk", "ConfigError", "LocalRuntime",
+    "ModelLearner", "NonFiniteEnvError", "PolicyLearner", "ReplayBuffer", "RunConfig", "RuntimeConfig", "Schedule",
+    "TaskConfig", "build", "evaluate_run", "make_replay", "make_vector", "task_kind",
 ]

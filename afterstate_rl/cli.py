@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
 from pathlib import Path
@@ -10,14 +11,20 @@ from typing import Sequence
 
 import yaml
 
-from afterstate_rl.distributed import CheckpointError, ConfigError, LocalRuntime, NonFiniteEnvError, RunConfig, read_run_config
+from afterstate_rl.distributed import CheckpointError, ConfigError, LocalRuntime, NonFiniteEnvError, RunConfig, evaluate_run, read_run_config
 from afterstate_rl.distributed.config import flatten_yaml
-from afterstate_rl.distributed.local import evaluate_run
+from afterstate_rl.distributed.resources import ResourceError
 from afterstate_rl.envs import TASKS
 from afterstate_rl.envs.paint import DatasetError
 from afterstate_rl.learners import ALGOS
 
 EPILOG = f"algorithms: {', '.join(ALGOS)}\ntasks: {', '.join(TASKS)}"
+
+
+def run_folder_name(algo: str, env: str, seed: int, stamp: str) -> str:
+    """`<algo>-<env>-s<seed>-<stamp>` as one flat folder name: `/`, `\\`, `:` and anything else
+    outside [A-Za-z0-9._-] become `-` (afterstate_rl/PaintGym-v0 -> afterstate_rl-PaintGym-v0)."""
+    return re.sub(r"[^A-Za-z0-9._-]", "-", f"{algo}-{env}-s{seed}-{stamp}")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -82,7 +89,8 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
     if args.no_progress:
         flat["progress"] = False
     config = RunConfig.from_flat(flat)
-    run_dir = args.run_dir or Path("runs") / f"{config.algo.algo}-{config.task.env}-s{config.runtime.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+    run_dir = args.run_dir or Path("runs") / run_folder_name(config.algo.algo, config.task.env, config.runtime.seed,
+                                                             time.strftime("%Y%m%d-%H%M%S"))
     if (run_dir / "config.yaml").exists():
         raise ConfigError(f"run folder {run_dir} already holds a run; continue it with --resume {run_dir} or choose another --run-dir")
     return config, run_dir, False
@@ -97,10 +105,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                 from afterstate_rl.distributed.ray_runtime import RayRuntime
 
                 runtime = RayRuntime(config, run_dir, resume=resume)
-            elif config.task.is_paint:
-                from afterstate_rl.distributed.paint_runtime import PaintRuntime
-
-                runtime = PaintRuntime(config, run_dir, resume=resume)
             else:
                 runtime = LocalRuntime(config, run_dir, resume=resume)
             last = runtime.run()
@@ -108,7 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             record = evaluate_run(args.run_dir, args.episodes, args.seed, args.video)
             print(f"{args.run_dir} at env step {record['env_step']}: return {record['mean']:.2f} ± {record['std']:.2f} over {record['episodes']} episodes")
-    except (ConfigError, CheckpointError, DatasetError) as exc:
+    except (ConfigError, CheckpointError, DatasetError, ResourceError) as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)
         return 2
     except NonFiniteEnvError as exc:

@@ -73,8 +73,9 @@ def run_sb3(seed: int, steps: int) -> dict:
     from stable_baselines3 import SAC
     from stable_baselines3.common.env_util import make_vec_env
 
-    from afterstate_rl.distributed.local import EVAL_SEED_OFFSET, evaluate
+    from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET
     from afterstate_rl.envs import TaskConfig, make_eval_vector
+    from afterstate_rl.envs.kinds import evaluate_vector
 
     torch.set_num_threads(1)
     env = make_vec_env(lambda: gym.make("Pendulum-v1", max_episode_steps=100), n_envs=16, seed=seed)
@@ -83,16 +84,15 @@ def run_sb3(seed: int, steps: int) -> dict:
                 device="cpu", seed=seed)
     eval_env = make_eval_vector(TaskConfig(env="Pendulum-v1"), 10, seed + EVAL_SEED_OFFSET)
 
-    class Adapter:  # SB3 acts in Pendulum's [-2, 2] torque units; our eval env takes [-1, 1]
-        def act(self, obs, deterministic=True):
-            return model.predict(obs, deterministic=True)[0] / 2.0
+    def act(obs):  # SB3 acts in Pendulum's [-2, 2] torque units; our eval env takes [-1, 1]
+        return model.predict(obs, deterministic=True)[0] / 2.0
 
     eval_steps, returns = [], []
     start = time.perf_counter()
     while model.num_timesteps < steps:
         model.learn(total_timesteps=EVAL_EVERY, reset_num_timesteps=False)
         eval_steps.append(int(model.num_timesteps))
-        returns.append(float(evaluate(Adapter(), eval_env, seed + EVAL_SEED_OFFSET).mean()))
+        returns.append(float(evaluate_vector(act, eval_env, seed + EVAL_SEED_OFFSET).mean()))
     return {"variant": "sb3-sac", "seed": seed, "wall_s": time.perf_counter() - start, "steps": eval_steps, "returns": returns}
 
 

@@ -19,9 +19,8 @@ import numpy as np
 import torch
 import yaml
 
-from afterstate_rl.distributed import RunConfig
+from afterstate_rl.distributed import LocalRuntime, RunConfig
 from afterstate_rl.distributed.config import flatten_yaml
-from afterstate_rl.distributed.paint_runtime import PaintRuntime
 
 PRESET = "configs/paint-mnist.yaml"  # the paper-scale preset; the data set is swapped for synthetic targets
 
@@ -39,12 +38,11 @@ def main() -> None:
                 algo=args.algo, progress=False, warmup_steps=flat["num_envs"] * 20, buffer_size=20_000)
     run_dir = Path("/tmp/paint_gpu_run")
     shutil.rmtree(run_dir, ignore_errors=True)
-    runtime = PaintRuntime(RunConfig.from_flat(flat), run_dir)
+    runtime = LocalRuntime(RunConfig.from_flat(flat), run_dir)
     sync = torch.cuda.synchronize if args.device.startswith("cuda") else (lambda: None)
-    obs, episode_return = runtime._reset_obs(), np.zeros(runtime.env.num_envs)
     start = time.perf_counter()
     for _ in range(20):  # warm-up steps: random strokes
-        obs, _ = runtime.collect_step(obs, episode_return)
+        runtime.collect(1)
     random_rate = runtime.env_step / (time.perf_counter() - start)
     window = type("W", (), {"losses": {}, "loss_count": 0})()
     runtime._update(window)  # compile/cudnn autotune outside the timing
@@ -56,7 +54,7 @@ def main() -> None:
     update_rate = args.updates / (time.perf_counter() - start)
     steps_before, start = runtime.env_step, time.perf_counter()
     for _ in range(20):  # policy steps
-        obs, _ = runtime.collect_step(obs, episode_return)
+        runtime.collect(1)
     sync()
     policy_rate = (runtime.env_step - steps_before) / (time.perf_counter() - start)
     result = {"date": time.strftime("%Y-%m-%d"), "device": torch.cuda.get_device_name() if args.device.startswith("cuda") else "cpu",

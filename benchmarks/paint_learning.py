@@ -54,14 +54,14 @@ def _job(args: tuple[str, int, str, int]) -> None:
     variant, seed, out, steps = args
     import torch
 
-    from afterstate_rl.distributed.paint_runtime import PaintRuntime
+    from afterstate_rl.distributed import LocalRuntime
 
     torch.set_num_threads(1)
     config = run_config(variant, seed, out, steps)
     out_path = Path(out)
     run_dir = out_path / "runs" / f"{variant}-s{seed}"
     start = time.perf_counter()
-    runtime = PaintRuntime(config, run_dir)
+    runtime = LocalRuntime(config, run_dir)
     runtime.run()
     evals = sorted((run_dir / "eval").glob("step_*.json"))
     curve = [json.loads(p.read_text()) for p in evals]

@@ -22,7 +22,7 @@ import torch
 
 from afterstate_rl.distributed import LocalRuntime, RunConfig
 from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
-from afterstate_rl.envs import make_vector, real_next_obs
+from afterstate_rl.envs import Chunk, make_vector, real_next_obs
 from afterstate_rl.learners import AlgoConfig, build
 
 TASK = "HalfCheetah-v5"
@@ -49,13 +49,11 @@ def ours_updates_per_s(algo: str, data: dict, updates: int) -> float:
     obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
     agent = build(AlgoConfig(algo=algo, batch_size=BATCH, hidden_sizes=HIDDEN), obs_dim, act_dim, TASK)
     replay = ReplayBuffer(len(data["obs"]), transition_fields(obs_dim, act_dim))
-    replay.add(data)
+    replay.add(Chunk(data, lanes=1))
     rng = np.random.default_rng(0)
 
     def one() -> None:  # exactly what LocalRuntime._update does per update
-        batch = {k: torch.from_numpy(v) for k, v in replay.sample(BATCH, rng).items()}
-        agent.model_update(batch)
-        agent.policy_update(batch)
+        agent.update(replay.sample(BATCH, rng).to("cpu"))
 
     for _ in range(20):
         one()
@@ -126,11 +124,9 @@ def collector_rates(num_envs: int, steps: int) -> tuple[float, float]:
 
     with tempfile.TemporaryDirectory() as tmp:
         runtime = LocalRuntime(config, tmp)
-        obs = runtime._reset_obs()
-        episode_return = np.zeros(num_envs)
         start = time.perf_counter()
         for _ in range(steps):
-            obs, _ = runtime.collect_step(obs, episode_return)
+            runtime.collect(1)  # one vector step into replay, as the local loop does
         ours = steps * num_envs / (time.perf_counter() - start)
     return raw, ours
 

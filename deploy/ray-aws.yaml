@@ -86,10 +86,17 @@ available_node_types:
             VolumeSize: 100
             VolumeType: gp3
   worker.gpu:
+    # Where the learners go when they ask for a GPU (`--set policy_learner_gpus=1`,
+    # `model_learner_gpus=0.5`, ...; deploy/README.md, "Learners on GPUs"). Env workers ask for no
+    # GPU, and Ray keeps such actors off GPU nodes while CPU nodes have room. Raise max_workers
+    # for more concurrent GPU runs (one GPU per g5.xlarge, shared by fractional requests); set
+    # min_workers: 1 to keep one up, since a GPU node boots in minutes and a run waits only
+    # seconds for the resources it asks for.
     min_workers: 0
     max_workers: 2
-    # CPU, memory and the GPU are detected from the instance type.
-    resources: {}
+    # Stated rather than detected from the instance type, so this file says what a learner can
+    # count on: a g5.xlarge has 4 vCPUs and one NVIDIA A10G (24 GB). Keep in step with InstanceType.
+    resources: {"CPU": 4, "GPU": 1}
     node_config:
       InstanceType: g5.xlarge
       BlockDeviceMappings:

@@ -27,7 +27,15 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from afterstate_rl.distributed.replay import ReplayError
+import torch
+
+from afterstate_rl.envs import CanvasStorage, Chunk
+from afterstate_rl.envs.paint import observation_planes
+from afterstate_rl.learners import Batch
+
+
+class ReplayError(ValueError):
+    """A replay refused rows, a sample or a snapshot (also raised by replay.ReplayBuffer)."""
 
 _RING = ("canvas_id", "next_id", "target_index", "step", "action", "reward", "terminated")
 _META = ("capacity", "canvas_shape", "act_dim", "max_lanes", "episode_steps", "num_targets",
@@ -115,7 +123,15 @@ class CanvasReplay:
             raise ReplayError("field 'step': expected values >= 0, got a negative step")
         return n
 
-    def add(self, rows: dict[str, np.ndarray], lanes: int, source: int = 0) -> None:
+    @classmethod
+    def from_spec(cls, spec: CanvasStorage, capacity: int) -> "CanvasReplay":
+        return cls(capacity, spec.canvas_shape, spec.act_dim, spec.targets, spec.max_lanes, spec.episode_steps)
+
+    def add(self, chunk: Chunk) -> None:
+        """Insert a chunk of its source's n = T·lanes rows in time-major order."""
+        self.add_rows(chunk.rows, chunk.lanes, chunk.source)
+
+    def add_rows(self, rows: dict[str, np.ndarray], lanes: int, source: int = 0) -> None:
         """Insert n = T·lanes rows in time-major order (row k: lane k % lanes of vector step k // lanes).
 
         rows: canvas, next_canvas (n, H, W, 3) uint8; target_index, step (n,) int; action (n, act_dim);
@@ -176,7 +192,17 @@ class CanvasReplay:
             if k < hi - lo:
                 break
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, batch_size: int, rng: np.random.Generator, num_batches: int | None = None) -> Batch:
+        """B transitions as a Batch of the learners' (B, 7, H, W) float32 planes for s and s₁
+        (k stacked batches, (k, B, ...), with `num_batches` = k)."""
+        if num_batches is not None:
+            return Batch.stack([self.sample(batch_size, rng) for _ in range(num_batches)])
+        t = {k: torch.from_numpy(v) for k, v in self.sample_rows(batch_size, rng).items()}
+        return Batch(observation_planes(t["canvas"], t["target"], t["step"], self.episode_steps).numpy(), t["action"].numpy(),
+                     t["reward"].numpy(), observation_planes(t["next_canvas"], t["target"], t["step"] + 1, self.episode_steps).numpy(),
+                     t["terminated"].numpy())
+
+    def sample_rows(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """B transitions uniformly with replacement: canvas, next_canvas, target (B, H, W, 3) uint8;
         target_index, step (B,) int64; action (B, act_dim), reward, terminated (B,) float32."""
         if self.size == 0:
@@ -217,9 +243,10 @@ class CanvasReplay:
         os.replace(tmp, path)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, targets: np.ndarray) -> "CanvasReplay":
+    def load(cls, path: str | os.PathLike, spec: CanvasStorage | np.ndarray) -> "CanvasReplay":
         """Read a snapshot written by `save`; raises ReplayError naming the file if it is bad or
-        was taken with a different data set (length or image shape of `targets`)."""
+        was taken with a different data set (length or image shape of the spec's `targets`)."""
+        targets = spec.targets if isinstance(spec, CanvasStorage) else spec
         try:
             with pa.memory_map(str(path), "r") as source:
                 table = pa.ipc.open_file(source).read_all()

@@ -18,6 +18,7 @@ from afterstate_rl.envs import TASKS, TaskConfig, task_spec
 from afterstate_rl.learners import AlgoConfig
 
 RUNTIMES = ("local", "ray")
+DEFAULT_MODEL_WARMUP = 50
 
 
 class ConfigError(ValueError):
@@ -56,8 +57,16 @@ class RuntimeConfig:
     limiter_tolerance: float | None = None  # in sampled transitions; None: twice the smallest deadlock-free band
     chunk_size: int = 256  # transitions per insert call of an EnvWorker
     sample_batches: int = 4  # batches per sample call of a learner
-    publish_every: int = 50  # learner updates between weight publications
+    publish_every: int = 50  # policy learner updates between actor weight publications (to the env workers)
+    model_publish_every: int = 4  # model learner updates between model weight publications (to the policy learner)
+    model_warmup_updates: int | None = None  # the policy learner starts once a model this trained is published; None: 50, or fewer if the limiter allows fewer
+    max_model_lag: int = 8  # the policy learner's model has at least (its own updates − this) model updates
     worker_resource: str | None = None  # a custom Ray resource each EnvWorker needs one unit of
+    policy_learner_gpus: float = 0.0  # GPUs (fractional allowed) Ray reserves for the policy learner
+    policy_learner_cpus: float = 0.5
+    model_learner_gpus: float = 0.0
+    model_learner_cpus: float = 0.5
+    resource_wait_s: float = 10.0  # how long to wait for the cluster to offer what the actors need
 
     def __post_init__(self) -> None:
         if self.runtime not in RUNTIMES:
@@ -72,11 +81,19 @@ class RuntimeConfig:
             raise ConfigError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
         if self.updates_per_step <= 0:
             raise ConfigError(f"updates_per_step must be > 0, got {self.updates_per_step}")
-        for name in ("num_workers", "chunk_size", "sample_batches", "publish_every"):
+        if self.model_warmup_updates is not None and self.model_warmup_updates < 0:
+            raise ConfigError(f"model_warmup_updates must be >= 0 or null, got {self.model_warmup_updates}")
+        for name in ("num_workers", "chunk_size", "sample_batches", "publish_every", "model_publish_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)}")
         if self.envs_per_worker is not None and self.envs_per_worker < 1:
             raise ConfigError(f"envs_per_worker must be >= 1 or null, got {self.envs_per_worker}")
+        if self.max_model_lag < self.model_publish_every:
+            raise ConfigError(f"max_model_lag={self.max_model_lag} must be >= model_publish_every={self.model_publish_every}: "
+                              "a lag below the publication interval can leave the policy learner waiting for a model never published")
+        for name in ("policy_learner_gpus", "policy_learner_cpus", "model_learner_gpus", "model_learner_cpus", "resource_wait_s"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.samples_per_insert is not None and self.samples_per_insert < 0:
             raise ConfigError(f"samples_per_insert must be >= 0 (0 turns the rate limiter off) or null, got {self.samples_per_insert}")
 
@@ -158,8 +175,13 @@ class RunConfig:
             except RateLimiterConfigError as exc:
                 raise ConfigError(str(exc)) from exc
         if self.runtime.runtime == "ray" and self.runtime.device != "cpu":
-            raise ConfigError(f"device={self.runtime.device!r}: the Ray runtime's learners run on CPU; use device=cpu "
-                              "(or runtime=local for a GPU learner)")
+            raise ConfigError(f"device={self.runtime.device!r} is the local runtime's; on the Ray runtime each learner runs on "
+                              "the device Ray assigns it: set policy_learner_gpus / model_learner_gpus (fractions allowed)")
+        wanted = self.runtime.model_warmup_updates
+        if self.runtime.runtime == "ray" and wanted is not None and wanted > self._reachable_model_lead():
+            raise ConfigError(f"model_warmup_updates={wanted}: the rate limiter lets the model learner run at most "
+                              f"{self._reachable_model_lead()} updates ahead of the policy learner (limiter_tolerance="
+                              f"{self.rate_limiter()[1]:g} sampled transitions); lower model_warmup_updates or raise limiter_tolerance")
         if self.task.is_paint and self.task.reward == "wgan" and self.runtime.runtime == "ray":
             raise ConfigError("reward='wgan' runs on runtime='local' only: the Ray env workers would need the "
                               "discriminator, which is trained alongside, broadcast to them")
@@ -174,6 +196,21 @@ class RunConfig:
                 raise ConfigError(f"models='ground-truth' needs exact models, which env={self.task.env!r} lacks; tasks with them: {', '.join(with_gt)}")
 
     # ----- derived settings of the Ray runtime -------------------------------------------------
+    def _reachable_model_lead(self) -> int:
+        """Updates the model learner is sure to be allowed before the policy learner's first
+        (within the limiter's band; unbounded with the limiter off)."""
+        limiter = self.rate_limiter()
+        if limiter is None:
+            return 2**62
+        k = self.runtime.sample_batches
+        return int(limiter[1] // (self.algo.batch_size * k)) * k
+
+    @property
+    def model_warmup(self) -> int:
+        """Model updates the policy learner waits for (model_warmup_updates, or its default)."""
+        wanted = self.runtime.model_warmup_updates
+        return min(DEFAULT_MODEL_WARMUP, self._reachable_model_lead()) if wanted is None else wanted
+
     @property
     def envs_per_worker(self) -> int:
         rt = self.runtime

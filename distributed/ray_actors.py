@@ -1,11 +1,18 @@
-"""The Ray actors of the distributed runtime (DESIGN.md's data flow):
+"""The Ray actors of the distributed runtime (DESIGN.md's data flow), each a thin wrapper around
+the same objects the local runtime composes:
 
-    EnvWorker ×N --chunks--> ReplayActor --batches--> Learner("model"), Learner("policy")
-    Learner("model") --model weights--> Learner("policy") --actor weights--> EnvWorkers
+    EnvWorker ×N (a TaskKind collector) --Chunks--> ReplayActor (a replay) --Batches--> LearnerActor ×2
+    model LearnerActor (ModelLearner) --model weights--> policy LearnerActor (PolicyLearner) --actor weights--> EnvWorkers
 
-Weights travel through a WeightStore: a publisher hands it a state dict with a version, the
-store `ray.put`s it once (so the store, which outlives learner restarts, owns the object) and
-consumers receive the ref and fetch it only when the version is newer than theirs.
+Weights travel through a WeightStore: a publisher hands it a CPU state dict with a version (the
+publisher's update count), the store `ray.put`s it once (so the store, which outlives learner
+restarts, owns the object) and consumers receive the ref and fetch it only when the version is
+newer than theirs.
+
+Model freshness: the policy learner makes no update until the model learner has published a
+model trained for `model_warmup_updates` updates, and before its update p it holds a model with
+at least p − `max_model_lag` updates, waiting for a newer publish if need be; the lag it saw
+(its updates minus its model's) is in its stats.
 
 Every actor is created with `max_restarts=-1, max_task_retries=-1`: Ray restarts a dead actor by
 calling its constructor again with the same arguments and re-runs its interrupted `run` call.
@@ -28,25 +35,48 @@ import numpy as np
 import ray
 import torch
 
-from afterstate_rl.distributed.canvas_replay import CanvasReplay
 from afterstate_rl.distributed.checkpoint import list_checkpoints
 from afterstate_rl.distributed.config import RunConfig
-from afterstate_rl.distributed.paint_runtime import canvas_replay, paint_vector, planes, planes_batch, task_images, transition_rows
 from afterstate_rl.distributed.rate_limiter import SampleToInsertRatio
-from afterstate_rl.distributed.replay import FieldSpec, ReplayBuffer
-from afterstate_rl.envs import make_vector, real_next_obs
-from afterstate_rl.learners import Policy, build
+from afterstate_rl.distributed.replay import load_replay, make_replay
+from afterstate_rl.distributed.resources import current_learner_device
+from afterstate_rl.envs import Chunk, task_kind
+from afterstate_rl.learners import Batch, Policy, make_model_learner, make_policy_learner
+from afterstate_rl.learners.agent import split_state
 
 MAX_INFLIGHT = 2  # outstanding calls per producer or consumer: back-pressure, not a full object store
 WEIGHT_POLL_S = 0.2  # consumers ask the WeightStore for a newer version at most this often
-
-
-class NonFiniteTransitionError(RuntimeError):
-    pass
+FULL_STATE_EVERY = 10  # publications between two full-state publications (what a restarted learner resumes from)
+MODEL_WAIT_S = 0.002  # polling period while the policy learner waits for a fresh enough model
 
 
 def _reconstructed() -> bool:
     return ray.get_runtime_context().was_current_actor_reconstructed
+
+
+def to_cpu(state: Any) -> Any:
+    """A state dict (nested dicts, lists, tensors) with every tensor on the CPU: weights travel as CPU state dicts."""
+    if isinstance(state, torch.Tensor):
+        return state.detach().cpu()
+    if isinstance(state, dict):
+        return {k: to_cpu(v) for k, v in state.items()}
+    if isinstance(state, (list, tuple)):
+        return type(state)(to_cpu(v) for v in state)
+    return state
+
+
+class Clock:
+    """Busy and blocked seconds of an actor since it started, for the busy/blocked fractions."""
+
+    def __init__(self) -> None:
+        self.start = time.perf_counter()
+        self.busy = 0.0
+        self.blocked = 0.0
+
+    def fractions(self) -> dict[str, float]:
+        wall = max(time.perf_counter() - self.start, 1e-9)
+        return {"busy_s": self.busy, "blocked_s": self.blocked, "wall_s": wall,
+                "busy_fraction": self.busy / wall, "blocked_fraction": self.blocked / wall}
 
 
 @ray.remote(num_cpus=0)
@@ -70,16 +100,16 @@ class WeightStore:
 
 
 class Subscription:
-    """A consumer's view of one name in the WeightStore: asks at most every WEIGHT_POLL_S and
-    returns a state dict only when a newer version than the one it holds was published."""
+    """A consumer's view of one name in the WeightStore: asks at most every WEIGHT_POLL_S (unless
+    forced) and returns a state dict only when a newer version than the one it holds was published."""
 
     def __init__(self, store: Any, name: str) -> None:
         self.store, self.name = store, name
         self.version = -1
         self._last_poll = -float("inf")
 
-    def newer(self) -> dict | None:
-        if self.version >= 0 and time.monotonic() - self._last_poll < WEIGHT_POLL_S:
+    def newer(self, force: bool = False) -> dict | None:
+        if not force and self.version >= 0 and time.monotonic() - self._last_poll < WEIGHT_POLL_S:
             return None
         self._last_poll = time.monotonic()
         found = ray.get(self.store.get.remote(self.name, self.version))
@@ -91,40 +121,34 @@ class Subscription:
 
 @ray.remote(num_cpus=0.25)
 class ReplayActor:
-    """The shared ReplayBuffer behind Ray, with a per-learner samples-per-insert rate limiter.
+    """The run's replay (the task kind's storage) behind Ray, with a per-learner samples-per-insert
+    rate limiter.
 
     Async: an insert or sample that the limiter refuses waits on a condition without blocking
     the actor, so the other side's calls still get through and release it.
     """
 
-    def __init__(self, capacity: int, fields: FieldSpec | None, limiter: tuple[float, float] | None, min_size: int,
-                 consumers: tuple[str, ...], seed: int, run_dir: str, paint_config: dict | None = None) -> None:
-        """`fields` of a ReplayBuffer; or, for PaintGym, `paint_config` (the run's flat config)
-        and a CanvasReplay over the run's training images, loaded here."""
-        self.canvas = paint_config is not None
-        if self.canvas:
-            config = RunConfig.from_flat(paint_config)
-            images = task_images(config.task, config.runtime.seed).train
-            self.buffer = canvas_replay(config, images, config.envs_per_worker)
-            load = lambda path: CanvasReplay.load(path, images)  # noqa: E731
-        else:
-            self.buffer = ReplayBuffer(capacity, fields)
-            load = ReplayBuffer.load
+    def __init__(self, flat_config: dict, consumers: tuple[str, ...], run_dir: str) -> None:
+        config = RunConfig.from_flat(flat_config)
+        kind = task_kind(config.task, config.runtime.seed)
+        storage = kind.storage(config.envs_per_worker)
+        self.buffer = make_replay(storage, config.runtime.buffer_size)
         # A fresh start (or a restart after a crash) begins from the newest checkpoint's snapshot.
         snapshots = list_checkpoints(Path(run_dir))
         if snapshots:
-            self.buffer = load(snapshots[-1] / "replay.arrow")
+            self.buffer = load_replay(snapshots[-1] / "replay.arrow", storage)
         self.restored_inserted = self.buffer.inserted
-        self.min_size = min_size
+        self.min_size = config.min_replay_size
         self.limiter = None
-        if limiter is not None:
-            spi, tolerance = limiter
-            self.limiter = SampleToInsertRatio(spi, min_size, tolerance, consumers, inserts=self.buffer.inserted)
-            balanced = int(max(0, self.buffer.inserted - min_size) * spi)  # a restored buffer owes nothing
+        if config.rate_limiter() is not None:
+            spi, tolerance = config.rate_limiter()
+            self.limiter = SampleToInsertRatio(spi, self.min_size, tolerance, consumers, inserts=self.buffer.inserted)
+            balanced = int(max(0, self.buffer.inserted - self.min_size) * spi)  # a restored buffer owes nothing
             self.limiter.samples = {c: balanced for c in consumers}
         self.samples = {c: 0 for c in consumers}
-        self.rng = np.random.default_rng(seed + (os.getpid() if _reconstructed() else 0))
-        self.blocked = {"insert": 0.0, "sample": 0.0}
+        self.rng = np.random.default_rng(config.runtime.seed + (os.getpid() if _reconstructed() else 0))
+        self.waited = {"insert": 0.0, "sample": 0.0}
+        self.clock = Clock()
         self._cond: asyncio.Condition | None = None
 
     def _condition(self) -> asyncio.Condition:
@@ -132,27 +156,25 @@ class ReplayActor:
             self._cond = asyncio.Condition()
         return self._cond
 
-    async def insert(self, rows: dict[str, np.ndarray], lanes: int | None = None, source: int = 0) -> int:
-        """Store n rows, waiting while the limiter says the learners are too far behind.
-        Returns the number of transitions ever inserted. (PaintGym rows come with their
-        producer's `lanes` and `source`, which the canvas replay needs to store canvases once.)"""
-        n = len(rows["action"])
+    async def insert(self, chunk: Chunk) -> int:
+        """Store a chunk, waiting while the limiter says the learners are too far behind.
+        Returns the number of transitions ever inserted."""
+        n = len(chunk)
         cond = self._condition()
         start = time.perf_counter()
         async with cond:
             await cond.wait_for(lambda: self.limiter is None or self.limiter.can_insert(n, len(self.buffer)))
-            self.blocked["insert"] += time.perf_counter() - start
-            if self.canvas:
-                self.buffer.add(rows, lanes, source)
-            else:
-                self.buffer.add(rows)
+            begun = time.perf_counter()
+            self.waited["insert"] += begun - start
+            self.buffer.add(chunk)
             if self.limiter is not None:
                 self.limiter.inserts += n
             cond.notify_all()
+        self.clock.busy += time.perf_counter() - begun
         return self.buffer.inserted
 
-    async def sample(self, consumer: str, batch_size: int, num_batches: int) -> dict[str, np.ndarray]:
-        """`num_batches` uniform batches, shaped (num_batches, batch_size, ...)."""
+    async def sample(self, consumer: str, batch_size: int, num_batches: int) -> Batch:
+        """`num_batches` uniform batches stacked, shaped (num_batches, batch_size, ...)."""
         n = batch_size * num_batches
         cond = self._condition()
         start = time.perf_counter()
@@ -162,13 +184,13 @@ class ReplayActor:
             else:
                 await cond.wait_for(lambda: self.limiter.can_sample(consumer, n, len(self.buffer)))
                 self.limiter.samples[consumer] += n
-            self.blocked["sample"] += time.perf_counter() - start
+            begun = time.perf_counter()
+            self.waited["sample"] += begun - start
             self.samples[consumer] += n
             cond.notify_all()
-        if self.canvas:
-            batches = [self.buffer.sample(batch_size, self.rng) for _ in range(num_batches)]
-            return {k: np.stack([b[k] for b in batches]) for k in batches[0]}
-        return self.buffer.sample(batch_size, self.rng, num_batches)
+        batch = self.buffer.sample(batch_size, self.rng, num_batches)
+        self.clock.busy += time.perf_counter() - begun
+        return batch
 
     def save(self, path: str) -> int:
         """Snapshot to `path` (Arrow IPC); returns the transitions ever inserted it holds."""
@@ -179,13 +201,13 @@ class ReplayActor:
         counted = max(0, self.buffer.inserted - self.min_size)
         return {"size": len(self.buffer), "inserted": self.buffer.inserted, "samples": dict(self.samples),
                 "samples_per_insert": {c: (s / counted if counted else None) for c, s in self.samples.items()},
-                "blocked_insert_s": self.blocked["insert"], "blocked_sample_s": self.blocked["sample"],
-                "pid": os.getpid(), "restored_inserted": self.restored_inserted}
+                "blocked_insert_s": self.waited["insert"], "blocked_sample_s": self.waited["sample"],
+                "pid": os.getpid(), "restored_inserted": self.restored_inserted, **self.clock.fractions()}
 
 
 @ray.remote(num_cpus=0.25, max_concurrency=4)
 class EnvWorker:
-    """Steps its own vector env with the latest actor weights and ships transitions in chunks."""
+    """Collects with its task kind's collector and the latest actor weights; ships Chunks."""
 
     def __init__(self, flat_config: dict, index: int, replay: Any, store: Any) -> None:
         self.config = config = RunConfig.from_flat(flat_config)
@@ -194,29 +216,15 @@ class EnvWorker:
         # Seeds distinct per worker (and per restart), derived from the run seed.
         entropy = [config.runtime.seed, index] + ([os.getpid(), time.time_ns()] if _reconstructed() else [])
         seed = int(np.random.SeedSequence(entropy).generate_state(1)[0] % 2**31)
-        self.n = config.envs_per_worker
-        self.paint = config.task.is_paint
-        if self.paint:
-            self.env = paint_vector(config.task, self.n, task_images(config.task, config.runtime.seed).train)
-            self.obs, info = self.env.reset(seed=seed)
-            self.obs_target = info["target_index"]
-            size = config.task.canvas_size
-            obs_shape: int | tuple[int, ...] = (7, size, size)
-        else:
-            self.env = make_vector(config.task.env, self.n, seed, config.task.max_episode_steps)
-            self.obs = self.env.reset(seed=seed)[0].astype(np.float32)
-            obs_shape = int(np.prod(self.env.single_observation_space.shape))
-        self.act_dim = int(np.prod(self.env.single_action_space.shape))
-        self.policy = Policy(config.algo, obs_shape, self.act_dim)
+        kind = task_kind(config.task, config.runtime.seed)
+        self.collector = kind.collector(kind.make_vector(config.envs_per_worker, seed), seed, source=index)
+        self.policy = Policy(config.algo, kind.obs_shape, kind.act_dim)
         torch.manual_seed(seed)
-        self.rng = np.random.default_rng(seed)
         self.actor_weights = Subscription(store, "actor")
         self.inserted = 0
-        self.env_steps = 0
-        self.blocked_s = 0.0
-        self.episode_return = np.zeros(self.n)
-        self._finished: list[float] = []
+        self.clock = Clock()
         self._lock = threading.Lock()
+        self._finished: list[float] = []
         self._stop = threading.Event()
 
     def _pull_weights(self) -> None:
@@ -224,68 +232,26 @@ class EnvWorker:
         if state is not None:
             self.policy.actor.load_state_dict(state)
 
-    def _count_returns(self, reward: np.ndarray, done: np.ndarray) -> None:
-        self.episode_return += reward
-        if done.any():
-            with self._lock:
-                self._finished.extend(self.episode_return[done].tolist())
-            self.episode_return[done] = 0.0
-        self.env_steps += self.n
-
-    def _paint_chunk(self, steps: int, warmup: bool) -> dict[str, np.ndarray]:
-        rows = []
-        for _ in range(steps):
-            if warmup:
-                action = self.rng.uniform(-1.0, 1.0, (self.n, self.act_dim)).astype(np.float32)
-            else:
-                action = self.policy.act(planes(self.obs, self.config.task.episode_steps))
-            next_obs, reward, terminated, truncated, info = self.env.step(action)
-            if not np.isfinite(reward).all():
-                raise NonFiniteTransitionError(f"worker {self.index} emitted a non-finite reward at its env step {self.env_steps}")
-            rows.append(transition_rows(self.obs, self.obs_target, action, next_obs, reward, terminated, truncated, info))
-            self.obs, self.obs_target = next_obs, info["target_index"]
-            self._count_returns(reward, terminated | truncated)
-        return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
-
-    def _chunk(self) -> dict[str, np.ndarray]:
-        steps = self.config.insert_chunk // self.n
-        warmup = self.inserted < self.config.runtime.warmup_steps or self.actor_weights.version < 0
-        if self.paint:
-            return self._paint_chunk(steps, warmup)
-        out = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
-        for _ in range(steps):
-            if warmup:
-                action = self.rng.uniform(-1.0, 1.0, (self.n, self.act_dim)).astype(np.float32)
-            else:
-                action = self.policy.act(self.obs)
-            next_obs, reward, terminated, truncated, info = self.env.step(action)
-            next_obs = next_obs.astype(np.float32, copy=False)
-            final_obs = real_next_obs(next_obs, terminated, truncated, info).astype(np.float32, copy=False)
-            bad = ~np.isfinite(final_obs).all(1) | ~np.isfinite(next_obs).all(1) | ~np.isfinite(reward)
-            if bad.any():
-                raise NonFiniteTransitionError(
-                    f"worker {self.index} env {int(np.flatnonzero(bad)[0])} emitted a non-finite observation or reward "
-                    f"at its env step {self.env_steps}")
-            for k, v in (("obs", self.obs), ("action", action), ("reward", reward), ("next_obs", final_obs), ("terminated", terminated)):
-                out[k].append(v)
-            self._count_returns(reward, terminated | truncated)
-            self.obs = next_obs
-        return {k: np.concatenate(v).astype(np.float32, copy=False) for k, v in out.items()}
-
     def run(self) -> int:
         """Collect until the replay holds `total_steps` transitions or `stop` is called."""
+        steps = self.config.insert_chunk // self.collector.lanes
         inflight: collections.deque = collections.deque()
         while not self._stop.is_set() and self.inserted < self.config.runtime.total_steps:
+            start = time.perf_counter()
             self._pull_weights()
-            chunk = self._chunk()
-            inflight.append(self.replay.insert.remote(chunk, self.n, self.index) if self.paint else self.replay.insert.remote(chunk))
+            warmup = self.inserted < self.config.runtime.warmup_steps or self.actor_weights.version < 0
+            chunk = self.collector.collect(None if warmup else self.policy.act, steps)
+            with self._lock:
+                self._finished.extend(self.collector.pop_returns())
+            inflight.append(self.replay.insert.remote(chunk))
+            self.clock.busy += time.perf_counter() - start
             if len(inflight) >= MAX_INFLIGHT:
                 start = time.perf_counter()
                 self.inserted = ray.get(inflight.popleft())
-                self.blocked_s += time.perf_counter() - start
+                self.clock.blocked += time.perf_counter() - start
         for ref in inflight:
             self.inserted = ray.get(ref)
-        return self.env_steps
+        return self.collector.env_steps
 
     def stop(self) -> None:
         self._stop.set()
@@ -293,112 +259,105 @@ class EnvWorker:
     def stats(self) -> dict[str, Any]:
         with self._lock:
             finished, self._finished = self._finished, []
-        return {"env_steps": self.env_steps, "episode_returns": finished, "blocked_s": self.blocked_s,
-                "pid": os.getpid(), "node": ray.get_runtime_context().get_node_id(), "version": self.actor_weights.version}
-
-
-MODEL_PARTS = ("model", "model_opt")
+        return {"env_steps": self.collector.env_steps, "episode_returns": finished, "pid": os.getpid(),
+                "node": ray.get_runtime_context().get_node_id(), "version": self.actor_weights.version, **self.clock.fractions()}
 
 
 @ray.remote(num_cpus=0.5, max_concurrency=4)
-class Learner:
-    """role "model": world-model updates; role "policy": critic/actor updates with the latest model.
+class LearnerActor:
+    """One learner (a ModelLearner or a PolicyLearner) on the device Ray assigned it: sample,
+    update, publish. `role` ("model" or "policy") picks the learner once, here."""
 
-    Both call the Agent's `model_update` / `policy_update`, exactly as the local runtime does.
-    """
-
-    def __init__(self, role: str, flat_config: dict, obs_dim: int | tuple[int, ...], act_dim: int, replay: Any, store: Any,
-                 initial_state: list | None) -> None:
+    def __init__(self, role: str, flat_config: dict, replay: Any, store: Any, initial_state: list | None) -> None:
         torch.set_num_threads(1)
         self.role, self.replay, self.store = role, replay, store
         self.config = config = RunConfig.from_flat(flat_config)
+        self.device = current_learner_device(role)
         torch.manual_seed(config.runtime.seed + (1 if role == "model" else 2))
-        self.agent = build(config.algo, obs_dim, act_dim, config.task.spec())
+        kind = task_kind(config.task, config.runtime.seed)
+        make = make_model_learner if role == "model" else make_policy_learner
+        self.learner = make(config.algo, kind.obs_shape, kind.act_dim, kind.spec, self.device)
+        rt = config.runtime
+        self.publish_every = rt.model_publish_every if role == "model" else rt.publish_every
+        self.model_warmup, self.max_model_lag = config.model_warmup, rt.max_model_lag
         published = ray.get(store.get.remote(f"{role}_state"))
-        state = ray.get(published[1][0]) if published is not None else (ray.get(initial_state[0]) if initial_state else None)
-        self.version = published[0] if published is not None else 0
-        if state is not None:
-            self._load(state)
-        self.model_weights = Subscription(store, "model")
+        if published is not None:
+            self.learner.load_state_dict(ray.get(published[1][0]))
+        elif initial_state:
+            policy_part, model_part = split_state(ray.get(initial_state[0]))
+            self.learner.load_state_dict(model_part if role == "model" else policy_part)
+        self.publications = 0
+        self.model_weights = Subscription(store, "model") if "model" in self.learner.needs else None
+        self.model_version = -1  # model updates of the model the policy learner imagines with
+        self.lag_sum, self.lag_count, self.lag_max = 0, 0, 0
         self.losses: dict[str, float] = {}
         self.loss_count = 0
-        self.blocked_s = 0.0
-        self._lock = threading.RLock()  # re-entered: run() holds it while _publish() reads state()
+        self.clock = Clock()
+        self._lock = threading.RLock()  # re-entered: run() holds it while _publish() reads state_dict()
         self._stop = threading.Event()
 
-    def _parts(self) -> tuple[str, ...]:
-        full = self.agent.state_dict()
-        if self.role == "model":
-            return tuple(p for p in MODEL_PARTS if p in full)
-        return tuple(p for p in full if p not in MODEL_PARTS)
-
-    def _load(self, state: dict) -> None:
-        named = {**self.agent.modules(), **self.agent.optimizers()}
-        for part in self._parts():
-            if part == "log_alpha":
-                with torch.no_grad():
-                    self.agent.log_alpha.copy_(state[part])
-            elif part == "counters":
-                self.agent.policy_updates = int(state[part]["policy_updates"])
-                self.agent.model_updates = int(state[part]["model_updates"])
-            else:
-                named[part].load_state_dict(state[part])
-        if self.role == "policy" and "model" in state and "model" in self.agent.modules():
-            self.agent.model.load_state_dict(state["model"])
-
-    def state(self) -> dict:
-        """This learner's part of the agent's state dict (merged into checkpoints by the coordinator)."""
-        with self._lock:
-            full = self.agent.state_dict()
-            return {p: full[p] for p in self._parts()}
-
     def _publish(self) -> None:
-        self.version += 1
-        if self.role == "model":
-            self.store.publish.remote("model", self.version, self.agent.model.state_dict())
-        else:
-            self.store.publish.remote("actor", self.version, self.agent.actor.state_dict())
-        if self.version % 10 == 0:
-            self.store.publish.remote(f"{self.role}_state", self.version, self.state())
+        version = self.learner.updates
+        self.store.publish.remote(self.learner.publishes, version, to_cpu(self.learner.weights()))
+        self.publications += 1
+        if self.publications % FULL_STATE_EVERY == 0:
+            self.store.publish.remote(f"{self.role}_state", version, to_cpu(self.learner.state_dict()))
 
-    def _pull_model(self) -> None:
-        state = self.model_weights.newer()
+    def _take_model(self, force: bool) -> None:
+        state = self.model_weights.newer(force)
         if state is not None:
-            self.agent.model.load_state_dict(state)
+            self.learner.load_model(state)
+            self.model_version = self.model_weights.version
+
+    def _fresh_model(self) -> bool:
+        """Hold a model with at least max(model_warmup, updates + 1 − max_model_lag) updates before
+        the next policy update, waiting for the model learner if need be; False if stopped."""
+        needed = max(self.model_warmup, self.learner.updates + 1 - self.max_model_lag)
+        self._take_model(force=False)
+        start = time.perf_counter()
+        while self.model_version < needed:
+            if self._stop.is_set():
+                return False
+            self._take_model(force=True)
+            if self.model_version < needed:
+                time.sleep(MODEL_WAIT_S)
+        self.clock.blocked += time.perf_counter() - start
+        lag = self.learner.updates + 1 - self.model_version
+        self.lag_sum, self.lag_count, self.lag_max = self.lag_sum + lag, self.lag_count + 1, max(self.lag_max, lag)
+        return True
 
     def run(self) -> int:
         rt, batch_size = self.config.runtime, self.config.algo.batch_size
-        pulls_model = self.role == "policy" and "model" in self.agent.modules()
-        update = self.agent.model_update if self.role == "model" else self.agent.policy_update
-        if self.role == "policy":
+        if self.learner.publishes == "actor":
             self._publish()  # env workers act with this learner's actor from the start
         pending = self.replay.sample.remote(self.role, batch_size, rt.sample_batches)
         while not self._stop.is_set():
             start = time.perf_counter()
             ready, _ = ray.wait([pending], timeout=1.0)
             if not ready:
+                self.clock.blocked += time.perf_counter() - start
                 continue
             batches = ray.get(pending)
-            self.blocked_s += time.perf_counter() - start
+            self.clock.blocked += time.perf_counter() - start
             pending = self.replay.sample.remote(self.role, batch_size, rt.sample_batches)  # prefetch the next
-            if pulls_model:
-                self._pull_model()
-            with self._lock:
-                for i in range(rt.sample_batches):
-                    if self.config.task.is_paint:
-                        metrics = update(planes_batch({k: v[i] for k, v in batches.items()}, self.config.task.episode_steps))
-                    else:
-                        metrics = update({k: torch.from_numpy(v[i].copy()) for k, v in batches.items()})
+            for batch in batches.unstack():
+                if self.model_weights is not None and not self._fresh_model():
+                    return self.learner.updates
+                start = time.perf_counter()
+                with self._lock:
+                    metrics = self.learner.update(batch)
                     for k, v in metrics.items():
                         self.losses[k] = self.losses.get(k, 0.0) + float(v)
                     self.loss_count += 1
-                    if self.updates % rt.publish_every == 0:
+                    if self.learner.updates % self.publish_every == 0:
                         self._publish()
-        return self.updates
+                self.clock.busy += time.perf_counter() - start
+        return self.learner.updates
 
-    @property
-    def updates(self) -> int:
-        return self.agent.model_updates if self.role == "model" else self.agent.policy_updates
+    def state(self) -> dict:
+        """This learner's state dict (merged into checkpoints by the coordinator)."""
+        with self._lock:
+            return to_cpu(self.learner.state_dict())
 
     def stop(self) -> None:
         self._stop.set()
@@ -407,5 +366,10 @@ class Learner:
         with self._lock:
             losses = {k: v / self.loss_count for k, v in self.losses.items()} if self.loss_count else {}
             self.losses, self.loss_count = {}, 0
-            return {"updates": self.updates, "losses": losses, "blocked_s": self.blocked_s, "pid": os.getpid(),
-                    "version": self.version}
+            lag = {}
+            if self.model_weights is not None:
+                lag = {"model_lag_mean": self.lag_sum / self.lag_count if self.lag_count else None,
+                       "model_lag_max": self.lag_max if self.lag_count else None, "model_version": self.model_version}
+                self.lag_sum, self.lag_count, self.lag_max = 0, 0, 0
+            return {"updates": self.learner.updates, "losses": losses, "pid": os.getpid(), "version": self.learner.updates,
+                    "device": self.device, "node": ray.get_runtime_context().get_node_id(), **lag, **self.clock.fractions()}

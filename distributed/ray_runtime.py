@@ -1,10 +1,11 @@
 """The distributed runtime: the coordinator (this driver process) and the actors it wires.
 
-Same algorithms, same Agent update calls, same run folder and checkpoint format as the local
-runtime; `afterstate eval` reads either. Resources are explicit and fractional (env workers and
-the replay 0.25 CPU, learners 0.5, the weight store 0), so 2 workers fit `ray.init(num_cpus=2)`.
-Without an `address` a local Ray instance is started and shut down; with one, the run joins
-that cluster ("auto", "ray://host:port" or "host:port").
+Same learners, same task kind, same run folder and checkpoint format as the local runtime;
+`afterstate eval` reads either. Resources are explicit and fractional (env workers and the
+replay 0.25 CPU, learners `*_learner_cpus` and `*_learner_gpus`, the weight store 0), so 2
+workers fit `ray.init(num_cpus=2)`; a request the cluster cannot hold fails within
+`resource_wait_s`, naming what is missing. Without an `address` a local Ray instance is started
+and shut down; with one, the run joins that cluster ("auto", "ray://host:port" or "host:port").
 """
 
 from __future__ import annotations
@@ -23,27 +24,20 @@ from tqdm import tqdm
 
 from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state, save_checkpoint
 from afterstate_rl.distributed.config import RunConfig
-from afterstate_rl.distributed.local import EVAL_SEED_OFFSET, NonFiniteEnvError, env_dims, evaluate, open_run_folder
-from afterstate_rl.distributed.ray_actors import EnvWorker, Learner, NonFiniteTransitionError, ReplayActor, WeightStore
-from afterstate_rl.distributed.canvas_replay import CanvasReplay
-from afterstate_rl.distributed.paint_runtime import GRID_IMAGES, paint_evaluate, paint_vector, relative_l2, task_images
-from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
-from afterstate_rl.envs.paint import save_grid
-from afterstate_rl.envs import make_eval_vector
+from afterstate_rl.distributed.local import NonFiniteEnvError
+from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, ReplayActor, WeightStore
+from afterstate_rl.distributed.replay import load_replay
+from afterstate_rl.distributed.resources import ResourceError, check_resources
+from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, open_run_folder, write_evaluation
+from afterstate_rl.distributed.schedule import Schedule
+from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import Policy, build
+from afterstate_rl.learners.agent import merge_states
 
 RESTART = {"max_restarts": -1, "max_task_retries": -1}
 POLL_S = 0.5
 CALL_TIMEOUT_S = 60.0
-
-
-def merge_learner_states(policy_part: dict, model_part: dict | None) -> dict:
-    """The full Agent.state_dict() from the two learners' parts (the model learner owns the model)."""
-    state = dict(policy_part)
-    if model_part:
-        state.update(model_part)
-        state["counters"] = {**policy_part["counters"], "model_updates": model_part.get("counters", {}).get("model_updates", 0)}
-    return state
+WORKER_CPUS = REPLAY_CPUS = 0.25
 
 
 class RayRuntime:
@@ -53,63 +47,70 @@ class RayRuntime:
         self.config, self.run_dir = config, Path(run_dir)
         rt = config.runtime
         torch.set_num_threads(rt.torch_threads)
-        self.rng = np.random.default_rng(rt.seed)
-        self.paint_images = task_images(config.task, rt.seed) if config.task.is_paint else None
-        if self.paint_images is not None:  # PaintGym evaluates on the held-out targets
-            self.eval_env = paint_vector(config.task, rt.eval_episodes, self.paint_images.test)
-        else:
-            self.eval_env = make_eval_vector(config.task, rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
-        self.obs_dim, self.act_dim = env_dims(self.eval_env)
-        self.policy = Policy(config.algo, self.obs_dim, self.act_dim)  # the driver's copy, for evaluation
-        self.has_model_learner = "model" in build(config.algo, self.obs_dim, self.act_dim, config.task.spec()).modules()
+        self.kind = task_kind(config.task, rt.seed)
+        self.eval_env = self.kind.make_eval_env(rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
+        self.roles = ("model", "policy") if config.algo.learned_models else ("policy",)
         self.initial_state: dict | None = None
         self.env_step = 0
-        self.next_eval, self.next_log, self.next_checkpoint = rt.eval_interval, rt.log_interval, rt.checkpoint_interval
+        self.schedule = Schedule.of(rt)
         self.last_eval: float | None = None
         if resume:
-            load_replay = (lambda path: CanvasReplay.load(path, self.paint_images.train)) if self.paint_images is not None else ReplayBuffer.load
-            ckpt = latest_checkpoint(self.run_dir, self.meta, load_replay)
-            # Prove the state fits before anything is started or written.
-            load_agent_state(build(config.algo, self.obs_dim, self.act_dim, config.task.spec()), ckpt)
+            storage = self.kind.storage(config.envs_per_worker)
+            ckpt = latest_checkpoint(self.run_dir, self.meta, lambda path: load_replay(path, storage))
+            agent = build(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec)
+            load_agent_state(agent, ckpt)  # proves the state fits before anything is started or written
+            self.policy = agent.policy
             self.initial_state = ckpt.agent
             s = ckpt.runtime
             self.env_step = int(s["env_step"])
-            self.next_eval, self.next_log = int(s["next_eval"]), int(s["next_log"])
-            self.next_checkpoint, self.last_eval = int(s["next_checkpoint"]), s["last_eval"]
+            self.schedule.load_state_dict(s)
+            self.last_eval = s["last_eval"]
+        else:
+            self.policy = Policy(config.algo, self.kind.obs_shape, self.kind.act_dim)  # the driver's copy, for evaluation
         self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
         self.events: list[dict] = []
 
     @property
     def meta(self) -> dict[str, Any]:
-        return {"algo": self.config.algo.algo, "env": self.config.task.env, "obs_dim": self.obs_dim, "act_dim": self.act_dim}
+        return checkpoint_meta(self.config, self.kind)
 
     # ----- actors --------------------------------------------------------------------------
+    def resource_requests(self) -> dict[str, dict[str, float]]:
+        """Every actor's Ray resource request, by the name errors and events use."""
+        rt = self.config.runtime
+        worker = {"CPU": WORKER_CPUS, **({rt.worker_resource: 1.0} if rt.worker_resource else {})}
+        requests = {f"env worker {i}": worker for i in range(rt.num_workers)}
+        requests["replay"] = {"CPU": REPLAY_CPUS}
+        for role in self.roles:
+            requests[f"{role} learner"] = {"CPU": getattr(rt, f"{role}_learner_cpus"), "GPU": getattr(rt, f"{role}_learner_gpus")}
+        return requests
+
     def _start_actors(self) -> None:
         c, rt = self.config, self.config.runtime
+        check_resources(self.resource_requests(), rt.resource_wait_s)
         flat = c.to_flat()
-        roles = ("model", "policy") if self.has_model_learner else ("policy",)
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
         self.store = WeightStore.options(**RESTART, scheduling_strategy=here).remote()
         # The replay lives on the driver's node: it restores from snapshots in the run folder.
-        paint = c.task.is_paint
-        self.replay = ReplayActor.options(**RESTART, scheduling_strategy=here).remote(
-            rt.buffer_size, None if paint else transition_fields(self.obs_dim, self.act_dim), c.rate_limiter(), c.min_replay_size,
-            roles, rt.seed, str(self.run_dir), flat if paint else None)
+        self.replay = ReplayActor.options(**RESTART, scheduling_strategy=here).remote(flat, self.roles, str(self.run_dir))
         initial = [ray.put(self.initial_state)] if self.initial_state is not None else None
-        self.learners = {role: Learner.options(**RESTART).remote(role, flat, self.obs_dim, self.act_dim, self.replay, self.store, initial)
-                         for role in roles}
+        self.learners = {
+            role: LearnerActor.options(**RESTART, num_cpus=getattr(rt, f"{role}_learner_cpus"),
+                                       num_gpus=getattr(rt, f"{role}_learner_gpus")).remote(role, flat, self.replay, self.store, initial)
+            for role in self.roles}
         worker_options: dict[str, Any] = {**RESTART, "scheduling_strategy": "SPREAD"}
         if rt.worker_resource:
             worker_options["resources"] = {rt.worker_resource: 1}
         self.workers = [EnvWorker.options(**worker_options).remote(flat, i, self.replay, self.store) for i in range(rt.num_workers)]
         self.running = {w.run.remote(): f"worker {i}" for i, w in enumerate(self.workers)}
-        self.running.update({l.run.remote(): f"{role} learner" for role, l in self.learners.items()})
+        self.running.update({learner.run.remote(): f"{role} learner" for role, learner in self.learners.items()})
         self.pids: dict[str, int] = {}
 
-    def _stop_actors(self) -> None:
+    def _stop_actors(self, graceful: bool = True) -> None:
         # Workers first, while the learners still sample (a rate-limited insert in flight would
         # otherwise wait for them forever); then the learners; then everything is released.
-        for group in (self.workers, list(self.learners.values())):
+        # After a failure nothing is waited for.
+        for group in (self.workers, list(self.learners.values())) if graceful else ():
             for actor in group:
                 actor.stop.remote()
             names = {f"worker {i}" for i in range(len(self.workers))} if group is self.workers else {f"{r} learner" for r in self.learners}
@@ -138,6 +139,11 @@ class RayRuntime:
                     raise NonFiniteEnvError(f"{exc.cause if exc.cause else exc}; the run stopped and checkpoint {path} "
                                             f"holds the replay and weights up to env step {self.env_step}") from None
                 raise RuntimeError(f"{name} failed: {exc}") from exc
+            except ray.exceptions.RayActorError as exc:  # its constructor failed (a GPU it cannot use, ...)
+                reason = next((line.split("ResourceError:", 1)[1].strip() for line in str(exc).splitlines() if "ResourceError:" in line), None)
+                if reason is not None:
+                    raise ResourceError(f"{name} could not start: {reason}") from None
+                raise RuntimeError(f"{name} could not start: {exc}") from exc
 
     def _watch(self, bar: tqdm) -> dict[str, Any] | None:
         """One round of stats; logs restarts with what they lost. None if an actor is restarting."""
@@ -162,7 +168,8 @@ class RayRuntime:
                 self._event(bar, f"{role} learner restarted", from_version=l["version"], updates=l["updates"])
             self.pids[key] = l["pid"]
         if not any(e["event"] == "actors placed" for e in self.events):
-            self._event(bar, "actors placed", worker_nodes=[w["node"] for w in workers])
+            self._event(bar, "actors placed", worker_nodes=[w["node"] for w in workers],
+                        learners={role: {"node": l["node"], "device": l["device"]} for role, l in learners.items()})
         self.env_step = replay["inserted"]
         return {"replay": replay, "workers": workers, "learners": learners}
 
@@ -172,26 +179,16 @@ class RayRuntime:
         if found is None:
             return None
         self.policy.actor.load_state_dict(ray.get(found[1][0]))
-        seed = self.config.runtime.seed + EVAL_SEED_OFFSET
-        extra: dict[str, Any] = {}
-        if self.paint_images is not None:
-            returns, targets, canvases = paint_evaluate(self.policy, self.eval_env, self.config.task.episode_steps, seed)
-            relative = relative_l2(targets, canvases)
-            extra = {"relative_l2": float(relative.mean()), "relative_l2_std": float(relative.std())}
-            save_grid(self.run_dir / "eval" / f"step_{self.env_step:012d}.png", targets[:GRID_IMAGES], canvases[:GRID_IMAGES])
-        else:
-            returns = evaluate(self.policy, self.eval_env, seed)
-        self.last_eval = float(returns.mean())
-        record = {"env_step": self.env_step, "mean": self.last_eval, "std": float(returns.std()), "returns": returns.tolist(),
-                  "actor_version": found[0], **extra}
-        (self.run_dir / "eval" / f"step_{self.env_step:012d}.json").write_text(json.dumps(record))
+        evaluation = self.kind.evaluate(self.policy.act_deterministic, self.eval_env, self.config.runtime.seed + EVAL_SEED_OFFSET)
+        record = write_evaluation(self.run_dir, f"step_{self.env_step:012d}", self.kind, evaluation,
+                                  env_step=self.env_step, actor_version=found[0])
+        self.last_eval = record["mean"]
         return self.last_eval
 
     def save(self) -> Path:
         parts = dict(zip(self.learners, ray.get([l.state.remote() for l in self.learners.values()], timeout=CALL_TIMEOUT_S)))
-        agent_state = merge_learner_states(parts["policy"], parts.get("model"))
-        runtime_state = {"env_step": self.env_step, "next_eval": self.next_eval, "next_log": self.next_log,
-                         "next_checkpoint": self.next_checkpoint, "last_eval": self.last_eval, "runtime": "ray"}
+        agent_state = merge_states(parts["policy"], parts.get("model"))
+        runtime_state = {"env_step": self.env_step, **self.schedule.state_dict(), "last_eval": self.last_eval, "runtime": "ray"}
 
         def write_replay(path: Path) -> None:
             ray.get(self.replay.save.remote(str(path.resolve())), timeout=CALL_TIMEOUT_S)
@@ -211,44 +208,40 @@ class RayRuntime:
         bar = tqdm(total=rt.total_steps, initial=self.env_step, unit="step", disable=not rt.progress, dynamic_ncols=True)
         window = (time.perf_counter(), self.env_step, 0)
         returns: list[float] = []
+        actors_started, failed = False, True
         try:
             self._start_actors()
-            stats = None
+            actors_started = True
             while True:
                 time.sleep(POLL_S)
                 self._check_finished()
-                seen = self._watch(bar)
-                if seen is None:
+                stats = self._watch(bar)
+                if stats is None:
                     continue
-                stats = seen
                 bar.update(self.env_step - bar.n)
                 for w in stats["workers"]:
                     returns.extend(w["episode_returns"])
-                finished = self.env_step >= rt.total_steps
+                due = self.schedule.tick(self.env_step)
                 evaluated = False
-                if self.env_step >= self.next_eval or finished:
+                if due.evaluate:
                     value = self._evaluate()
                     if value is not None:
                         evaluated = True
                         bar.write(f"step {self.env_step}: eval return {value:.1f} over {rt.eval_episodes} episodes")
-                    while self.next_eval <= self.env_step:
-                        self.next_eval += rt.eval_interval
-                if self.env_step >= self.next_log or evaluated or finished:
+                if due.log or due.finished:
                     window = self._log(stats, window, returns, evaluated)
                     returns = []
-                    while self.next_log <= self.env_step:
-                        self.next_log += rt.log_interval
                     last = self.metrics.rows[-1]
                     bar.set_postfix({"sps": f"{last['env_steps_per_s']:.0f}", "ups": f"{last['updates_per_s']:.0f}",
                                      "eval": "-" if self.last_eval is None else f"{self.last_eval:.1f}"}, refresh=False)
-                if self.env_step >= self.next_checkpoint or finished:
+                if due.checkpoint:
                     self.save()
-                    while self.next_checkpoint <= self.env_step:
-                        self.next_checkpoint += rt.checkpoint_interval
-                if finished:
+                if due.finished:
                     break
-            self._stop_actors()
+            failed = False
         finally:
+            if actors_started:
+                self._stop_actors(graceful=not failed)
             bar.close()
             self.metrics.flush()
             if started:
@@ -265,14 +258,20 @@ class RayRuntime:
             "env_steps_per_s": (self.env_step - window[1]) / elapsed, "updates_per_s": (policy["updates"] - window[2]) / elapsed,
             "train_return": float(np.mean(returns)) if returns else None, "eval_return": self.last_eval if evaluated else None,
             "replay_size": replay["size"], "replay_blocked_insert_s": replay["blocked_insert_s"],
-            "replay_blocked_sample_s": replay["blocked_sample_s"],
+            "replay_blocked_sample_s": replay["blocked_sample_s"], "replay_busy_fraction": replay["busy_fraction"],
             "workers_blocked_s": float(sum(w["blocked_s"] for w in stats["workers"])),
+            "workers_busy_fraction": float(np.mean([w["busy_fraction"] for w in stats["workers"]])),
+            "workers_blocked_fraction": float(np.mean([w["blocked_fraction"] for w in stats["workers"]])),
         }
         for role, l in stats["learners"].items():
             row[f"{role}_updates"] = l["updates"]
             row[f"{role}_learner_blocked_s"] = l["blocked_s"]
+            row[f"{role}_learner_busy_fraction"] = l["busy_fraction"]
+            row[f"{role}_learner_blocked_fraction"] = l["blocked_fraction"]
             row[f"{role}_samples_per_insert"] = replay["samples_per_insert"].get(role)
             row.update(l["losses"])
+        if "model_lag_mean" in policy:
+            row["model_lag_mean"], row["model_lag_max"] = policy["model_lag_mean"], policy["model_lag_max"]
         self.metrics.append(row)
         self.metrics.flush()
         return now, self.env_step, policy["updates"]

@@ -1,7 +1,9 @@
 """Replay storage: preallocated numpy ring arrays, one per field, with Arrow IPC snapshots.
 
-The same class backs the local runtime and (wrapped in a Ray actor) the distributed one. All
-calls are batched: `add` takes arrays of n rows, `sample` returns a dict of (B, ...) arrays.
+Every replay has the same interface, whatever the task kind's storage spec:
+    make_replay(spec, capacity) · replay.add(chunk) · replay.sample(batch_size, rng[, num_batches]) -> Batch
+    · replay.save(path) · load_replay(path, spec) · len(replay) · replay.inserted
+The same objects back the local runtime and (wrapped in a Ray actor) the distributed one.
 """
 
 from __future__ import annotations
@@ -10,26 +12,19 @@ import json
 import os
 from pathlib import Path
 
+from typing import Any
+
 import numpy as np
 import pyarrow as pa
 
-FieldSpec = dict[str, tuple[tuple[int, ...], np.dtype]]
+from afterstate_rl.distributed.canvas_replay import CanvasReplay, ReplayError
+from afterstate_rl.envs import CanvasStorage, Chunk, VectorStorage
+from afterstate_rl.envs.kinds import FieldSpec, transition_fields
+from afterstate_rl.learners import Batch
+
+__all__ = ["CanvasReplay", "FieldSpec", "ReplayBuffer", "ReplayError", "load_replay", "make_replay", "transition_fields"]
 
 
-def transition_fields(obs_dim: int, act_dim: int) -> FieldSpec:
-    """(s, a, r, s₁, d₁) of a vector-observation task, float32 throughout; d₁ = terminated."""
-    f32 = np.dtype(np.float32)
-    return {
-        "obs": ((obs_dim,), f32),
-        "action": ((act_dim,), f32),
-        "reward": ((), f32),
-        "next_obs": ((obs_dim,), f32),
-        "terminated": ((), f32),
-    }
-
-
-class ReplayError(ValueError):
-    pass
 
 
 class ReplayBuffer:
@@ -52,26 +47,35 @@ class ReplayBuffer:
     def bytes_per_transition(self) -> int:
         return sum(int(np.prod(shape, dtype=np.int64)) * dtype.itemsize for shape, dtype in self.fields.values())
 
-    def add(self, rows: dict[str, np.ndarray]) -> None:
-        """Insert n rows: every field, each an array of shape (n, *field_shape)."""
+    @classmethod
+    def from_spec(cls, spec: VectorStorage, capacity: int) -> "ReplayBuffer":
+        return cls(capacity, spec.fields)
+
+    def add(self, chunk: Chunk) -> None:
+        """Insert a chunk's n rows: every field, each an array of shape (n, *field_shape)."""
+        rows = chunk.rows
         if set(rows) != set(self.fields):
             raise ReplayError(f"rows have fields {sorted(rows)}, the buffer stores {sorted(self.fields)}")
-        n = len(rows["obs"]) if "obs" in rows else len(next(iter(rows.values())))
+        n = len(next(iter(rows.values())))
+        for name, (shape, _) in self.fields.items():
+            if rows[name].shape != (n, *shape):
+                raise ReplayError(f"field {name!r} has shape {rows[name].shape}, expected {(n, *shape)}")
         if n > self.capacity:  # only the newest `capacity` rows would survive
             rows = {k: v[-self.capacity :] for k, v in rows.items()}
             self.inserted += n - self.capacity
             n = self.capacity
-        idx = (self._next + np.arange(n)) % self.capacity
-        for name, (shape, _) in self.fields.items():
-            value = rows[name]
-            if value.shape != (n, *shape):
-                raise ReplayError(f"field {name!r} has shape {value.shape}, expected {(n, *shape)}")
-            self._data[name][idx] = value
+        # At most two contiguous slices (the ring wraps once): several times faster than fancy indexing.
+        first = min(n, self.capacity - self._next)
+        for name in self.fields:
+            target, value = self._data[name], rows[name]
+            target[self._next : self._next + first] = value[:first]
+            if first < n:
+                target[: n - first] = value[first:]
         self._next = int((self._next + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
         self.inserted += n
 
-    def sample(self, batch_size: int, rng: np.random.Generator, num_batches: int | None = None) -> dict[str, np.ndarray]:
+    def sample_rows(self, batch_size: int, rng: np.random.Generator, num_batches: int | None = None) -> dict[str, np.ndarray]:
         """`batch_size` rows drawn uniformly with replacement, shaped (B, ...); with
         `num_batches` = k, k independent batches at once, shaped (k, B, ...)."""
         if self.size == 0:
@@ -79,6 +83,10 @@ class ReplayBuffer:
         shape = (batch_size,) if num_batches is None else (num_batches, batch_size)
         idx = rng.integers(0, self.size, size=shape)
         return {name: array[idx] for name, array in self._data.items()}
+
+    def sample(self, batch_size: int, rng: np.random.Generator, num_batches: int | None = None) -> Batch:
+        """`sample_rows` as a Batch of numpy arrays (fields beyond s, a, r, s₁, d₁ become extras)."""
+        return Batch.from_mapping(self.sample_rows(batch_size, rng, num_batches))
 
     # ----- snapshots -----------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:
@@ -103,8 +111,9 @@ class ReplayBuffer:
             writer.write_table(table)
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "ReplayBuffer":
-        """Read a snapshot written by `save`; raises ReplayError naming the file if it is bad."""
+    def load(cls, path: str | os.PathLike, spec: VectorStorage | None = None) -> "ReplayBuffer":
+        """Read a snapshot written by `save`; raises ReplayError naming the file if it is bad, or
+        if its fields are not those of `spec` (when given)."""
         try:
             with pa.memory_map(str(path), "r") as source:
                 table = pa.ipc.open_file(source).read_all()
@@ -112,6 +121,8 @@ class ReplayBuffer:
         except (OSError, pa.ArrowException, KeyError, TypeError, ValueError) as exc:
             raise ReplayError(f"replay snapshot {path} is unreadable or corrupt: {exc}") from exc
         fields = {n: (tuple(s), np.dtype(d)) for n, (s, d) in meta["fields"].items()}
+        if spec is not None and fields != {n: (tuple(s), np.dtype(d)) for n, (s, d) in spec.fields.items()}:
+            raise ReplayError(f"replay snapshot {path} stores the fields {fields}, this task stores {spec.fields}")
         buffer = cls(meta["capacity"], fields)
         if table.num_rows != meta["size"]:
             raise ReplayError(f"replay snapshot {path} holds {table.num_rows} rows, its header says {meta['size']}")
@@ -131,3 +142,23 @@ class ReplayBuffer:
             and self.fields == other.fields
             and all(np.array_equal(self._data[n][: self.size], other._data[n][: other.size]) for n in self.fields)
         )
+
+
+# Storage spec type -> the replay class that implements it (`from_spec`, `load(path, spec)`).
+REPLAYS: dict[type, Any] = {VectorStorage: ReplayBuffer, CanvasStorage: CanvasReplay}
+
+
+def _replay_class(spec: Any) -> Any:
+    if type(spec) not in REPLAYS:
+        raise ReplayError(f"no replay stores {type(spec).__name__}; known storage specs: {', '.join(t.__name__ for t in REPLAYS)}")
+    return REPLAYS[type(spec)]
+
+
+def make_replay(spec: VectorStorage | CanvasStorage, capacity: int) -> Any:
+    """An empty replay of `capacity` transitions laid out as the task kind's storage spec says."""
+    return _replay_class(spec).from_spec(spec, capacity)
+
+
+def load_replay(path: str | os.PathLike, spec: VectorStorage | CanvasStorage) -> Any:
+    """The replay snapshot at `path`, checked against the storage spec (ReplayError if bad)."""
+    return _replay_class(spec).load(path, spec)

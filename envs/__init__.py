@@ -1,5 +1,18 @@
-"""Task construction: vector envs, known termination functions, ground-truth models."""
+"""Task construction: vector envs, known termination functions, ground-truth models, and the
+task kinds (envs.kinds) through which runtimes make, collect, store and evaluate a task."""
 
+from afterstate_rl.envs.kinds import (
+    KINDS,
+    CanvasStorage,
+    Chunk,
+    Evaluation,
+    NonFiniteTransitionError,
+    TaskKind,
+    UnknownTaskKindError,
+    VectorStorage,
+    task_kind,
+    transition_fields,
+)
 from afterstate_rl.envs.tasks import (
     TASKS,
     TaskConfig,
@@ -12,12 +25,21 @@ from afterstate_rl.envs.tasks import (
 )
 
 __all__ = [
+    "KINDS",
     "TASKS",
+    "CanvasStorage",
+    "Chunk",
+    "Evaluation",
+    "NonFiniteTransitionError",
     "TaskConfig",
+    "TaskKind",
     "TaskSpec",
     "UnknownTaskError",
+    "UnknownTaskKindError",
+    "VectorStorage",
     "make_eval_vector",
     "make_vector",
     "real_next_obs",
+    "task_kind",
     "task_spec",
 ]

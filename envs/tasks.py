@@ -41,6 +41,7 @@ class TaskSpec:
     gt_reward: ModelFn | None = None  # (obs, normalised action) -> reward, shape (B,)
     gt_transition_reward: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None  # (obs, next obs) -> reward
     episode_steps: int | None = None  # fixed episode length (PaintGym: its step plane advances by 1/episode_steps)
+    kind: str = "vector"  # the envs.kinds TaskKind that makes, collects, stores and evaluates it
 
 
 PAINT_EPISODE_STEPS = 50
@@ -50,7 +51,7 @@ def paint_spec(episode_steps: int) -> TaskSpec:
     """PaintGym's spec for episodes of `episode_steps` steps: GT = the renderer and its L2 reward."""
     return TaskSpec(paint.ENV_ID, never_terminates, functools.partial(paint.planes_dynamics, episode_steps=episode_steps),
                     functools.partial(paint.planes_reward, episode_steps=episode_steps), paint.planes_transition_reward,
-                    episode_steps)
+                    episode_steps, kind="canvas")
 
 
 TASKS: dict[str, TaskSpec] = {

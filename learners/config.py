@@ -91,6 +91,11 @@ class AlgoConfig:
         return self.algo.startswith("as-")
 
     @property
+    def learned_models(self) -> bool:
+        """An afterstate agent whose models are trained on replay (it has a model learner)."""
+        return self.afterstate and self.models == "learned"
+
+    @property
     def base(self) -> str:
         """The underlying actor-critic: 'sac', 'td3' or 'ddpg'."""
         return self.algo.removeprefix("as-")

@@ -17,7 +17,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from afterstate_rl.learners.config import ENCODERS
-from afterstate_rl.learners.networks import mlp
+from afterstate_rl.learners.layers import mlp
 
 FEATURES = 256
 

@@ -10,16 +10,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from afterstate_rl.learners.layers import mlp
+
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
-
-
-def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for width in hidden:
-        layers += [nn.Linear(in_dim, width), nn.ReLU()]
-        in_dim = width
-    layers.append(nn.Linear(in_dim, out_dim))
-    return nn.Sequential(*layers)
 
 
 class EnsembleLinear(nn.Module):

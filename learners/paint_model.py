@@ -27,7 +27,7 @@ from afterstate_rl.envs.paint import planes_transition_reward
 
 class PaintWorldModel(nn.Module):
     def __init__(self, obs_shape: tuple[int, ...], act_dim: int, episode_steps: int | None, latent: int = 32,
-                 width: int = 32, kl_weight: float = 1.0) -> None:
+                 width: int = 32, kl_weight: float = 1.0, transition_reward=None) -> None:
         super().__init__()
         channels, size, _ = obs_shape
         if channels != 7 or size % 8:
@@ -35,7 +35,8 @@ class PaintWorldModel(nn.Module):
         if episode_steps is None:
             raise ValueError("PaintWorldModel needs the task's episode length (TaskSpec.episode_steps)")
         self.step_increment = 1.0 / episode_steps
-        self.transition_reward = planes_transition_reward  # (obs, next obs) -> reward; PaintGym's WGAN swaps it
+        # (obs, next obs) -> reward: the exact L2 reward, or the task's learned one (PaintGym's WGAN)
+        self.transition_reward = transition_reward or planes_transition_reward
         self.latent_dim, self.kl_weight, self.cells = latent, kl_weight, size // 8
         self.posterior = nn.Sequential(
             nn.Conv2d(6, width, 4, 2, 1), nn.ReLU(), nn.Conv2d(width, 2 * width, 4, 2, 1), nn.ReLU(),

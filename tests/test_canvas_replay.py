@@ -28,7 +28,7 @@ class Reference:
         """The buffer holds exactly the newest len(buf) transitions and returns them unchanged."""
         assert 0 < len(buf) <= buf.capacity and buf.inserted == self.count
         full = {k: np.concatenate(v) for k, v in self.rows.items()}
-        batch = buf.sample(4 * len(buf), rng)
+        batch = buf.sample_rows(4 * len(buf), rng)
         ids = batch["reward"].astype(np.int64)
         assert ids.min() >= self.count - len(buf) and ids.max() < self.count
         for k in ("canvas", "next_canvas", "target_index", "step", "action", "terminated"):
@@ -74,7 +74,7 @@ def test_one_source_wraps_both_rings_and_reuses_every_frame():
     buf = CanvasReplay(200, SHAPE, ACT, TARGETS, max_lanes=4, episode_steps=7)
     ref, env, rng = Reference(), Lanes(3, 7, seed=0), np.random.default_rng(0)
     for i in range(100):
-        buf.add(ref.stamp(env.chunk(1 + i % 5)), lanes=3)
+        buf.add_rows(ref.stamp(env.chunk(1 + i % 5)), lanes=3)
         ref.check(buf, rng)
     assert ref.count > 3 * buf.num_frames  # both rings wrapped several times
     assert len(buf) == buf.capacity  # episodes as long as the ring was sized for: nothing dropped early
@@ -89,7 +89,7 @@ def test_two_interleaved_sources():
     for i in range(150):
         source = 0 if i % 3 else 7
         env = envs[source]
-        buf.add(ref.stamp(env.chunk(1 + i % 4)), lanes=env.lanes, source=source)
+        buf.add_rows(ref.stamp(env.chunk(1 + i % 4)), lanes=env.lanes, source=source)
         ref.check(buf, rng)
     assert ref.count > 2 * buf.num_frames
     assert buf.frames_written < 1.3 * ref.count  # canvases are shared across chunks and sources
@@ -103,7 +103,7 @@ def test_short_episodes_and_huge_adds_never_return_overwritten_frames():
     for source, (length, steps) in enumerate(((1, 10), (2, 7), (1, 40), (3, 3), (2, 40), (1, 30))):
         env = Lanes(4, length, seed=source)
         for _ in range(6):
-            buf.add(ref.stamp(env.chunk(steps)), lanes=4, source=source)
+            buf.add_rows(ref.stamp(env.chunk(steps)), lanes=4, source=source)
             ref.check(buf, rng)
     assert ref.count > buf.capacity + buf.num_frames
 
@@ -111,20 +111,20 @@ def test_short_episodes_and_huge_adds_never_return_overwritten_frames():
 def test_broken_continuity_stores_the_rows_own_canvas():
     buf = CanvasReplay(50, SHAPE, ACT, TARGETS, max_lanes=4)
     ref, rng, env = Reference(), np.random.default_rng(3), Lanes(2, 20, seed=3)
-    buf.add(ref.stamp(env.chunk(3)), lanes=2)
+    buf.add_rows(ref.stamp(env.chunk(3)), lanes=2)
     gap = env.chunk(3)  # the lanes skip steps before the chunk and inside it (rows 4, 5: vector step 2)
     gap["step"] = gap["step"] + np.array([5, 5, 5, 5, 9, 9])
     gap["canvas"][[0, 1, 4, 5]] = 255 - gap["canvas"][[0, 1, 4, 5]]  # so their canvases are new ones
-    buf.add(ref.stamp(gap), lanes=2)
+    buf.add_rows(ref.stamp(gap), lanes=2)
     ref.check(buf, rng)
     idle, busy = Lanes(2, 20, seed=5), Lanes(4, 20, seed=6)
-    buf.add(ref.stamp(idle.chunk(2)), lanes=2, source=2)
+    buf.add_rows(ref.stamp(idle.chunk(2)), lanes=2, source=2)
     for _ in range(30):  # source 2 pauses while source 1 writes more frames than the ring holds ...
-        buf.add(ref.stamp(busy.chunk(1)), lanes=4, source=1)
-    buf.add(ref.stamp(idle.chunk(2)), lanes=2, source=2)  # ... so its lanes' canvases are written again
+        buf.add_rows(ref.stamp(busy.chunk(1)), lanes=4, source=1)
+    buf.add_rows(ref.stamp(idle.chunk(2)), lanes=2, source=2)  # ... so its lanes' canvases are written again
     ref.check(buf, rng)
     other = Lanes(4, 20, seed=4)  # the same source now has 4 lanes: no reuse across the change
-    buf.add(ref.stamp(other.chunk(2)), lanes=4)
+    buf.add_rows(ref.stamp(other.chunk(2)), lanes=4)
     ref.check(buf, rng)
 
 
@@ -152,27 +152,27 @@ def test_snapshot_round_trip_and_continue(tmp_path):
     buf = CanvasReplay(90, SHAPE, ACT, TARGETS, max_lanes=8, episode_steps=6)
     ref, env = Reference(), Lanes(3, 6, seed=5)
     for i in range(25):
-        buf.add(ref.stamp(env.chunk(1 + i % 3)), lanes=3)
-    buf.add(ref.stamp(Lanes(2, 4, seed=6).chunk(3)), lanes=2, source=1)
+        buf.add_rows(ref.stamp(env.chunk(1 + i % 3)), lanes=3)
+    buf.add_rows(ref.stamp(Lanes(2, 4, seed=6).chunk(3)), lanes=2, source=1)
     buf.save(tmp_path / "c.arrow")
     back = CanvasReplay.load(tmp_path / "c.arrow", TARGETS)
     assert back.same_contents(buf) and back.inserted == buf.inserted
-    a, b = buf.sample(32, np.random.default_rng(9)), back.sample(32, np.random.default_rng(9))
+    a, b = buf.sample_rows(32, np.random.default_rng(9)), back.sample_rows(32, np.random.default_rng(9))
     assert all(np.array_equal(a[k], b[k]) for k in a)
     written = back.frames_written
     rows = ref.stamp(env.chunk(4))
-    back.add({k: v.copy() for k, v in rows.items()}, lanes=3)
-    buf.add(rows, lanes=3)
+    back.add_rows({k: v.copy() for k, v in rows.items()}, lanes=3)
+    buf.add_rows(rows, lanes=3)
     assert back.frames_written - written == 12 + (rows["step"] == 0).sum()  # lane frames reused after load
     assert back.same_contents(buf)
     ref.check(back, np.random.default_rng(10))
-    buf.add(ref.stamp(env.chunk(1)), lanes=3)
+    buf.add_rows(ref.stamp(env.chunk(1)), lanes=3)
     assert not back.same_contents(buf)
 
 
 def test_bad_snapshots_are_reported(tmp_path):
     buf = CanvasReplay(20, SHAPE, ACT, TARGETS, max_lanes=2)
-    buf.add(Reference().stamp(Lanes(2, 5, seed=7).chunk(4)), lanes=2)
+    buf.add_rows(Reference().stamp(Lanes(2, 5, seed=7).chunk(4)), lanes=2)
     path = tmp_path / "c.arrow"
     buf.save(path)
     with pytest.raises(ReplayError, match="10 targets"):
@@ -194,11 +194,11 @@ def test_bad_rows_are_rejected():
              "target_index": np.full(4, 10), "reward": np.zeros(3, np.float32)}
     for field, value in cases.items():
         with pytest.raises(ReplayError, match=f"'{field}'.*expected.*got"):
-            buf.add({**good, field: value}, lanes=2)
+            buf.add_rows({**good, field: value}, lanes=2)
     with pytest.raises(ReplayError, match="fields"):
-        buf.add({k: v for k, v in good.items() if k != "terminated"}, lanes=2)
+        buf.add_rows({k: v for k, v in good.items() if k != "terminated"}, lanes=2)
     with pytest.raises(ReplayError, match="lanes"):
-        buf.add(good, lanes=3)
+        buf.add_rows(good, lanes=3)
     with pytest.raises(ReplayError, match="empty"):
-        buf.sample(4, np.random.default_rng(0))
+        buf.sample_rows(4, np.random.default_rng(0))
     assert len(buf) == 0 and buf.frames_written == 0

@@ -1,11 +1,12 @@
 """The `afterstate` command line: every algorithm end to end, and every bad input's error."""
 
 import json
+from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
 
-from afterstate_rl.cli import main
+from afterstate_rl.cli import main, run_folder_name
 from afterstate_rl.learners import ALGOS
 
 
@@ -56,7 +57,7 @@ def test_preset_and_overrides(tmp_path, tiny):
         (["--set", "critic_input=latent"], "critic_input='latent' is not one of"),
         (["--config", "nowhere.yaml"], "nowhere.yaml: no such file"),
         (["--set", "device=tpu"], "device='tpu' is not one of cpu, cuda, cuda:N, auto"),
-        (["--runtime", "ray", "--set", "device=cuda"], "the Ray runtime's learners run on CPU"),
+        (["--runtime", "ray", "--set", "device=cuda"], "each learner runs on the device Ray assigns it"),
     ],
 )
 def test_bad_input_fails_before_any_work(args, message, tmp_path, capsys):
@@ -105,3 +106,25 @@ def test_a_missing_gpu_is_reported_before_any_work(tmp_path, capsys):
     assert main(["train", "--run-dir", str(run), "--set", "device=cuda"]) == 2
     assert "device='cuda' but this machine has 0 visible CUDA GPU(s)" in capsys.readouterr().err
     assert not run.exists()
+
+
+@pytest.mark.parametrize(
+    "env, expected",
+    [
+        ("afterstate_rl/PaintGym-v0", "as-sac-afterstate_rl-PaintGym-v0-s3-20250101-120000"),
+        ("Pendulum-v1", "as-sac-Pendulum-v1-s3-20250101-120000"),
+        ("ns\\odd:env id*?", "as-sac-ns-odd-env-id---s3-20250101-120000"),
+    ],
+)
+def test_run_folder_name_is_one_flat_folder(env, expected):
+    name = run_folder_name("as-sac", env, 3, "20250101-120000")
+    assert name == expected
+    assert "/" not in name and "\\" not in name and ":" not in name
+    assert len((Path("runs") / name).parts) == 2
+
+
+def test_default_run_folder_is_directly_under_runs(tiny, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", "--steps", "150", *sets(tiny)]) == 0
+    (run,) = (tmp_path / "runs").iterdir()
+    assert run.is_dir() and run.name.startswith("as-sac-Pendulum-v1-s") and (run / "config.yaml").is_file()

@@ -704,6 +704,7 @@ def _job_api(cluster, path: str = ""):
     return _http(f"{cluster['address']}/api/jobs/{path}", token=cluster["token"])
 
 
+@pytest.mark.slow  # a two-node Ray cluster
 def test_cluster_has_two_nodes_and_enforces_its_token(cluster):
     # Both nodes registered and alive (through the authenticated state API).
     nodes = _http(f"{cluster['address']}/api/v0/nodes?limit=10", token=cluster["token"])
@@ -717,6 +718,7 @@ def test_cluster_has_two_nodes_and_enforces_its_token(cluster):
     print(f"two nodes up in {cluster['startup_s']:.1f}s")
 
 
+@pytest.mark.slow  # a two-node Ray cluster
 def test_compose_healthchecks_pass_against_live_nodes(cluster):
     """The compose healthcheck commands, with the test's ports, succeed on real nodes."""
     services = _compose()["services"]
@@ -735,6 +737,7 @@ def _submit_cli(cluster, entrypoint: list[str], timeout: float = 240) -> subproc
                           timeout=timeout)
 
 
+@pytest.mark.slow  # a two-node Ray cluster
 def test_train_job_via_ray_job_submit(cluster):
     run_dir = cluster["root"] / "runs" / "job"
     t0 = time.monotonic()
@@ -771,6 +774,7 @@ SWEEP_PROBE = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # a two-node Ray cluster
 def test_seed_sweep_spreads_over_both_nodes(cluster):
     """Two seeds, 1 CPU each, on two 1-CPU nodes: they can only run side by side on
     different nodes. Each job waits until the other has started (a rendezvous in the shared
@@ -807,6 +811,7 @@ def test_seed_sweep_spreads_over_both_nodes(cluster):
     assert len(drivers) == 2, f"both seeds ran on one node: {drivers}"
 
 
+@pytest.mark.slow  # a two-node Ray cluster
 def test_ray_runtime_job_spans_both_nodes(cluster):
     """The distributed runtime inside a job: `--runtime ray --address auto` joins the
     cluster the job runs on, and the env workers, each needing one unit of the custom

@@ -6,7 +6,8 @@ import pytest
 import torch
 from torch import nn
 
-from afterstate_rl.learners import AlgoConfig, build, losses
+from afterstate_rl.envs import task_spec
+from afterstate_rl.learners import AlgoConfig, Batch, build, losses, make_policy_learner
 from afterstate_rl.learners.world_model import GroundTruthModel
 
 GAMMA = 0.9
@@ -60,20 +61,19 @@ def known_agent(algo: str, critic_input: str = "state-afterstate", reward_in_act
     """An agent whose models are f_trans(s, a) = s + a, f_rew(s, a) = Σs − a², both exact."""
     config = AlgoConfig(algo=algo, gamma=GAMMA, critic_input=critic_input, reward_in_actor=reward_in_actor,
                         models="ground-truth", hidden_sizes=(4,), target_noise=0.0)
-    agent = build(config, 2, 2, "Pendulum-v1")
-    agent.model = GroundTruthModel(lambda s, a: s + a, lambda s, a: s.sum(-1) - a.pow(2).sum(-1))
-    agent.critic, agent.target_critic = ConstantCritic(), ConstantCritic()
-    agent.actor_target = lambda s: torch.full_like(s, 0.5)  # a′ = μ′(s₁) = 0.5 everywhere
-    agent.actor = agent.policy.actor = agent.actor_target if agent.actor_target is not None else agent.actor
-    return agent
+    model = GroundTruthModel(lambda s, a: s + a, lambda s, a: s.sum(-1) - a.pow(2).sum(-1))
+    learner = make_policy_learner(config, 2, 2, task_spec("Pendulum-v1"), model=model)
+    learner.critic, learner.target_critic = ConstantCritic(), ConstantCritic()
+    learner.rule.actor_target = learner.rule.actor = lambda s: torch.full_like(s, 0.5)  # a′ = μ′(s₁) = μ(s) = 0.5 everywhere
+    return learner
 
 
 @pytest.mark.parametrize("terminated", [0.0, 1.0])
 def test_agent_afterstate_target_with_known_models(terminated):
     agent = known_agent("as-ddpg")
     s1 = torch.tensor([[1.0, 2.0]])
-    batch = {"obs": torch.zeros(1, 2), "action": torch.zeros(1, 2), "reward": torch.tensor([100.0]),
-             "next_obs": s1, "terminated": torch.tensor([terminated])}
+    batch = Batch(obs=torch.zeros(1, 2), action=torch.zeros(1, 2), reward=torch.tensor([100.0]),
+             next_obs=s1, terminated=torch.tensor([terminated]))
     # a′ = (0.5, 0.5); f_rew(s₁, a′) = 3 − 0.5 = 2.5; x̂₂ = (1.5, 2.5); V′(s₁, x̂₂) = Σ(1, 2, 1.5, 2.5) = 7 (DDPG: one head
     # is the min of the ConstantCritic's two heads). The real reward 100 must not appear.
     expected = (1.0 - terminated) * (2.5 + GAMMA * 7.0)
@@ -82,8 +82,8 @@ def test_agent_afterstate_target_with_known_models(terminated):
 
 def test_agent_single_input_target_drops_state():
     agent = known_agent("as-ddpg", critic_input="afterstate")
-    batch = {"obs": torch.zeros(1, 2), "action": torch.zeros(1, 2), "reward": torch.zeros(1),
-             "next_obs": torch.tensor([[1.0, 2.0]]), "terminated": torch.zeros(1)}
+    batch = Batch(obs=torch.zeros(1, 2), action=torch.zeros(1, 2), reward=torch.zeros(1),
+             next_obs=torch.tensor([[1.0, 2.0]]), terminated=torch.zeros(1))
     assert agent.td_target(batch).item() == pytest.approx(2.5 + GAMMA * (1.5 + 2.5))
 
 
@@ -100,12 +100,12 @@ def test_imagined_termination_known_vs_value():
     """Hopper's termination fn marks an imagined fall; 'known' masks V′ there, 'value' does not."""
     for mode, expected in (("known", 0.0), ("value", None)):
         config = AlgoConfig(algo="as-ddpg", gamma=GAMMA, imagined_termination=mode, hidden_sizes=(4,))
-        agent = build(config, 11, 3, "Hopper-v5")
-        agent.model = GroundTruthModel(lambda s, a: s, lambda s, a: torch.zeros(s.shape[0]))
+        agent = make_policy_learner(config, 11, 3, task_spec("Hopper-v5"),
+                                    model=GroundTruthModel(lambda s, a: s, lambda s, a: torch.zeros(s.shape[0])))
         agent.target_critic = ConstantCritic()
         fallen = torch.zeros(1, 11)  # z = 0 < 0.7: unhealthy, so the imagined next state is terminal
-        batch = {"obs": fallen, "action": torch.zeros(1, 3), "reward": torch.zeros(1),
-                 "next_obs": fallen + torch.tensor([[0.0, 0.1] + [0.0] * 9]), "terminated": torch.zeros(1)}
+        batch = Batch(obs=fallen, action=torch.zeros(1, 3), reward=torch.zeros(1),
+                 next_obs=fallen + torch.tensor([[0.0, 0.1] + [0.0] * 9]), terminated=torch.zeros(1))
         y = agent.td_target(batch).item()
         if expected is None:
             assert y == pytest.approx(GAMMA * 0.2)  # V′(s₁, x̂₂) = Σ(s₁) + Σ(x̂₂) = 0.1 + 0.1
@@ -114,7 +114,8 @@ def test_imagined_termination_known_vs_value():
 
 
 def test_actor_step_leaves_critic_and_model_untouched():
-    agent = build(AlgoConfig(algo="as-sac", hidden_sizes=(16,), model_hidden=16), 3, 1, "Pendulum-v1")
+    agent = build(AlgoConfig(algo="as-sac", hidden_sizes=(16,), model_hidden=16), 3, 1, task_spec("Pendulum-v1")).policy_learner
+    assert agent.model is not None
     critic_before = [p.detach().clone() for p in agent.critic.parameters()]
     model_before = [p.detach().clone() for p in agent.model.parameters()]
     loss, _ = agent.actor_loss(torch.randn(8, 3))
@@ -146,10 +147,13 @@ def test_sac_log_prob_matches_change_of_variables():
 def test_action_penalty_adds_pre_tanh_l2_and_pulls_a_saturated_actor_back():
     import dataclasses
 
-    agent = build(AlgoConfig(algo="ddpg", hidden_sizes=(16,), actor_lr=1e-2), 3, 1, "Pendulum-v1")
+    config = AlgoConfig(algo="ddpg", hidden_sizes=(16,), actor_lr=1e-2)
+    plain_learner = make_policy_learner(config, 3, 1, task_spec("Pendulum-v1"))
+    agent = make_policy_learner(dataclasses.replace(config, action_penalty=0.5), 3, 1, task_spec("Pendulum-v1"))
+    agent.actor.load_state_dict(plain_learner.actor.state_dict())
+    agent.critic.load_state_dict(plain_learner.critic.state_dict())
     obs = torch.randn(32, 3)
-    plain, _ = agent.actor_loss(obs)
-    agent.config = dataclasses.replace(agent.config, action_penalty=0.5)
+    plain, _ = plain_learner.actor_loss(obs)
     penalised, _ = agent.actor_loss(obs)
     with torch.no_grad():
         expected = 0.5 * agent.actor.pre_tanh(obs).pow(2).mean()

@@ -9,7 +9,7 @@ import pytest
 
 from afterstate_rl.cli import main
 from afterstate_rl.distributed import RunConfig
-from afterstate_rl.distributed.paint_runtime import PaintRuntime
+from afterstate_rl.distributed import LocalRuntime
 
 PAINT = dict(env="afterstate_rl/PaintGym-v0", canvas_size=32, dataset_limit=48, num_envs=4, max_episode_steps=10,
              batch_size=16, hidden_sizes=[32], buffer_size=2_000, warmup_steps=40, updates_per_step=0.25,
@@ -23,7 +23,7 @@ def _config(**overrides):
 @pytest.mark.parametrize("algo,models", [("as-ddpg", "learned"), ("ddpg", "learned"), ("as-ddpg", "ground-truth")])
 def test_paint_trains_end_to_end_and_writes_the_grid(tmp_path, algo, models):
     steps = 120 if models == "ground-truth" else 240
-    runtime = PaintRuntime(_config(algo=algo, models=models, total_steps=steps, eval_interval=steps, checkpoint_interval=steps), tmp_path)
+    runtime = LocalRuntime(_config(algo=algo, models=models, total_steps=steps, eval_interval=steps, checkpoint_interval=steps), tmp_path)
     row = runtime.run()
     assert runtime.env_step == steps and runtime.updates == int(0.25 * (steps - 40))
     assert len(runtime.replay) == steps
@@ -39,9 +39,9 @@ def test_paint_trains_end_to_end_and_writes_the_grid(tmp_path, algo, models):
 
 
 def test_paint_run_resumes_with_its_canvas_replay(tmp_path):
-    first = PaintRuntime(_config(algo="as-ddpg", total_steps=80, eval_interval=80, checkpoint_interval=80), tmp_path)
+    first = LocalRuntime(_config(algo="as-ddpg", total_steps=80, eval_interval=80, checkpoint_interval=80), tmp_path)
     first.run()
-    resumed = PaintRuntime(_config(algo="as-ddpg", total_steps=120, eval_interval=80, checkpoint_interval=80), tmp_path, resume=True)
+    resumed = LocalRuntime(_config(algo="as-ddpg", total_steps=120, eval_interval=80, checkpoint_interval=80), tmp_path, resume=True)
     assert resumed.env_step == 80 and resumed.replay.same_contents(first.replay)
     resumed.run()
     assert resumed.env_step == 120 and len(resumed.replay) == 120
@@ -78,19 +78,19 @@ def test_every_algorithm_updates_on_paint_planes(algo, encoder):
     import torch
 
     from afterstate_rl.envs import TaskConfig
-    from afterstate_rl.learners import AlgoConfig, build
+    from afterstate_rl.learners import AlgoConfig, Batch, build
 
     torch.manual_seed(0)
     task = TaskConfig(env="afterstate_rl/PaintGym-v0", canvas_size=32, max_episode_steps=10)
     agent = build(AlgoConfig(algo=algo, encoder=encoder, hidden_sizes=(32,), batch_size=4, policy_delay=1), (7, 32, 32), 13, task.spec())
     planes = torch.rand(4, 7, 32, 32)
-    batch = {"obs": planes, "next_obs": torch.cat([torch.rand(4, 3, 32, 32), planes[:, 3:6], planes[:, 6:7] + 0.1], 1),
-             "action": torch.rand(4, 13) * 2 - 1, "reward": torch.randn(4), "terminated": torch.zeros(4)}
-    before = [p.detach().clone() for p in agent.actor.parameters()]
-    metrics = {**agent.model_update(batch), **agent.policy_update(batch)}
+    batch = Batch(obs=planes, next_obs=torch.cat([torch.rand(4, 3, 32, 32), planes[:, 3:6], planes[:, 6:7] + 0.1], 1),
+                  action=torch.rand(4, 13) * 2 - 1, reward=torch.randn(4), terminated=torch.zeros(4))
+    before = [p.detach().clone() for p in agent.policy.actor.parameters()]
+    metrics = agent.update(batch)
     assert all(torch.isfinite(v).all() for v in metrics.values()) and "actor_loss" in metrics
     assert ("dynamics_loss" in metrics) == algo.startswith("as-")
-    assert any(not torch.equal(a, b) for a, b in zip(before, agent.actor.parameters()))
+    assert any(not torch.equal(a, b) for a, b in zip(before, agent.policy.actor.parameters()))
     assert agent.policy.act(planes.numpy()).shape == (4, 13)
 
 
@@ -128,12 +128,14 @@ def test_wgan_reward_trains_alongside_and_is_checkpointed(tmp_path, capsys):
     import torch
 
     config = _config(algo="as-ddpg", models="ground-truth", reward="wgan", total_steps=80, eval_interval=80, checkpoint_interval=80)
-    first = PaintRuntime(config, tmp_path)
+    first = LocalRuntime(config, tmp_path)
     row = first.run()
-    assert first.wgan.updates == first.updates > 0 and np.isfinite(row["wgan_distance"])
-    assert first.agent.model.transition_reward == first._wgan_planes_reward  # imagined steps use the same D
-    resumed = PaintRuntime(config.replace(total_steps=120), tmp_path, resume=True)
-    for a, b in zip(first.wgan.discriminator.state_dict().values(), resumed.wgan.discriminator.state_dict().values()):
+    wgan = first.kind.learned_reward()
+    assert wgan.updates == first.updates > 0 and np.isfinite(row["wgan_distance"])
+    assert first.agent.policy_learner.model.transition_reward == first.kind._wgan_planes_reward  # imagined steps use the same D
+    assert first.env.unwrapped.wgan is wgan.wgan  # ... as the env's rewards do
+    resumed = LocalRuntime(config.replace(total_steps=120), tmp_path, resume=True)
+    for a, b in zip(wgan.wgan.discriminator.state_dict().values(), resumed.kind.learned_reward().wgan.discriminator.state_dict().values()):
         assert torch.equal(a, b)
     assert main(["eval", str(tmp_path), "--episodes", "2"]) == 0
     base = ["train", "--env", "afterstate_rl/PaintGym-v0", "--no-progress", "--run-dir", str(tmp_path / "ray")]

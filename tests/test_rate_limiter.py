@@ -9,7 +9,7 @@ import ray
 
 from afterstate_rl.distributed.config import ConfigError, RunConfig
 from afterstate_rl.distributed.rate_limiter import RateLimiterConfigError, SampleToInsertRatio
-from afterstate_rl.distributed.replay import transition_fields
+from afterstate_rl.envs import Chunk
 
 SPI, MIN_SIZE, CHUNK, SAMPLE = 4.0, 100, 10, 32
 TOLERANCE = 2 * (CHUNK * SPI + SAMPLE) / 2
@@ -63,14 +63,18 @@ def rows(n: int) -> dict:
 def test_replay_actor_holds_the_ratio_when_one_side_is_slow(ray_local, tmp_path, slow_side):
     from afterstate_rl.distributed.ray_actors import ReplayActor
 
-    replay = ReplayActor.remote(100_000, transition_fields(3, 1), (SPI, TOLERANCE), MIN_SIZE, ("policy",), 0, str(tmp_path))
+    config = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "buffer_size": 100_000, "samples_per_insert": SPI,
+                                  "limiter_tolerance": TOLERANCE, "warmup_steps": MIN_SIZE, "batch_size": SAMPLE,
+                                  "chunk_size": CHUNK, "num_envs": 2, "sample_batches": 1})
+    assert config.rate_limiter() == (SPI, TOLERANCE) and config.min_replay_size == MIN_SIZE
+    replay = ReplayActor.remote(config.to_flat(), ("policy",), str(tmp_path))
     ray.get(replay.stats.remote())  # started
     stop = threading.Event()
 
     def insert_loop():
         while not stop.is_set():
             try:
-                ray.get(replay.insert.remote(rows(CHUNK)))
+                ray.get(replay.insert.remote(Chunk(rows(CHUNK), lanes=1)))
             except ray.exceptions.RayActorError:  # killed at the end of the test while waiting
                 return
             if slow_side == "inserter":

@@ -26,7 +26,7 @@ def events(run_dir) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
 
 
-@pytest.mark.parametrize("env", ["Pendulum-v1", "HalfCheetah-v5"])
+@pytest.mark.parametrize("env", ["Pendulum-v1", pytest.param("HalfCheetah-v5", marks=pytest.mark.slow)])
 def test_as_sac_through_the_ray_runtime(env, tiny, ray_local, tmp_path):
     run = tmp_path / "run"
     args = ["train", "--algo", "as-sac", "--env", env, "--steps", "600", "--run-dir", str(run), "--runtime", "ray",
@@ -39,6 +39,14 @@ def test_as_sac_through_the_ray_runtime(env, tiny, ray_local, tmp_path):
     # The limiter keeps both learners near 1 update (batch_size sampled transitions) per env step.
     for role in ("policy", "model"):
         assert last[f"{role}_samples_per_insert"] == pytest.approx(tiny["batch_size"], rel=0.5)
+    # Model freshness: no policy update before a model with model_warmup updates was published, and
+    # the model in use is never more than max_model_lag policy updates behind (the lag is logged).
+    config = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "as-sac"})
+    assert config.model_warmup > 0
+    assert all(r["model_updates"] >= config.model_warmup for r in rows if r["policy_updates"])
+    lags = [r["model_lag_max"] for r in rows if r.get("model_lag_max") is not None]
+    assert lags and max(lags) <= config.runtime.max_model_lag
+    assert all(0.0 <= last[k] <= 1.0 for k in ("policy_learner_busy_fraction", "workers_busy_fraction", "replay_busy_fraction"))
     assert main(["eval", str(run), "--episodes", "2"]) == 0  # the checkpoint format is the local runtime's
 
 
@@ -64,6 +72,7 @@ def wait_until(condition, timeout: float, what: str) -> None:
         time.sleep(0.2)
 
 
+@pytest.mark.slow  # a fault-tolerance run of half a minute
 def test_killed_env_worker_is_restarted_and_replay_kept(tiny, ray_local, tmp_path):
     config = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "sac", "total_steps": 2500, "log_interval": 100})
     runtime = RayRuntime(config, tmp_path / "run")
@@ -78,6 +87,7 @@ def test_killed_env_worker_is_restarted_and_replay_kept(tiny, ray_local, tmp_pat
     assert sizes == sorted(sizes) and sizes[-1] >= 2500  # replay never shrank
 
 
+@pytest.mark.slow  # a fault-tolerance run of half a minute
 def test_killed_replay_is_restored_from_its_snapshot_and_the_loss_reported(tiny, ray_local, tmp_path):
     config = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "sac", "total_steps": 3000, "checkpoint_interval": 500,
                                   "log_interval": 100})
@@ -94,6 +104,7 @@ def test_killed_replay_is_restored_from_its_snapshot_and_the_loss_reported(tiny,
     assert pq.read_table(run_dir / "metrics.parquet").to_pylist()[-1]["env_step"] >= 3000
 
 
+@pytest.mark.slow  # a fault-tolerance run of half a minute
 def test_resume_continues_with_the_replay_of_the_checkpoint(tiny, ray_local, tmp_path):
     run_dir = tmp_path / "run"
     first = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "td3", "total_steps": 500})

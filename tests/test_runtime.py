@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from afterstate_rl.distributed import CheckpointError, LocalRuntime, NonFiniteEnvError, RunConfig
-from afterstate_rl.distributed import local as local_module
+from afterstate_rl.envs import kinds as kinds_module
 from afterstate_rl.distributed.checkpoint import list_checkpoints, load_checkpoint
 from afterstate_rl.envs.pendulum_gt import pendulum_dynamics
 
@@ -40,7 +40,7 @@ def test_same_seed_same_run(tiny, tmp_path):
     for name in ("a", "b"):
         rt = LocalRuntime(config(tiny, algo="as-sac"), tmp_path / name)
         rt.run()
-        weights.append([p.detach().clone() for p in rt.agent.actor.parameters()])
+        weights.append([p.detach().clone() for p in rt.agent.policy.actor.parameters()])
     assert all(torch.equal(a, b) for a, b in zip(*weights))
     ra = pq.read_table(tmp_path / "a" / "metrics.parquet").column("critic_loss").to_pylist()
     rb = pq.read_table(tmp_path / "b" / "metrics.parquet").column("critic_loss").to_pylist()
@@ -55,10 +55,11 @@ def test_resume_restores_buffer_step_weights_and_appends_metrics(tiny, tmp_path)
     resumed = LocalRuntime(config(tiny, algo="as-td3", total_steps=400), run, resume=True)
     assert resumed.env_step == 200 == ckpt.runtime["env_step"]
     assert resumed.replay.same_contents(first.replay)
-    for name, module in resumed.agent.modules().items():
+    modules = {**resumed.agent.policy_learner.modules(), "model": resumed.agent.model_learner.model}
+    for name, module in modules.items():
         for key, value in module.state_dict().items():
             assert torch.equal(value, ckpt.agent[name][key]), f"{name}.{key}"
-    assert resumed.agent.critic_opt.state_dict()["state"][0]["step"] == first.agent.critic_opt.state_dict()["state"][0]["step"]
+    assert resumed.agent.policy_learner.critic_opt.state_dict()["state"][0]["step"] == first.agent.policy_learner.critic_opt.state_dict()["state"][0]["step"]
     assert np.array_equal(resumed.rng.integers(0, 1 << 30, 5), first.rng.integers(0, 1 << 30, 5))
     resumed.run()
     steps = pq.read_table(run / "metrics.parquet").column("env_step").to_pylist()
@@ -127,10 +128,10 @@ class NaNAfter(gym.vector.VectorWrapper):
 
 
 def test_non_finite_observation_stops_with_step_env_and_checkpoint(tiny, tmp_path, monkeypatch):
-    real = local_module.make_vector
-    monkeypatch.setattr(local_module, "make_vector", lambda *a, **k: NaNAfter(real(*a, **k), 60))
+    real = kinds_module.make_vector
+    monkeypatch.setattr(kinds_module, "make_vector", lambda *a, **k: NaNAfter(real(*a, **k), 60))
     rt = LocalRuntime(config(tiny, total_steps=400), tmp_path / "r")
-    with pytest.raises(NonFiniteEnvError, match="env 1 emitted a non-finite observation at env step 118"):
+    with pytest.raises(NonFiniteEnvError, match="env 1 emitted a non-finite observation at its env step 118"):
         rt.run()
     ckpt = load_checkpoint(list_checkpoints(tmp_path / "r")[-1], {})
     assert ckpt.runtime["env_step"] == 118 and len(ckpt.replay) == 118

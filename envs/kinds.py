@@ -1,0 +1,385 @@
+"""The task seam: one object per kind of task, the only code that knows its observation layout.
+
+A `TaskKind` makes its vector envs, collects chunks of transitions with a given policy (the one
+collection loop, used by the local runtime and by every Ray env worker), describes its replay
+storage and evaluates a policy. Runtimes hold a TaskKind and never ask which task it is; a new
+kind (RecSim's candidate sets) is a new class registered in `KINDS`, touching no runtime file.
+
+Kinds:
+  "vector"  state-vector tasks (Pendulum, MuJoCo): float32 observation vectors.
+  "canvas"  PaintGym: canvases and targets as uint8 images, targets stored by data-set index.
+
+A policy, to this module, is any callable `act(obs (N, *obs_shape) float32) -> actions (N, act_dim)`
+in [-1, 1] (learners.Policy.act); `None` means uniform random actions (warm-up).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Protocol
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from afterstate_rl.envs import paint
+from afterstate_rl.envs.tasks import PAINT_EPISODE_STEPS, TaskConfig, TaskSpec, make_eval_vector, make_vector, real_next_obs, task_spec
+
+Act = Callable[[np.ndarray], np.ndarray]
+FieldSpec = dict[str, tuple[tuple[int, ...], np.dtype]]
+GRID_IMAGES = 20  # targets shown in each PaintGym evaluation's PNG
+
+
+class NonFiniteTransitionError(RuntimeError):
+    """An env emitted NaN or inf; the transition never reaches replay."""
+
+
+class UnknownTaskKindError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """Transitions of `steps` consecutive vector steps of one source, time-major: row k is lane
+    k % lanes of vector step k // lanes. `rows` maps field name -> (steps·lanes, ...) array, the
+    fields of the kind's storage spec; `source` identifies the producer (an env worker)."""
+
+    rows: dict[str, np.ndarray]
+    lanes: int
+    source: int = 0
+
+    def __len__(self) -> int:
+        return len(self.rows["action"])
+
+
+@dataclass(frozen=True)
+class VectorStorage:
+    """Replay layout of state-vector tasks: a ring array per field (ReplayBuffer)."""
+
+    fields: FieldSpec
+
+
+@dataclass(frozen=True, eq=False)
+class CanvasStorage:
+    """Replay layout of PaintGym: canvases stored once in a frame ring, targets as indices into
+    `targets` (N, H, W, 3) uint8 (CanvasReplay). `max_lanes`: the most lanes one chunk carries."""
+
+    canvas_shape: tuple[int, int, int]
+    act_dim: int
+    targets: np.ndarray
+    episode_steps: int
+    max_lanes: int
+
+
+@dataclass
+class Evaluation:
+    """Deterministic episodes of a policy: `returns` (N,), further scalar `metrics` of the kind
+    (PaintGym: relative_l2, L_T / L_0) and `figure` (targets, final canvases) if the kind draws one."""
+
+    returns: np.ndarray
+    metrics: dict[str, float] = field(default_factory=dict)
+    figure: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def transition_fields(obs_dim: int, act_dim: int) -> FieldSpec:
+    """(s, a, r, s₁, d₁) of a vector-observation task, float32 throughout; d₁ = terminated."""
+    f32 = np.dtype(np.float32)
+    return {"obs": ((obs_dim,), f32), "action": ((act_dim,), f32), "reward": ((), f32),
+            "next_obs": ((obs_dim,), f32), "terminated": ((), f32)}
+
+
+class Collector:
+    """Steps one vector env with a policy and returns its transitions as Chunks.
+
+    Keeps the current observations and each lane's running return between calls; finished
+    episodes' returns accumulate until `pop_returns()`. Non-finite observations or rewards raise
+    NonFiniteTransitionError naming the lane and the env step, before anything is returned.
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv, seed: int, source: int = 0) -> None:
+        self.env, self.source = env, source
+        self.lanes = env.num_envs
+        self.act_dim = int(np.prod(env.single_action_space.shape))
+        self.rng = np.random.default_rng(seed)
+        self.env_steps = 0
+        self.episode_return = np.zeros(self.lanes)
+        self._finished: list[float] = []
+        self._reset(seed)
+
+    # What differs per kind:
+    def _reset(self, seed: int) -> None:
+        raise NotImplementedError
+
+    def _policy_obs(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """One vector step: (this step's rows, done flags); advances the current observation."""
+        raise NotImplementedError
+
+    def collect(self, act: Act | None, steps: int) -> Chunk:
+        """`steps` vector steps (steps·lanes transitions); `act=None` acts uniformly at random."""
+        parts = []
+        for _ in range(steps):
+            if act is None:
+                action = self.rng.uniform(-1.0, 1.0, (self.lanes, self.act_dim)).astype(np.float32)
+            else:
+                action = np.asarray(act(self._policy_obs()), np.float32)
+            rows, done = self._step(action)
+            parts.append(rows)
+            self.episode_return += rows["reward"]
+            if done.any():
+                self._finished.extend(self.episode_return[done].tolist())
+                self.episode_return[done] = 0.0
+            self.env_steps += self.lanes
+        rows = parts[0] if steps == 1 else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        return Chunk(rows, self.lanes, self.source)
+
+    def pop_returns(self) -> list[float]:
+        """Returns of the episodes that ended since the last call."""
+        finished, self._finished = self._finished, []
+        return finished
+
+    def rng_state(self) -> dict:
+        return self.rng.bit_generator.state
+
+    def set_rng_state(self, state: dict) -> None:
+        self.rng.bit_generator.state = state
+
+    def _non_finite(self, bad: np.ndarray, what: str) -> NonFiniteTransitionError:
+        lane = int(np.flatnonzero(bad)[0])
+        return NonFiniteTransitionError(f"source {self.source} env {lane} emitted a non-finite {what} at its env step {self.env_steps}")
+
+
+class VectorCollector(Collector):
+    def _reset(self, seed: int) -> None:
+        self.obs = self.env.reset(seed=seed)[0].astype(np.float32)
+
+    def _policy_obs(self) -> np.ndarray:
+        return self.obs
+
+    def _step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        next_obs = next_obs.astype(np.float32, copy=False)
+        final_obs = real_next_obs(next_obs, terminated, truncated, info).astype(np.float32, copy=False)
+        if not np.isfinite(reward).all():
+            raise self._non_finite(~np.isfinite(reward), "reward")
+        bad = ~np.isfinite(final_obs).all(1) | ~np.isfinite(next_obs).all(1)
+        if bad.any():
+            raise self._non_finite(bad, "observation")
+        rows = {"obs": self.obs, "action": action, "reward": reward.astype(np.float32),
+                "next_obs": final_obs, "terminated": terminated.astype(np.float32)}
+        self.obs = next_obs
+        return rows, terminated | truncated
+
+
+class CanvasCollector(Collector):
+    """PaintGym rows: canvases as uint8, the target as its index, s₁'s canvas from `final_obs`
+    where an episode just ended (same-step autoreset)."""
+
+    def __init__(self, env: gym.vector.VectorEnv, seed: int, source: int = 0, episode_steps: int = PAINT_EPISODE_STEPS) -> None:
+        self.episode_steps = episode_steps
+        super().__init__(env, seed, source)
+
+    def _reset(self, seed: int) -> None:
+        self.obs, info = self.env.reset(seed=seed)
+        self.target_index = info["target_index"]
+
+    def _policy_obs(self) -> np.ndarray:
+        return planes(self.obs, self.episode_steps)
+
+    def _step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        if not np.isfinite(reward).all():
+            raise self._non_finite(~np.isfinite(reward), "reward")
+        done = terminated | truncated
+        next_canvas = np.where(done[:, None, None, None], info["final_obs"]["canvas"], next_obs["canvas"]) if done.any() else next_obs["canvas"]
+        rows = {"canvas": self.obs["canvas"], "next_canvas": next_canvas, "target_index": self.target_index,
+                "step": np.asarray(self.obs["step"], np.int64), "action": action, "reward": reward.astype(np.float32),
+                "terminated": terminated.astype(np.float32)}
+        self.obs, self.target_index = next_obs, info["target_index"]
+        return rows, done
+
+
+def planes(obs: dict[str, np.ndarray], episode_steps: int) -> np.ndarray:
+    """PaintGym observations as the learners' (N, 7, S, S) float32 planes."""
+    return paint.observation_planes(torch.from_numpy(obs["canvas"]), torch.from_numpy(obs["target"]),
+                                    torch.from_numpy(np.asarray(obs["step"])), episode_steps).numpy()
+
+
+def evaluate_vector(act: Act, env: gym.vector.VectorEnv, seed: int) -> np.ndarray:
+    """One deterministic episode per sub-env of `env`; their undiscounted returns (N,)."""
+    obs, _ = env.reset(seed=seed)
+    returns = np.zeros(env.num_envs)
+    done = np.zeros(env.num_envs, dtype=bool)
+    while not done.all():
+        obs, reward, terminated, truncated, _ = env.step(act(obs.astype(np.float32)))
+        returns += np.where(done, 0.0, reward)
+        done |= terminated | truncated
+    return returns
+
+
+def relative_l2(targets: np.ndarray, canvases: np.ndarray) -> np.ndarray:
+    """L_T / L_0 per image: the final canvas's mean squared error over the blank canvas's, (N,)."""
+    t, c = targets.astype(np.float64) / 255.0, canvases.astype(np.float64) / 255.0
+    return ((c - t) ** 2).reshape(len(t), -1).mean(1) / ((t**2).reshape(len(t), -1).mean(1) + 1e-8)
+
+
+class TaskKind(Protocol):
+    """What runtimes may ask of a task. `obs_shape`: (obs_dim,) or (C, H, W) as the learners see
+    observations; `act_dim`: action size; `spec`: what learners may know (termination, GT models)."""
+
+    config: TaskConfig
+    obs_shape: tuple[int, ...]
+    act_dim: int
+    spec: TaskSpec
+    supports_video: bool
+
+    def make_vector(self, num_envs: int, seed: int) -> gym.vector.VectorEnv: ...
+    def make_eval_env(self, episodes: int, seed: int) -> gym.vector.VectorEnv: ...
+    def collector(self, env: gym.vector.VectorEnv, seed: int, source: int = 0) -> Collector: ...
+    def storage(self, max_lanes: int) -> VectorStorage | CanvasStorage: ...
+    def evaluate(self, act: Act, env: gym.vector.VectorEnv, seed: int, frames: list | None = None) -> Evaluation: ...
+    def save_figure(self, path: Path, evaluation: Evaluation) -> None: ...
+    def learned_reward(self) -> Any | None: ...  # update(batch) -> metrics, state_dict(), load_state_dict()
+
+
+class VectorTask:
+    """Pendulum and the MuJoCo suite: Box observations, same-step autoreset vector envs."""
+
+    supports_video = False
+
+    def __init__(self, config: TaskConfig, seed: int = 0, device: str = "cpu") -> None:
+        self.config = config
+        self.spec = task_spec(config.env)
+        probe = gym.make(config.env)
+        obs_space, act_space = probe.observation_space, probe.action_space
+        probe.close()
+        if not isinstance(obs_space, gym.spaces.Box) or not isinstance(act_space, gym.spaces.Box):
+            raise UnknownTaskKindError(f"task kind 'vector' needs Box observation and action spaces, {config.env} has {obs_space} and {act_space}")
+        self.obs_shape = (int(np.prod(obs_space.shape)),)
+        self.act_dim = int(np.prod(act_space.shape))
+
+    def make_vector(self, num_envs: int, seed: int) -> gym.vector.VectorEnv:
+        return make_vector(self.config.env, num_envs, seed, self.config.max_episode_steps)
+
+    def make_eval_env(self, episodes: int, seed: int) -> gym.vector.VectorEnv:
+        return make_eval_vector(self.config, episodes, seed)
+
+    def collector(self, env: gym.vector.VectorEnv, seed: int, source: int = 0) -> Collector:
+        return VectorCollector(env, seed, source)
+
+    def storage(self, max_lanes: int) -> VectorStorage:
+        return VectorStorage(transition_fields(self.obs_shape[0], self.act_dim))
+
+    def evaluate(self, act: Act, env: gym.vector.VectorEnv, seed: int, frames: list | None = None) -> Evaluation:
+        return Evaluation(evaluate_vector(act, env, seed))
+
+    def save_figure(self, path: Path, evaluation: Evaluation) -> None:
+        pass
+
+    def learned_reward(self) -> None:
+        return None
+
+
+class CanvasTask:
+    """PaintGym: the native batched env over the run's target images (train split for training,
+    held-out test split for evaluation), canvases in replay stored once."""
+
+    supports_video = True
+
+    def __init__(self, config: TaskConfig, seed: int = 0, device: str = "cpu") -> None:
+        self.config, self.device = config, device
+        self.images = paint.load_images(config.dataset, config.data_path, config.canvas_size, seed=seed, limit=config.dataset_limit)
+        self.episode_steps = config.episode_steps
+        # reward="wgan": one discriminator, trained alongside, rewards the envs and imagined steps.
+        self.wgan = paint.WGANReward(device) if config.reward == "wgan" else None
+        self.spec = config.spec()
+        if self.wgan is not None:
+            self.spec = dataclasses.replace(self.spec, gt_transition_reward=self._wgan_planes_reward)
+        size = config.canvas_size
+        self.obs_shape = (7, size, size)
+        self.act_dim = paint.STROKE_DIM * config.strokes_per_step
+
+    def _wgan_planes_reward(self, obs: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+        return self.wgan.reward(obs[:, :3], next_obs[:, :3], obs[:, 3:6])
+
+    def _env(self, num_envs: int, images: np.ndarray) -> gym.vector.VectorEnv:
+        c = self.config
+        env = paint.PaintVectorEnv(num_envs, episode_steps=self.episode_steps, strokes_per_step=c.strokes_per_step, images=images,
+                                   device=self.device, reward=c.reward, wgan=self.wgan)
+        return gym.wrappers.vector.RescaleAction(env, np.float32(-1.0), np.float32(1.0))
+
+    def make_vector(self, num_envs: int, seed: int) -> gym.vector.VectorEnv:
+        return self._env(num_envs, self.images.train)
+
+    def make_eval_env(self, episodes: int, seed: int) -> gym.vector.VectorEnv:
+        return self._env(episodes, self.images.test)
+
+    def collector(self, env: gym.vector.VectorEnv, seed: int, source: int = 0) -> Collector:
+        return CanvasCollector(env, seed, source, self.episode_steps)
+
+    def storage(self, max_lanes: int) -> CanvasStorage:
+        size = self.config.canvas_size
+        return CanvasStorage((size, size, 3), self.act_dim, self.images.train, self.episode_steps, max_lanes)
+
+    def evaluate(self, act: Act, env: gym.vector.VectorEnv, seed: int, frames: list | None = None) -> Evaluation:
+        """One deterministic episode per lane on test targets 0..N−1 (cycled); a return is
+        1 − L_T / L_0. With `frames`, lane 0's canvas after every step is appended to it."""
+        base = env.unwrapped
+        chosen = np.arange(env.num_envs) % len(base.images)
+        obs, _ = env.reset(seed=seed, options={"target_index": chosen})
+        returns = np.zeros(env.num_envs)
+        for _ in range(self.episode_steps):
+            obs, reward, terminated, truncated, info = env.step(act(planes(obs, self.episode_steps)))
+            returns += reward
+            if frames is not None:
+                frames.append(info["final_obs"]["canvas"][0] if truncated[0] else obs["canvas"][0])
+        targets, canvases = base.images[chosen], info["final_obs"]["canvas"]
+        relative = relative_l2(targets, canvases)
+        return Evaluation(returns, {"relative_l2": float(relative.mean()), "relative_l2_std": float(relative.std())},
+                          (targets, canvases))
+
+    def save_figure(self, path: Path, evaluation: Evaluation) -> None:
+        """Targets over final canvases, the paper's Fig. 3."""
+        targets, canvases = evaluation.figure
+        paint.save_grid(path, targets[:GRID_IMAGES], canvases[:GRID_IMAGES])
+
+    def learned_reward(self) -> "PlanesWGAN | None":
+        """A reward trained alongside the agent (WGAN-GP's discriminator), or None."""
+        return PlanesWGAN(self.wgan) if self.wgan is not None else None
+
+
+class PlanesWGAN:
+    """PaintGym's WGAN-GP reward as runtimes drive it: one discriminator step per agent update on
+    the batch's planes (painted canvases C₁ against their targets I)."""
+
+    def __init__(self, wgan: paint.WGANReward) -> None:
+        self.wgan = wgan
+
+    @property
+    def updates(self) -> int:
+        return self.wgan.updates
+
+    def update(self, batch: Any) -> dict[str, torch.Tensor]:
+        return self.wgan.update(batch.next_obs[:, :3], batch.obs[:, 3:6])
+
+    def state_dict(self) -> dict:
+        return self.wgan.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        self.wgan.load_state_dict(state)
+
+
+KINDS: dict[str, type] = {"vector": VectorTask, "canvas": CanvasTask}
+
+
+def task_kind(config: TaskConfig, seed: int = 0, device: str = "cpu") -> TaskKind:
+    """The TaskKind of `config.env` (its TaskSpec names the kind); `seed` picks data-set splits,
+    `device` is where a kind renders (PaintGym) and keeps its learned reward."""
+    name = task_spec(config.env).kind
+    if name not in KINDS:
+        raise UnknownTaskKindError(f"task {config.env!r} has kind {name!r}; known kinds: {', '.join(KINDS)}")
+    return KINDS[name](config, seed, device)
