@@ -1,18 +1,18 @@
-"""The Ray runtime against the local one, and the replay actor against the in-process buffer.
+"""The Ray runtime against the local one, side by side in one run on this machine.
 
-1. Replay: insert and sample transitions/s for Humanoid-sized transitions (348-d observations,
-   17-d actions, float32) and for 64×64×3 uint8 image transitions, through Ray calls to a
-   ReplayActor (limiter off, MAX_INFLIGHT-style pipelining) against the same ReplayBuffer
-   in this process.
-2. Runtimes: HalfCheetah-v5 AS-SAC, batch 256, [256, 256]: env steps/s and policy updates/s of
-   `--runtime local` and `--runtime ray` (2 workers, limiter at 1 update per env step), measured
-   over the same window of env steps after warm-up; and the ray runtime with the limiter off
-   against the raw vector-env rate.
-
-3. PaintGym (`--paint`): configs/paint-synthetic.yaml (64×64, 16 envs, AS-DDPG with the cVAE, a
-   quarter update per env step), env steps/s and policy updates/s of the local PaintRuntime and
-   of the Ray runtime (2 env workers, replay actor with the canvas replay, model and policy
-   learners), over the same window of env steps after warm-up.
+1. Replay: insert and sample transitions/s of Humanoid-v5 transitions (348-d observations, 17-d
+   actions, float32) through Ray calls to a ReplayActor (limiter off, two calls in flight as an
+   env worker or learner keeps them), against the same replay in this process; the same for
+   PaintGym's 64×64 canvas replay.
+2. Collection: the raw vector env (16 HalfCheetah-v5 envs, random actions, one process), the
+   local runtime's collector (policy actions, into replay), and the Ray env workers alone (2
+   workers × 8 envs acting with a published actor into the replay actor, no learners).
+3. Runtimes: HalfCheetah-v5 AS-SAC, batch 256, [256, 256]: env steps/s and policy updates/s of
+   `--runtime local` and `--runtime ray` (2 workers, limiter at the local runtime's 1 update per
+   env step), measured over the same window of env steps after warm-up, with each Ray actor's
+   busy and blocked fractions, so that a missed goal shows what limits it.
+4. PaintGym (`--paint`): configs/paint-synthetic.yaml (64×64, 16 envs, AS-DDPG with the cVAE, a
+   quarter update per env step), local against Ray over the same window.
 
     python benchmarks/ray_throughput.py [--steps 4000] [--json out.json]
     python benchmarks/ray_throughput.py --paint [--steps 2400] [--json out.json]
@@ -29,151 +29,190 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import ray
+import torch
 
-from afterstate_rl.distributed import LocalRuntime, RunConfig
-from afterstate_rl.distributed.ray_actors import ReplayActor
+from afterstate_rl.distributed import LocalRuntime, RunConfig, make_replay
+from afterstate_rl.distributed.ray_actors import EnvWorker, ReplayActor, WeightStore
 from afterstate_rl.distributed.ray_runtime import RayRuntime
-from afterstate_rl.distributed.replay import ReplayBuffer
+from afterstate_rl.envs import make_vector, task_kind
+from afterstate_rl.learners import Policy
 
-SHAPES = {
-    "humanoid": {"obs": ((348,), np.float32), "action": ((17,), np.float32), "reward": ((), np.float32),
-                 "next_obs": ((348,), np.float32), "terminated": ((), np.float32)},
-    "image64": {"obs": ((64, 64, 3), np.uint8), "action": ((13,), np.float32), "reward": ((), np.float32),
-                "next_obs": ((64, 64, 3), np.uint8), "terminated": ((), np.float32)},
-}
+HALFCHEETAH = {"env": "HalfCheetah-v5", "algo": "as-sac", "num_envs": 16}
+PAINT_PRESET = "configs/paint-synthetic.yaml"
 
 
-def rows_for(fields: dict, n: int, rng: np.random.Generator) -> dict:
-    return {k: (rng.integers(0, 255, (n, *s), dtype=np.uint8) if d == np.uint8 else rng.standard_normal((n, *s)).astype(d))
-            for k, (s, d) in fields.items()}
+def _rate(fn, seconds: float) -> float:
+    """Calls of `fn` (each returning the transitions it moved) per second, over `seconds`."""
+    start, n = time.perf_counter(), 0
+    while time.perf_counter() - start < seconds:
+        n += fn()
+    return n / (time.perf_counter() - start)
 
 
-def replay_rates(name: str, chunk: int = 1000, batch: int = 256, batches: int = 8, seconds: float = 4.0) -> dict:
-    fields = SHAPES[name]
+def _pipelined(submit, per_call: int, seconds: float) -> float:
+    """Transitions/s of Ray calls `submit()` kept two in flight."""
+    inflight, start, n = [], time.perf_counter(), 0
+    while time.perf_counter() - start < seconds:
+        inflight.append(submit())
+        if len(inflight) >= 2:
+            ray.get(inflight.pop(0))
+            n += per_call
+    ray.get(inflight)
+    return (n + per_call * len(inflight)) / (time.perf_counter() - start)
+
+
+def replay_rates(flat: dict, chunk_steps: int, batch: int = 256, batches: int = 8, seconds: float = 4.0) -> dict:
+    """In-process and Ray insert/sample rates of the task's replay, chunks of real collected rows."""
+    config = RunConfig.from_flat({**flat, "runtime": "ray", "samples_per_insert": 0, "num_workers": 1, "warmup_steps": 0,
+                                  "batch_size": batch})
+    kind = task_kind(config.task)
+    collector = kind.collector(kind.make_vector(config.envs_per_worker, 0), 0)
+    chunk = collector.collect(None, chunk_steps)
+    local = make_replay(kind.storage(config.envs_per_worker), config.runtime.buffer_size)
     rng = np.random.default_rng(0)
-    rows = rows_for(fields, chunk, rng)
-    capacity = 200_000 if name == "humanoid" else 50_000
-    local = ReplayBuffer(capacity, fields)
-    out = {}
-    start, n = time.perf_counter(), 0
-    while time.perf_counter() - start < seconds:
-        local.add(rows)
-        n += chunk
-    out["local_insert"] = n / (time.perf_counter() - start)
-    start, n = time.perf_counter(), 0
-    while time.perf_counter() - start < seconds:
-        local.sample(batch, rng, batches)
-        n += batch * batches
-    out["local_sample"] = n / (time.perf_counter() - start)
+    out = {"chunk": len(chunk)}
 
-    actor = ReplayActor.remote(capacity, fields, None, batch, ("policy",), 0, tempfile.mkdtemp())
-    ray.get(actor.stats.remote())
-    rows_ref = ray.put(rows)  # the producer's chunk, put once as an env worker's would be shipped
-    start, n, inflight = time.perf_counter(), 0, []
-    while time.perf_counter() - start < seconds:
-        inflight.append(actor.insert.remote(rows_ref))
-        if len(inflight) >= 2:
-            ray.get(inflight.pop(0))
-            n += chunk
-    ray.get(inflight)
-    out["ray_insert"] = (n + chunk * len(inflight)) / (time.perf_counter() - start)
-    start, n, inflight = time.perf_counter(), 0, []
-    while time.perf_counter() - start < seconds:
-        inflight.append(actor.sample.remote("policy", batch, batches))
-        if len(inflight) >= 2:
-            ray.get(inflight.pop(0))
-            n += batch * batches
-    ray.get(inflight)
-    out["ray_sample"] = (n + batch * batches * len(inflight)) / (time.perf_counter() - start)
-    ray.kill(actor)
+    def add() -> int:
+        local.add(chunk)
+        return len(chunk)
+
+    out["local_insert"] = _rate(add, seconds)
+    out["local_sample"] = _rate(lambda: (local.sample(batch, rng, batches), batch * batches)[1], seconds)
+    with tempfile.TemporaryDirectory() as tmp:
+        actor = ReplayActor.remote(config.to_flat(), ("policy",), tmp)
+        ray.get(actor.stats.remote())
+        chunk_ref = ray.put(chunk)  # put once, as an env worker's chunk is shipped
+        out["ray_insert"] = _pipelined(lambda: actor.insert.remote(chunk_ref), len(chunk), seconds)
+        out["ray_sample"] = _pipelined(lambda: actor.sample.remote("policy", batch, batches), batch * batches, seconds)
+        ray.kill(actor)
     return out
+
+
+def raw_env_rate(vector_steps: int = 300) -> float:
+    env = make_vector("HalfCheetah-v5", 16, 0)
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (vector_steps, 16, 6)).astype(np.float32)
+    start = time.perf_counter()
+    for a in actions:
+        env.step(a)
+    return vector_steps * 16 / (time.perf_counter() - start)
+
+
+def local_collector_rate(vector_steps: int = 300) -> float:
+    config = RunConfig.from_flat({**HALFCHEETAH, "warmup_steps": 0, "progress": False, "buffer_size": vector_steps * 16 + 1})
+    with tempfile.TemporaryDirectory() as tmp:
+        runtime = LocalRuntime(config, tmp)
+        start = time.perf_counter()
+        for _ in range(vector_steps):
+            runtime.collect(1)  # one vector step into replay, as the local loop does
+        return vector_steps * 16 / (time.perf_counter() - start)
+
+
+def env_workers_rate(seconds: float = 8.0) -> dict:
+    """2 EnvWorkers × 8 envs acting with a published actor into the replay actor, no learners."""
+    config = RunConfig.from_flat({**HALFCHEETAH, "runtime": "ray", "num_workers": 2, "samples_per_insert": 0, "warmup_steps": 0,
+                                  "total_steps": 10**9, "buffer_size": 200_000})
+    kind = task_kind(config.task)
+    with tempfile.TemporaryDirectory() as tmp:
+        store = WeightStore.remote()
+        replay = ReplayActor.remote(config.to_flat(), ("policy",), tmp)
+        store.publish.remote("actor", 0, Policy(config.algo, kind.obs_shape, kind.act_dim).actor.state_dict())
+        workers = [EnvWorker.remote(config.to_flat(), i, replay, store) for i in range(2)]
+        runs = [w.run.remote() for w in workers]
+        time.sleep(2.0)  # start-up
+        before = ray.get([w.stats.remote() for w in workers])
+        time.sleep(seconds)
+        after = ray.get([w.stats.remote() for w in workers])
+        for w in workers:
+            w.stop.remote()
+        ray.wait(runs, num_returns=len(runs), timeout=30)
+        for actor in [*workers, replay, store]:
+            ray.kill(actor)
+    steps = sum(a["env_steps"] - b["env_steps"] for a, b in zip(after, before))
+    return {"env_steps_per_s": steps / seconds, "busy_fraction": [a["busy_fraction"] for a in after],
+            "blocked_fraction": [a["blocked_fraction"] for a in after]}
 
 
 def window_rates(run_dir: Path, after: int) -> dict:
     rows = [r for r in pq.read_table(run_dir / "metrics.parquet").to_pylist() if r["env_step"] >= after]
+    if len(rows) < 2 or rows[-1]["wall_time"] <= rows[0]["wall_time"]:
+        raise RuntimeError(f"{run_dir}: too few metrics rows after env step {after}; run longer")
     first, last = rows[0], rows[-1]
     dt = last["wall_time"] - first["wall_time"]
-    if len(rows) < 2 or dt <= 0:
-        raise RuntimeError(f"{run_dir}: too few metrics rows after env step {after}; run longer")
-    return {"env_steps_per_s": (last["env_step"] - first["env_step"]) / dt, "updates_per_s": (last["updates"] - first["updates"]) / dt}
+    out = {"env_steps_per_s": (last["env_step"] - first["env_step"]) / dt, "updates_per_s": (last["updates"] - first["updates"]) / dt}
+    out.update({k: v for k, v in last.items() if k.endswith("_fraction") or k.startswith("model_lag")})
+    return out
 
 
-def local_and_ray(local_runtime: type, base: dict, tmp: Path, after: int) -> dict:
-    """Rates (window_rates after env step `after`) of `local_runtime` and of the Ray runtime with
-    2 env workers, both on the flat config `base`."""
-    local_runtime(RunConfig.from_flat(base), tmp / "local").run()
+def local_and_ray(base: dict, tmp: Path, after: int) -> dict:
+    """Rates after env step `after` of the local runtime and of the Ray runtime with 2 env workers."""
+    LocalRuntime(RunConfig.from_flat(base), tmp / "local").run()
     RayRuntime(RunConfig.from_flat({**base, "runtime": "ray", "num_workers": 2}), tmp / "ray").run()
     return {"local": window_rates(tmp / "local", after), "ray": window_rates(tmp / "ray", after)}
 
 
 def runtime_rates(steps: int) -> dict:
-    base = {"env": "HalfCheetah-v5", "algo": "as-sac", "num_envs": 16, "total_steps": steps, "warmup_steps": 1000,
-            "eval_interval": 10 * steps, "eval_episodes": 1, "eval_max_episode_steps": 10, "log_interval": 256,
-            "checkpoint_interval": 10 * steps, "progress": False}
+    base = {**HALFCHEETAH, "total_steps": steps, "warmup_steps": 1000, "eval_interval": 10 * steps, "eval_episodes": 1,
+            "eval_max_episode_steps": 10, "log_interval": 256, "checkpoint_interval": 10 * steps, "progress": False}
     with tempfile.TemporaryDirectory() as tmp:
-        out = local_and_ray(LocalRuntime, base, Path(tmp), 1500)
-        RayRuntime(RunConfig.from_flat({**base, "runtime": "ray", "num_workers": 2, "samples_per_insert": 0,
-                                        "total_steps": 25 * steps}), Path(tmp) / "ray_nolimit").run()
-        out["ray_no_limiter"] = window_rates(Path(tmp) / "ray_nolimit", 1500)
-    from afterstate_rl.envs import make_vector
-
-    env = make_vector("HalfCheetah-v5", 16, 0)
-    env.reset(seed=0)
-    actions = np.random.default_rng(0).uniform(-1, 1, (200, 16, 6)).astype(np.float32)
-    start = time.perf_counter()
-    for a in actions:
-        env.step(a)
-    out["raw_env_steps_per_s"] = 200 * 16 / (time.perf_counter() - start)
-    return out
+        return local_and_ray(base, Path(tmp), 1500)
 
 
 def paint_rates(steps: int) -> dict:
     import yaml
 
     from afterstate_rl.distributed.config import flatten_yaml
-    from afterstate_rl.distributed.paint_runtime import PaintRuntime
 
-    preset = "configs/paint-synthetic.yaml"
-    base = {**flatten_yaml(yaml.safe_load(Path(preset).read_text()), preset), "total_steps": steps, "warmup_steps": 1000,
-            "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": 128, "checkpoint_interval": 10 * steps,
-            "progress": False}
+    base = {**flatten_yaml(yaml.safe_load(Path(PAINT_PRESET).read_text()), PAINT_PRESET), "total_steps": steps, "warmup_steps": 1000,
+            "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": 128, "checkpoint_interval": 10 * steps, "progress": False}
     with tempfile.TemporaryDirectory() as tmp:
-        return local_and_ray(PaintRuntime, base, Path(tmp), 1200)
+        return local_and_ray(base, Path(tmp), 1200)
+
+
+def _fractions(r: dict) -> str:
+    keys = sorted(k for k in r if k.endswith("_fraction"))
+    return ", ".join(f"{k.removesuffix('_fraction')} {r[k]:.2f}" for k in keys if r[k] is not None)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--steps", type=int, default=4000)
     parser.add_argument("--json")
-    parser.add_argument("--paint", action="store_true", help="only the PaintGym runtimes (3.)")
+    parser.add_argument("--paint", action="store_true", help="only the PaintGym runtimes (4.)")
     args = parser.parse_args()
+    torch.set_num_threads(1)
     ray.init(num_cpus=2, include_dashboard=False)
+    results: dict = {"date": time.strftime("%Y-%m-%d")}
     if args.paint:
-        import torch
-
-        torch.set_num_threads(1)
-        results = {"date": time.strftime("%Y-%m-%d"), "paint": paint_rates(args.steps)}
+        results["paint"] = paint_rates(args.steps)
         ray.shutdown()
         local, remote = results["paint"]["local"], results["paint"]["ray"]
         for name, r in (("local", local), ("ray", remote)):
-            print(f"PaintGym {name}: {r['env_steps_per_s']:.0f} env steps/s, {r['updates_per_s']:.2f} policy updates/s")
+            print(f"PaintGym {name}: {r['env_steps_per_s']:.1f} env steps/s, {r['updates_per_s']:.2f} policy updates/s")
         print(f"ray / local: env steps {remote['env_steps_per_s'] / local['env_steps_per_s']:.2f}x, "
-              f"updates {remote['updates_per_s'] / local['updates_per_s']:.2f}x")
-        if args.json:
-            Path(args.json).write_text(json.dumps(results, indent=2))
-        return
-    results = {"date": time.strftime("%Y-%m-%d"), "replay": {k: replay_rates(k) for k in SHAPES}}
-    results["runtimes"] = runtime_rates(args.steps)
-    ray.shutdown()
-    for name, r in results["replay"].items():
-        print(f"replay {name}: insert ray {r['ray_insert']:,.0f}/s vs in-process {r['local_insert']:,.0f}/s; "
-              f"sample ray {r['ray_sample']:,.0f}/s vs in-process {r['local_sample']:,.0f}/s")
-    rt = results["runtimes"]
-    print(f"local: {rt['local']['env_steps_per_s']:.0f} env steps/s, {rt['local']['updates_per_s']:.1f} policy updates/s")
-    print(f"ray (limiter 1 update/step): {rt['ray']['env_steps_per_s']:.0f} env steps/s, {rt['ray']['updates_per_s']:.1f} policy updates/s "
-          f"({rt['ray']['updates_per_s'] / rt['local']['updates_per_s']:.2f}x local)")
-    print(f"ray, limiter off: {rt['ray_no_limiter']['env_steps_per_s']:.0f} env steps/s "
-          f"({rt['ray_no_limiter']['env_steps_per_s'] / rt['raw_env_steps_per_s']:.2f}x raw vector env {rt['raw_env_steps_per_s']:.0f})")
+              f"updates {remote['updates_per_s'] / local['updates_per_s']:.2f}x; ray actors: {_fractions(remote)}")
+    else:
+        paint = {"env": "afterstate_rl/PaintGym-v0", "canvas_size": 64, "num_envs": 16, "buffer_size": 50_000}
+        results["replay"] = {"humanoid": replay_rates({"env": "Humanoid-v5", "num_envs": 8, "buffer_size": 200_000}, 125),
+                             "paint64": replay_rates(paint, 16)}
+        results["collection"] = {"raw_env_steps_per_s": raw_env_rate(), "local_collector_env_steps_per_s": local_collector_rate(),
+                                 "env_workers": env_workers_rate()}
+        results["runtimes"] = runtime_rates(args.steps)
+        ray.shutdown()
+        for name, r in results["replay"].items():
+            print(f"replay {name} (chunks of {r['chunk']}): insert ray {r['ray_insert']:,.0f}/s vs in-process {r['local_insert']:,.0f}/s; "
+                  f"sample ray {r['ray_sample']:,.0f}/s vs in-process {r['local_sample']:,.0f}/s")
+        c = results["collection"]
+        raw = c["raw_env_steps_per_s"]
+        print(f"collection: raw vector env {raw:,.0f} env steps/s; local collector {c['local_collector_env_steps_per_s']:,.0f} "
+              f"({c['local_collector_env_steps_per_s'] / raw:.2f}x); 2 env workers alone {c['env_workers']['env_steps_per_s']:,.0f} "
+              f"({c['env_workers']['env_steps_per_s'] / raw:.2f}x; busy {c['env_workers']['busy_fraction']}, "
+              f"blocked {c['env_workers']['blocked_fraction']})")
+        rt = results["runtimes"]
+        print(f"local: {rt['local']['env_steps_per_s']:.1f} env steps/s, {rt['local']['updates_per_s']:.1f} policy updates/s")
+        print(f"ray (limiter 1 update/step): {rt['ray']['env_steps_per_s']:.1f} env steps/s, {rt['ray']['updates_per_s']:.1f} policy "
+              f"updates/s ({rt['ray']['updates_per_s'] / rt['local']['updates_per_s']:.2f}x local); actors: {_fractions(rt['ray'])}; "
+              f"model lag mean {rt['ray'].get('model_lag_mean')}, max {rt['ray'].get('model_lag_max')}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
 

@@ -19,6 +19,7 @@ slightly fewer than `capacity` transitions.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -27,10 +28,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-import torch
-
 from afterstate_rl.envs import CanvasStorage, Chunk
-from afterstate_rl.envs.paint import observation_planes
+from afterstate_rl.envs.kinds import canvas_batch_planes
 from afterstate_rl.learners import Batch
 
 
@@ -67,6 +66,7 @@ class CanvasReplay:
             raise ReplayError(f"targets must be (N, *{self.canvas_shape}) uint8, got {targets.shape} {targets.dtype}")
         self.capacity, self.act_dim, self.targets = capacity, act_dim, targets
         self.max_lanes, self.episode_steps = max_lanes, episode_steps
+        self._decode = functools.partial(canvas_batch_planes, episode_steps=episode_steps)
         self.num_frames = _frame_count(capacity, episode_steps, max_lanes)
         self._reuse_window = 4 * max_lanes
         self._frames = np.empty((self.num_frames, *self.canvas_shape), np.uint8)
@@ -193,14 +193,14 @@ class CanvasReplay:
                 break
 
     def sample(self, batch_size: int, rng: np.random.Generator, num_batches: int | None = None) -> Batch:
-        """B transitions as a Batch of the learners' (B, 7, H, W) float32 planes for s and s₁
-        (k stacked batches, (k, B, ...), with `num_batches` = k)."""
+        """B transitions as a compact Batch: obs, next_obs the (B, H, W, 3) uint8 canvases, extras
+        target (B, H, W, 3) uint8 and step (B,); `Batch.to(device)` turns them into the learners'
+        (B, 7, H, W) planes there (k stacked batches, (k, B, ...), with `num_batches` = k)."""
         if num_batches is not None:
             return Batch.stack([self.sample(batch_size, rng) for _ in range(num_batches)])
-        t = {k: torch.from_numpy(v) for k, v in self.sample_rows(batch_size, rng).items()}
-        return Batch(observation_planes(t["canvas"], t["target"], t["step"], self.episode_steps).numpy(), t["action"].numpy(),
-                     t["reward"].numpy(), observation_planes(t["next_canvas"], t["target"], t["step"] + 1, self.episode_steps).numpy(),
-                     t["terminated"].numpy())
+        rows = self.sample_rows(batch_size, rng)
+        return Batch(rows["canvas"], rows["action"], rows["reward"], rows["next_canvas"], rows["terminated"],
+                     extras={"target": rows["target"], "step": rows["step"]}, decode=self._decode)
 
     def sample_rows(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """B transitions uniformly with replacement: canvas, next_canvas, target (B, H, W, 3) uint8;

@@ -24,7 +24,7 @@ from afterstate_rl.distributed.replay import load_replay, make_replay
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
-from afterstate_rl.learners import Agent, build
+from afterstate_rl.learners import Agent, build, configure_torch
 
 
 class NonFiniteEnvError(RuntimeError):
@@ -60,7 +60,7 @@ class LocalRuntime:
     def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False) -> None:
         self.config, self.run_dir = config, Path(run_dir)
         rt, task = config.runtime, config.task
-        torch.set_num_threads(rt.torch_threads)
+        configure_torch(rt.torch_threads)
         torch.manual_seed(rt.seed)
         self.rng = np.random.default_rng(rt.seed)  # replay sampling
         self.device = resolve_device(rt.device)

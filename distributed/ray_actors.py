@@ -41,7 +41,7 @@ from afterstate_rl.distributed.rate_limiter import SampleToInsertRatio
 from afterstate_rl.distributed.replay import load_replay, make_replay
 from afterstate_rl.distributed.resources import current_learner_device
 from afterstate_rl.envs import Chunk, task_kind
-from afterstate_rl.learners import Batch, Policy, make_model_learner, make_policy_learner
+from afterstate_rl.learners import Batch, Policy, configure_torch, make_model_learner, make_policy_learner
 from afterstate_rl.learners.agent import split_state
 
 MAX_INFLIGHT = 2  # outstanding calls per producer or consumer: back-pressure, not a full object store
@@ -211,7 +211,7 @@ class EnvWorker:
 
     def __init__(self, flat_config: dict, index: int, replay: Any, store: Any) -> None:
         self.config = config = RunConfig.from_flat(flat_config)
-        torch.set_num_threads(1)
+        configure_torch(1)
         self.index, self.replay, self.store = index, replay, store
         # Seeds distinct per worker (and per restart), derived from the run seed.
         entropy = [config.runtime.seed, index] + ([os.getpid(), time.time_ns()] if _reconstructed() else [])
@@ -234,6 +234,7 @@ class EnvWorker:
 
     def run(self) -> int:
         """Collect until the replay holds `total_steps` transitions or `stop` is called."""
+        configure_torch(1)  # this method's thread, not the constructor's, does the work
         steps = self.config.insert_chunk // self.collector.lanes
         inflight: collections.deque = collections.deque()
         while not self._stop.is_set() and self.inserted < self.config.runtime.total_steps:
@@ -269,7 +270,7 @@ class LearnerActor:
     update, publish. `role` ("model" or "policy") picks the learner once, here."""
 
     def __init__(self, role: str, flat_config: dict, replay: Any, store: Any, initial_state: list | None) -> None:
-        torch.set_num_threads(1)
+        configure_torch(1)
         self.role, self.replay, self.store = role, replay, store
         self.config = config = RunConfig.from_flat(flat_config)
         self.device = current_learner_device(role)
@@ -293,6 +294,7 @@ class LearnerActor:
         self.losses: dict[str, float] = {}
         self.loss_count = 0
         self.clock = Clock()
+        self.update_cpu_s = 0.0  # CPU time of this learner's updates (against busy wall time: was it descheduled?)
         self._lock = threading.RLock()  # re-entered: run() holds it while _publish() reads state_dict()
         self._stop = threading.Event()
 
@@ -327,6 +329,7 @@ class LearnerActor:
         return True
 
     def run(self) -> int:
+        configure_torch(1)  # this method's thread, not the constructor's, does the work
         rt, batch_size = self.config.runtime, self.config.algo.batch_size
         if self.learner.publishes == "actor":
             self._publish()  # env workers act with this learner's actor from the start
@@ -343,9 +346,10 @@ class LearnerActor:
             for batch in batches.unstack():
                 if self.model_weights is not None and not self._fresh_model():
                     return self.learner.updates
-                start = time.perf_counter()
+                start, cpu_start = time.perf_counter(), time.thread_time()
                 with self._lock:
                     metrics = self.learner.update(batch)
+                    self.update_cpu_s += time.thread_time() - cpu_start
                     for k, v in metrics.items():
                         self.losses[k] = self.losses.get(k, 0.0) + float(v)
                     self.loss_count += 1
@@ -372,4 +376,5 @@ class LearnerActor:
                        "model_lag_max": self.lag_max if self.lag_count else None, "model_version": self.model_version}
                 self.lag_sum, self.lag_count, self.lag_max = 0, 0, 0
             return {"updates": self.learner.updates, "losses": losses, "pid": os.getpid(), "version": self.learner.updates,
+                    "update_cpu_s": self.update_cpu_s,
                     "device": self.device, "node": ray.get_runtime_context().get_node_id(), **lag, **self.clock.fractions()}

@@ -18,7 +18,6 @@ from typing import Any
 
 import numpy as np
 import ray
-import torch
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm
 
@@ -31,7 +30,7 @@ from afterstate_rl.distributed.resources import ResourceError, check_resources
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, open_run_folder, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
-from afterstate_rl.learners import Policy, build
+from afterstate_rl.learners import Policy, build, configure_torch
 from afterstate_rl.learners.agent import merge_states
 
 RESTART = {"max_restarts": -1, "max_task_retries": -1}
@@ -46,7 +45,7 @@ class RayRuntime:
     def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False) -> None:
         self.config, self.run_dir = config, Path(run_dir)
         rt = config.runtime
-        torch.set_num_threads(rt.torch_threads)
+        configure_torch(rt.torch_threads)
         self.kind = task_kind(config.task, rt.seed)
         self.eval_env = self.kind.make_eval_env(rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
         self.roles = ("model", "policy") if config.algo.learned_models else ("policy",)
@@ -268,6 +267,7 @@ class RayRuntime:
             row[f"{role}_learner_blocked_s"] = l["blocked_s"]
             row[f"{role}_learner_busy_fraction"] = l["busy_fraction"]
             row[f"{role}_learner_blocked_fraction"] = l["blocked_fraction"]
+            row[f"{role}_learner_update_cpu_fraction"] = l["update_cpu_s"] / l["wall_s"]  # of busy: the rest was waiting for a core
             row[f"{role}_samples_per_insert"] = replay["samples_per_insert"].get(role)
             row.update(l["losses"])
         if "model_lag_mean" in policy:

@@ -203,6 +203,16 @@ class CanvasCollector(Collector):
         return rows, done
 
 
+def canvas_batch_planes(batch: Any, episode_steps: int) -> Any:
+    """A canvas Batch as the learners see it: obs, next_obs (B, H, W, 3) uint8 canvases with
+    extras target (B, H, W, 3) and step (B,) become (B, 7, H, W) float32 planes, on the batch's
+    device. Replays and Ray carry the compact uint8 form (~30 KB per 64×64 transition instead of
+    ~230 KB of planes); `Batch.to(device)` calls this there, after the move."""
+    target, step = batch.extras["target"], batch.extras["step"]
+    return batch.replace(obs=paint.observation_planes(batch.obs, target, step, episode_steps),
+                         next_obs=paint.observation_planes(batch.next_obs, target, step + 1, episode_steps), extras={}, decode=None)
+
+
 def planes(obs: dict[str, np.ndarray], episode_steps: int) -> np.ndarray:
     """PaintGym observations as the learners' (N, 7, S, S) float32 planes."""
     return paint.observation_planes(torch.from_numpy(obs["canvas"]), torch.from_numpy(obs["target"]),

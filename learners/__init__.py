@@ -4,7 +4,8 @@ from afterstate_rl.learners.agent import Agent, build, make_model_learner, make_
 from afterstate_rl.learners.batch import Batch, BatchError
 from afterstate_rl.learners.config import ALGOS, AlgoConfig
 from afterstate_rl.learners.model_learner import ModelLearner
+from afterstate_rl.learners.optim import configure_torch
 from afterstate_rl.learners.policy_learner import Policy, PolicyLearner
 
 __all__ = ["ALGOS", "Agent", "AlgoConfig", "Batch", "BatchError", "ModelLearner", "Policy", "PolicyLearner", "build",
-           "make_model_learner", "make_policy_learner"]
+           "configure_torch", "make_model_learner", "make_policy_learner"]

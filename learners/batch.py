@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Union
+from typing import Any, Callable, Mapping, Union
 
 import numpy as np
 import torch
@@ -25,6 +25,8 @@ class Batch:
     action: (B, act_dim) in [-1, 1]; reward: (B,); terminated: (B,) in {0, 1} (termination only,
     never a time limit). `extras`: further per-row fields a task kind adds (a candidate set), each
     (B, ...). Replays and Ray hand over numpy arrays; `to(device)` gives the tensors learners use.
+    `decode`: a task kind's function that turns a compact batch (PaintGym's uint8 canvases) into
+    the learners' observations after the move to the device; None when the batch is already so.
     """
 
     obs: Array
@@ -33,6 +35,7 @@ class Batch:
     next_obs: Array
     terminated: Array
     extras: Mapping[str, Array] = field(default_factory=dict)
+    decode: Callable[["Batch"], "Batch"] | None = None
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Array]) -> "Batch":
@@ -46,7 +49,7 @@ class Batch:
         return len(self.reward)
 
     def _map(self, fn: Any) -> "Batch":
-        return Batch(*(fn(getattr(self, f)) for f in FIELDS), extras={k: fn(v) for k, v in self.extras.items()})
+        return Batch(*(fn(getattr(self, f)) for f in FIELDS), extras={k: fn(v) for k, v in self.extras.items()}, decode=self.decode)
 
     def to(self, device: str | torch.device = "cpu") -> "Batch":
         """The same rows as float tensors on `device` (numpy arrays are wrapped, read-only ones
@@ -58,7 +61,8 @@ class Batch:
                 x = torch.from_numpy(np.require(x, requirements="CW"))
             return x.to(device, non_blocking=True)
 
-        return self._map(tensor)
+        moved = self._map(tensor)
+        return moved.decode(moved) if moved.decode is not None else moved
 
     def unstack(self) -> list["Batch"]:
         """k batches from one stacked (k, B, ...) batch."""
@@ -69,7 +73,7 @@ class Batch:
         """One (k, B, ...) numpy batch from k numpy batches."""
         first = batches[0]
         return Batch(*(np.stack([getattr(b, f) for b in batches]) for f in FIELDS),
-                     extras={k: np.stack([b.extras[k] for b in batches]) for k in first.extras})
+                     extras={k: np.stack([b.extras[k] for b in batches]) for k in first.extras}, decode=first.decode)
 
     def replace(self, **changes: Array) -> "Batch":
         return dataclasses.replace(self, **changes)

@@ -74,7 +74,11 @@ def test_canvas_collector_keeps_the_last_canvas_of_an_episode():
     batch = make_replay(kind.storage(2), 100)
     batch.add(Chunk(rows, 2))
     sample = batch.sample(5, np.random.default_rng(0))
-    assert isinstance(sample, Batch) and sample.obs.shape == (5, *kind.obs_shape) == sample.next_obs.shape
+    assert isinstance(sample, Batch) and sample.obs.shape == (5, 16, 16, 3) and sample.obs.dtype == np.uint8  # compact over Ray
+    planes = sample.to("cpu")
+    assert planes.obs.shape == (5, *kind.obs_shape) == planes.next_obs.shape and planes.extras == {} and planes.decode is None
+    assert torch.equal(planes.obs[:, :3], torch.from_numpy(sample.obs).permute(0, 3, 1, 2) / 255.0)
+    assert torch.allclose(planes.next_obs[:, 6] - planes.obs[:, 6], torch.full((5, 16, 16), 1 / 3))  # the step plane advances
 
 
 class NaNReward(gym.vector.VectorWrapper):

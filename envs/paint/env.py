@@ -39,9 +39,10 @@ ENV_ID = "afterstate_rl/PaintGym-v0"
 
 def observation_planes(canvas: torch.Tensor, target: torch.Tensor, step: torch.Tensor, episode_steps: int) -> torch.Tensor:
     """The learners' view of a state: (B, 7, H, W) float32 — canvas and target RGB in [0, 1], then
-    a constant plane t / episode_steps. canvas, target: (B, H, W, 3) uint8; step: (B,) int."""
+    a constant plane t / episode_steps. canvas, target: (B, H, W, 3) uint8; step: (B,) int; on
+    any device (the planes are made there)."""
     batch, height, width, _ = canvas.shape
-    planes = torch.empty(batch, 7, height, width)
+    planes = torch.empty(batch, 7, height, width, device=canvas.device)
     planes[:, :3] = canvas.permute(0, 3, 1, 2)
     planes[:, 3:6] = target.permute(0, 3, 1, 2)
     planes[:, :6] /= 255.0
