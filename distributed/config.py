@@ -55,7 +55,10 @@ class RuntimeConfig:
     envs_per_worker: int | None = None  # None: num_envs split over the workers (rounded up)
     samples_per_insert: float | None = None  # per learner, in transitions; None: updates_per_step × batch_size; 0: off
     limiter_tolerance: float | None = None  # in sampled transitions; None: twice the smallest deadlock-free band
-    chunk_size: int = 256  # transitions per insert call of an EnvWorker
+    # Transitions per insert call of an EnvWorker. The limiter's slack is about chunk_size ×
+    # updates_per_step updates (one insert owes that many), so small chunks keep the learners on
+    # Algorithm 1's schedule: at 256 the Pendulum policy learner ran ~250 updates behind local.
+    chunk_size: int = 64
     sample_batches: int = 4  # batches per sample call of a learner
     publish_every: int = 50  # policy learner updates between actor weight publications (to the env workers)
     model_publish_every: int = 4  # model learner updates between model weight publications (to the policy learner)
