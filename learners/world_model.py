@@ -104,7 +104,7 @@ class GroundTruthModel(nn.Module):
     def __init__(self, dynamics: ModelFn, reward: ModelFn, transition_reward: ModelFn | None = None) -> None:
         super().__init__()
         self._dynamics, self._reward = dynamics, reward
-        self.transition_reward = transition_reward  # (obs, next obs) -> reward; a runtime may swap it (PaintGym's WGAN)
+        self.transition_reward = transition_reward  # (obs, next obs) -> reward: the task's, e.g. PaintGym's WGAN reward
 
     def step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(f_trans(s, a), f_rew(s, a)); the reward from (s, s₁) when the task has that form,

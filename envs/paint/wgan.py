@@ -3,8 +3,9 @@
 D is a critic on (canvas, target) pairs, trained alongside the agent with the WGAN-GP loss
 (Gulrajani et al. 2017): real pairs are (I, I), fake pairs are (C, I) for canvases the agent
 painted, so D scores how much a canvas looks like its target; λ = 10 weighs the gradient
-penalty on random interpolates. The owner of the training loop calls `update` (PaintRuntime
-does, once per agent update, with the replay batch's next canvases); the env and the learners'
+penalty on random interpolates. The owner of the training loop calls `update` (the local runtime
+does, through the task kind's `learned_reward()`, once per agent update, with the replay
+batch's next canvases); the env and the learners'
 imagined steps read rewards from the same object.
 """
 
