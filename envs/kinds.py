@@ -16,6 +16,7 @@ in [-1, 1] (learners.Policy.act); `None` means uniform random actions (warm-up).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol
@@ -301,8 +302,7 @@ class CanvasTask:
     supports_video = True
 
     def __init__(self, config: TaskConfig, seed: int = 0, device: str = "cpu") -> None:
-        self.config, self.device = config, device
-        self.images = paint.load_images(config.dataset, config.data_path, config.canvas_size, seed=seed, limit=config.dataset_limit)
+        self.config, self.device, self.seed = config, device, seed
         self.episode_steps = config.episode_steps
         # reward="wgan": one discriminator, trained alongside, rewards the envs and imagined steps.
         self.wgan = paint.WGANReward(device) if config.reward == "wgan" else None
@@ -312,6 +312,13 @@ class CanvasTask:
         size = config.canvas_size
         self.obs_shape = (7, size, size)
         self.act_dim = paint.STROKE_DIM * config.strokes_per_step
+
+    @functools.cached_property
+    def images(self) -> paint.ImageSet:
+        """The run's target images, loaded on first use: learners, which need only the shapes and
+        the spec, never read the data set."""
+        c = self.config
+        return paint.load_images(c.dataset, c.data_path, c.canvas_size, seed=self.seed, limit=c.dataset_limit)
 
     def _wgan_planes_reward(self, obs: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
         return self.wgan.reward(obs[:, :3], next_obs[:, :3], obs[:, 3:6])
