@@ -12,12 +12,16 @@ from typing import Sequence
 import yaml
 
 from afterstate_rl.distributed import CheckpointError, ConfigError, LocalRuntime, NonFiniteEnvError, RunConfig, evaluate_run, read_run_config
-from afterstate_rl.distributed.config import flatten_yaml
+from afterstate_rl import __version__
+from afterstate_rl.distributed.config import RuntimeConfig, read_yaml_config
+from afterstate_rl.distributed.interrupts import RunInterrupted
+from afterstate_rl.distributed.metrics import MetricsError
 from afterstate_rl.distributed.resources import ResourceError
-from afterstate_rl.envs import TASKS
+from afterstate_rl.envs import TASKS, TaskConfig
 from afterstate_rl.envs.paint import DatasetError
-from afterstate_rl.learners import ALGOS
+from afterstate_rl.learners import ALGOS, AlgoConfig
 
+DEFAULT_VIDEO = Path("<run folder>")  # --video without a path: beside the evaluation's JSON
 EPILOG = f"algorithms: {', '.join(ALGOS)}\ntasks: {', '.join(TASKS)}"
 
 
@@ -28,33 +32,37 @@ def run_folder_name(algo: str, env: str, seed: int, stamp: str) -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
+    rt, task, algo = RuntimeConfig(), TaskConfig(), AlgoConfig()
     parser = argparse.ArgumentParser(prog="afterstate", description="Model-based afterstate RL.", epilog=EPILOG,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     train = sub.add_parser("train", help="train an agent (AS-SAC on Pendulum-v1 by default)", epilog=EPILOG,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
-    train.add_argument("--algo", help=f"one of {', '.join(ALGOS)} (default as-sac)")
-    train.add_argument("--env", help="a task id (default Pendulum-v1); see the list below")
-    train.add_argument("--steps", type=int, help="total env steps, summed over parallel envs")
-    train.add_argument("--seed", type=int)
-    train.add_argument("--config", type=Path, help="YAML preset (flat keys or task/algo/runtime sections)")
+    train.add_argument("--algo", help=f"one of {', '.join(ALGOS)} (default {algo.algo})")
+    train.add_argument("--env", help=f"a task id, see the list below (default {task.env})")
+    train.add_argument("--steps", type=int, help=f"total env steps, summed over parallel envs (default {rt.total_steps}, or the preset's)")
+    train.add_argument("--seed", type=int, help=f"run seed, >= 0 (default {rt.seed})")
+    train.add_argument("--config", type=Path, help="YAML preset (flat keys or task/algo/runtime sections; default: none, the built-in defaults)")
     train.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                        help="override any config key; repeatable")
     train.add_argument("--run-dir", type=Path, help="run folder (default runs/<algo>-<env>-s<seed>-<time>)")
     train.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue this run folder from its latest checkpoint")
-    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar (default: a progress bar)")
     ray_group = train.add_argument_group("distributed runtime (--runtime ray)")
-    ray_group.add_argument("--runtime", choices=["local", "ray"], help="local: one process (default); ray: Ray actors")
+    ray_group.add_argument("--runtime", choices=["local", "ray"], help=f"local: one process; ray: Ray actors (default {rt.runtime})")
     ray_group.add_argument("--address", help="join this Ray cluster (auto, ray://host:port or host:port); default: start a local one")
-    ray_group.add_argument("--num-workers", type=int, help="env worker actors (default 2)")
+    ray_group.add_argument("--num-workers", type=int, help=f"env worker actors (default {rt.num_workers})")
     ray_group.add_argument("--envs-per-worker", type=int, help="envs per worker (default num_envs / num_workers)")
     ray_group.add_argument("--samples-per-insert", type=float,
                            help="transitions each learner samples per transition inserted (default updates_per_step x batch_size; 0: off)")
     ev = sub.add_parser("eval", help="evaluate a run's latest checkpoint")
     ev.add_argument("run_dir", type=Path)
-    ev.add_argument("--episodes", type=int, default=10)
+    ev.add_argument("--episodes", type=int, default=10, help="deterministic episodes (default 10)")
     ev.add_argument("--seed", type=int, help="eval seed (default: the run's eval seed)")
-    ev.add_argument("--video", type=Path, help="PaintGym: write an MP4 of the first episode, stroke by stroke")
+    ev.add_argument("--video", type=Path, nargs="?", const=DEFAULT_VIDEO, metavar="PATH",
+                    help="PaintGym: write an MP4 of the first episode, stroke by stroke "
+                         "(default path: RUN_DIR/eval/checkpoint_step_<N>.mp4)")
     return parser
 
 
@@ -71,11 +79,13 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
             config = config.replace(total_steps=args.steps)
         if args.address is not None:  # the cluster may differ from the one the run started on
             config = config.replace(address=args.address)
+        if args.no_progress:
+            config = config.replace(progress=False)
         return config, args.resume, True
     if args.config is not None:
         if not args.config.is_file():
             raise ConfigError(f"--config {args.config}: no such file")
-        flat.update(flatten_yaml(yaml.safe_load(args.config.read_text()), str(args.config)))
+        flat.update(read_yaml_config(args.config))
     for name, key in (("algo", "algo"), ("env", "env"), ("steps", "total_steps"), ("seed", "seed"), ("runtime", "runtime"),
                       ("address", "address"), ("num_workers", "num_workers"), ("envs_per_worker", "envs_per_worker"),
                       ("samples_per_insert", "samples_per_insert")):
@@ -85,7 +95,10 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
         key, sep, value = item.partition("=")
         if not sep:
             raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
-        flat[key.strip()] = yaml.safe_load(value) if value.strip() else value
+        try:
+            flat[key.strip()] = yaml.safe_load(value) if value.strip() else value
+        except yaml.YAMLError:
+            raise ConfigError(f"--set {item!r}: the value is not valid YAML (lists are written [1, 2], strings may be quoted)") from None
     if args.no_progress:
         flat["progress"] = False
     config = RunConfig.from_flat(flat)
@@ -110,9 +123,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             last = runtime.run()
             print(f"run folder: {run_dir}  env steps: {runtime.env_step}  last eval return: {last.get('eval_return')}")
         else:
-            record = evaluate_run(args.run_dir, args.episodes, args.seed, args.video)
+            record = evaluate_run(args.run_dir, args.episodes, args.seed, args.video, default_video=DEFAULT_VIDEO)
             print(f"{args.run_dir} at env step {record['env_step']}: return {record['mean']:.2f} ± {record['std']:.2f} over {record['episodes']} episodes")
-    except (ConfigError, CheckpointError, DatasetError, ResourceError) as exc:
+            print(f"wrote {record['written']}")
+    except RunInterrupted as exc:
+        print(f"afterstate: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:  # a second Ctrl-C, before the run reached a safe point
+        print("afterstate: stopped at once on a second interrupt; the newest checkpoint is the run's last", file=sys.stderr)
+        return 130
+    except (ConfigError, CheckpointError, DatasetError, ResourceError, MetricsError) as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)
         return 2
     except NonFiniteEnvError as exc:

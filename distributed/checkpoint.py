@@ -63,9 +63,10 @@ def save_checkpoint(run_dir: Path, env_step: int, meta: dict, agent: dict, runti
     return final
 
 
-def load_checkpoint(path: Path, expect: dict[str, Any], load_replay: Callable[[Path], Any] = ReplayBuffer.load) -> Checkpoint:
+def load_checkpoint(path: Path, expect: dict[str, Any], load_replay: Callable[[Path], Any] | None = ReplayBuffer.load) -> Checkpoint:
     """Read and validate a checkpoint directory. `expect`: meta entries that must match;
-    `load_replay(path)` reads the replay snapshot (raising ReplayError when it is bad)."""
+    `load_replay(path)` reads the replay snapshot (raising ReplayError when it is bad); None
+    leaves the replay unread (`Checkpoint.replay` is None), for callers that only need weights."""
     state_file = path / "state.pt"
     try:
         state = torch.load(state_file, map_location="cpu", weights_only=True)
@@ -81,6 +82,8 @@ def load_checkpoint(path: Path, expect: dict[str, Any], load_replay: Callable[[P
     for key, value in expect.items():
         if meta.get(key) != value:
             raise CheckpointError(f"checkpoint {path} was written for {key}={meta.get(key)!r}, this run has {key}={value!r}")
+    if load_replay is None:
+        return Checkpoint(meta, state["agent"], state["runtime"], None, path)
     try:
         replay = load_replay(path / "replay.arrow")
     except ReplayError as exc:
@@ -96,8 +99,22 @@ def load_agent_state(agent: Any, ckpt: Checkpoint) -> None:
         raise CheckpointError(f"checkpoint {ckpt.path} does not fit this agent: {exc}") from exc
 
 
-def latest_checkpoint(run_dir: Path, expect: dict[str, Any], load_replay: Callable[[Path], Any] = ReplayBuffer.load) -> Checkpoint:
+def latest_checkpoint(run_dir: Path, expect: dict[str, Any], load_replay: Callable[[Path], Any] | None = ReplayBuffer.load) -> Checkpoint:
+    """The newest checkpoint of `run_dir`. When it is corrupt, the error names the newest older
+    one that loads, and how to continue from it (nothing is moved or deleted here)."""
     found = list_checkpoints(run_dir)
     if not found:
         raise CheckpointError(f"{run_dir} holds no checkpoint (looked for {run_dir / 'checkpoints' / 'step_<N>'})")
-    return load_checkpoint(found[-1], expect, load_replay)
+    try:
+        return load_checkpoint(found[-1], expect, load_replay)
+    except CheckpointError as newest_error:
+        for older in reversed(found[:-1]):
+            try:
+                load_checkpoint(older, expect, load_replay)
+            except CheckpointError:
+                continue
+            aside = found[-1].with_name(f"corrupt_{found[-1].name}")
+            raise CheckpointError(f"{newest_error}. The previous checkpoint {older} is intact: move the bad one aside "
+                                  f"(mv {found[-1]} {aside}) and run the same command again to continue from "
+                                  f"{older.name}") from None
+        raise

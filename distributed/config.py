@@ -11,13 +11,23 @@ import dataclasses
 import types
 import typing
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
+
+import yaml
 
 from afterstate_rl.distributed.rate_limiter import RateLimiterConfigError, SampleToInsertRatio
 from afterstate_rl.envs import TASKS, TaskConfig, task_spec
 from afterstate_rl.learners import AlgoConfig
 
 RUNTIMES = ("local", "ray")
+# Keys that only some algorithms or tasks read: set to anything but their default elsewhere, they
+# would be silently ignored, so RunConfig refuses them (key -> (who reads it, does this run?)).
+_AFTERSTATE_KEYS = ("critic_input", "reward_in_actor", "models", "imagined_termination", "model_hidden", "model_latent", "model_lr")
+_SAC_KEYS = ("init_alpha", "alpha_lr", "target_entropy")
+_DETERMINISTIC_KEYS = ("exploration_noise",)
+_TD3_KEYS = ("target_noise", "target_noise_clip", "policy_delay")
+_PAINT_KEYS = ("canvas_size", "strokes_per_step", "dataset", "data_path", "dataset_limit", "reward")
 DEFAULT_MODEL_WARMUP = 50
 
 
@@ -82,6 +92,11 @@ class RuntimeConfig:
             raise ConfigError(f"device={self.device!r} is not one of cpu, cuda, cuda:N, auto")
         if self.warmup_steps < 0:
             raise ConfigError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
+        if self.warmup_steps >= self.total_steps:
+            raise ConfigError(f"warmup_steps={self.warmup_steps} must be < total_steps={self.total_steps}: "
+                              "updates start after the warm-up, so this run would never train")
+        if not 0 <= self.seed < 2**32:
+            raise ConfigError(f"seed must be an integer in [0, 2**32), got {self.seed}")
         if self.updates_per_step <= 0:
             raise ConfigError(f"updates_per_step must be > 0, got {self.updates_per_step}")
         if self.model_warmup_updates is not None and self.model_warmup_updates < 0:
@@ -170,6 +185,7 @@ class RunConfig:
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
     def __post_init__(self) -> None:
+        self._refuse_keys_that_do_not_apply()
         if self.runtime.runtime == "ray" and self.rate_limiter() is not None:
             spi, tolerance = self.rate_limiter()
             try:
@@ -197,6 +213,23 @@ class RunConfig:
             if task_spec(self.task.env).gt_dynamics is None:
                 with_gt = [t for t, spec in TASKS.items() if spec.gt_dynamics is not None]
                 raise ConfigError(f"models='ground-truth' needs exact models, which env={self.task.env!r} lacks; tasks with them: {', '.join(with_gt)}")
+
+    def _refuse_keys_that_do_not_apply(self) -> None:
+        algo, base = self.algo.algo, self.algo.base
+        groups = [(_AFTERSTATE_KEYS, self.algo, self.algo.afterstate, "the afterstate algorithms (as-sac, as-td3, as-ddpg)"),
+                  (_SAC_KEYS, self.algo, base == "sac", "sac and as-sac"),
+                  (_DETERMINISTIC_KEYS, self.algo, base != "sac", "td3, ddpg, as-td3 and as-ddpg"),
+                  (_TD3_KEYS, self.algo, base == "td3", "td3 and as-td3"),
+                  (_PAINT_KEYS, self.task, self.task.is_paint, "env afterstate_rl/PaintGym-v0")]
+        for keys, section, applies, readers in groups:
+            if applies:
+                continue
+            defaults = type(section)()
+            changed = [k for k in keys if getattr(section, k) != getattr(defaults, k)]
+            if changed:
+                what = ", ".join(f"{k}={getattr(section, k)!r}" for k in changed)
+                raise ConfigError(f"{what} would be ignored: {'it applies' if len(changed) == 1 else 'they apply'} to {readers} only, "
+                                  f"and this run is algo={algo!r} on env={self.task.env!r}; remove {'it' if len(changed) == 1 else 'them'}")
 
     # ----- derived settings of the Ray runtime -------------------------------------------------
     def _reachable_model_lead(self) -> int:
@@ -264,6 +297,21 @@ class RunConfig:
 
     def replace(self, **changes: Any) -> "RunConfig":
         return RunConfig.from_flat({**self.to_flat(), **changes})
+
+
+def read_yaml_config(path: Path) -> dict[str, Any]:
+    """The flat keys of a YAML preset or config.yaml, or ConfigError naming the file and the line
+    where it is not valid YAML."""
+    try:
+        document = yaml.safe_load(Path(path).read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{path} is not valid YAML{where}: {problem}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path} cannot be read: {exc}") from None
+    return flatten_yaml(document, str(path))
 
 
 def flatten_yaml(document: Any, source: str) -> dict[str, Any]:

@@ -20,8 +20,9 @@ from tqdm import tqdm
 
 from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, load_agent_state, save_checkpoint
 from afterstate_rl.distributed.config import ConfigError, RunConfig
+from afterstate_rl.distributed.interrupts import RunInterrupted, StopRequests
 from afterstate_rl.distributed.replay import load_replay, make_replay
-from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
+from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import Agent, build, configure_torch
@@ -76,13 +77,16 @@ class LocalRuntime:
         self.update_credit = 0.0
         self.schedule = Schedule.of(rt)
         self.last_eval: float | None = None
+        self.wall_before = 0.0  # seconds this run trained before the checkpoint it resumed from
         collector_rng = None
         if resume:
             collector_rng = self._restore()  # reads and validates everything before the run folder is touched
+            check_resumable(self.run_dir, config, self.env_step)
         self.collector = self.kind.collector(self.env, resume_seed(rt.seed, self.env_step))
         if collector_rng is not None:
             self.collector.set_rng_state(collector_rng)
         self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
+        self.started = time.perf_counter()
 
     # ----- checkpoints ---------------------------------------------------------------------
     @property
@@ -94,7 +98,7 @@ class LocalRuntime:
             "env_step": self.env_step, "updates": self.updates, "update_credit": self.update_credit,
             **self.schedule.state_dict(), "last_eval": self.last_eval,
             "numpy_rng": json.dumps(self.rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
-            "collector_rng": json.dumps(self.collector.rng_state()),
+            "collector_rng": json.dumps(self.collector.rng_state()), "wall_time": self.wall_time(),
         }
         if self.learned_reward is not None:
             runtime_state["wgan"] = self.learned_reward.state_dict()
@@ -112,11 +116,16 @@ class LocalRuntime:
         self.env_step, self.updates, self.update_credit = int(s["env_step"]), int(s["updates"]), float(s["update_credit"])
         self.schedule.load_state_dict(s)
         self.last_eval = s["last_eval"]
+        self.wall_before = float(s.get("wall_time", 0.0))
         self.rng.bit_generator.state = json.loads(s["numpy_rng"])
         torch.set_rng_state(s["torch_rng"])
         if self.learned_reward is not None:
             self.learned_reward.load_state_dict(s["wgan"])
         return json.loads(s["collector_rng"]) if "collector_rng" in s else None
+
+    def wall_time(self) -> float:
+        """Seconds since the run started, summed over its resumed parts."""
+        return self.wall_before + time.perf_counter() - self.started
 
     # ----- the loop ------------------------------------------------------------------------
     def collect(self, steps: int) -> None:
@@ -152,7 +161,7 @@ class LocalRuntime:
         now = time.perf_counter()
         elapsed = max(now - window.time, 1e-9)
         row: dict[str, Any] = {
-            "env_step": self.env_step, "updates": self.updates, "wall_time": now,
+            "env_step": self.env_step, "updates": self.updates, "wall_time": self.wall_time(),
             "env_steps_per_s": (self.env_step - window.env_step) / elapsed,
             "updates_per_s": (self.updates - window.updates) / elapsed,
             "train_return": float(np.mean(window.episode_returns)) if window.episode_returns else None,
@@ -169,8 +178,12 @@ class LocalRuntime:
         window = _Window(time.perf_counter(), self.env_step, self.updates, {}, 0, [])
         bar = tqdm(total=rt.total_steps, initial=self.env_step, unit="step", disable=not rt.progress, dynamic_ncols=True)
         last_bar = time.perf_counter()
+        stop = StopRequests()
         try:
+            stop.__enter__()
             while self.env_step < rt.total_steps:
+                if stop.requested:  # between two phases: the agent and replay are whole
+                    raise RunInterrupted(stop.requested, self.env_step, self.run_dir, self.save())
                 phase_start = self.env_step
                 self.collect(rt.train_every)
                 window.episode_returns.extend(self.collector.pop_returns())
@@ -198,6 +211,7 @@ class LocalRuntime:
                                     refresh=False)
                     last_bar = time.perf_counter()
         finally:
+            stop.__exit__()
             bar.close()
             self.metrics.flush()
         return self.metrics.rows[-1] if self.metrics.rows else {}

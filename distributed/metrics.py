@@ -15,12 +15,22 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 
+class MetricsError(RuntimeError):
+    """metrics.parquet of a run being resumed cannot be read."""
+
+
 class MetricsLog:
     def __init__(self, path: str | os.PathLike, resume_step: int | None = None) -> None:
         self.path = Path(path)
         self.rows: list[dict[str, Any]] = []
         if resume_step is not None and self.path.exists():
-            self.rows = [r for r in pq.read_table(self.path).to_pylist() if r["env_step"] <= resume_step]
+            try:
+                table = pq.read_table(self.path)
+            except (pa.ArrowException, OSError) as exc:
+                aside = self.path.with_name(self.path.name + ".corrupt")
+                raise MetricsError(f"{self.path} cannot be read ({type(exc).__name__}: {exc}); move it aside "
+                                   f"(mv {self.path} {aside}) to resume with a new metrics log, the checkpoints are not affected") from None
+            self.rows = [r for r in table.to_pylist() if r["env_step"] <= resume_step]
 
     def append(self, row: dict[str, Any]) -> None:
         self.rows.append(row)

@@ -16,9 +16,11 @@ at least p − `max_model_lag` updates, waiting for a newer publish if need be; 
 
 Every actor is created with `max_restarts=-1, max_task_retries=-1`: Ray restarts a dead actor by
 calling its constructor again with the same arguments and re-runs its interrupted `run` call.
-Each constructor therefore recovers its own state: the replay actor from the newest replay
-snapshot in the run folder, a learner from the newest full state it published, an env worker
-from nothing (its transitions are already in replay).
+Each constructor therefore recovers its own state, and none from an object-store argument Ray
+may have freed: the replay actor from the newest snapshot plus its write-ahead log (replay_log),
+a learner from the newest full state in the WeightStore (every `publish_every` updates; also on
+disk, for a resumed driver), an env worker from what the replay holds (a new chunk-id epoch,
+the warm-up already done, seeds derived from the replay's count).
 """
 
 from __future__ import annotations
@@ -38,15 +40,14 @@ import torch
 from afterstate_rl.distributed.checkpoint import list_checkpoints
 from afterstate_rl.distributed.config import RunConfig
 from afterstate_rl.distributed.rate_limiter import SampleToInsertRatio
-from afterstate_rl.distributed.replay import load_replay, make_replay
-from afterstate_rl.distributed.resources import current_learner_device
+from afterstate_rl.distributed.replay import ReplayError, load_replay, make_replay
+from afterstate_rl.distributed.replay_log import SOURCES_FILE, ChunkId, ReplayLog, Sources
+from afterstate_rl.distributed.resources import ResourceError, current_learner_device
 from afterstate_rl.envs import Chunk, task_kind
 from afterstate_rl.learners import Batch, Policy, configure_torch, make_model_learner, make_policy_learner
-from afterstate_rl.learners.agent import split_state
 
 MAX_INFLIGHT = 2  # outstanding calls per producer or consumer: back-pressure, not a full object store
 WEIGHT_POLL_S = 0.2  # consumers ask the WeightStore for a newer version at most this often
-FULL_STATE_EVERY = 10  # publications between two full-state publications (what a restarted learner resumes from)
 MODEL_WAIT_S = 0.002  # polling period while the policy learner waits for a fresh enough model
 
 
@@ -79,16 +80,39 @@ class Clock:
                 "busy_fraction": self.busy / wall, "blocked_fraction": self.blocked / wall}
 
 
+LEARNER_STATE_DIR = "learner_state"  # in the run folder: each learner's newest full state, <role>.pt
+
+
+def learner_state_path(run_dir: str | Path, role: str) -> Path:
+    return Path(run_dir) / LEARNER_STATE_DIR / f"{role}.pt"
+
+
 @ray.remote(num_cpus=0)
 class WeightStore:
-    """Latest version of each named state dict, as an object-store ref owned by this actor."""
+    """Latest version of each named state dict, as an object-store ref owned by this actor.
 
-    def __init__(self) -> None:
+    A learner's full state (`<role>_state`) is also written to the run folder (the store lives on
+    the driver's node), so a killed driver's `--resume` loses at most one publication interval
+    of learner updates, not everything since the last checkpoint."""
+
+    def __init__(self, run_dir: str | None = None) -> None:
         self._items: dict[str, tuple[int, ray.ObjectRef]] = {}
+        self.run_dir = run_dir
+        if run_dir is not None and _reconstructed():  # the store itself was restarted: what learners had published
+            for path in sorted((Path(run_dir) / LEARNER_STATE_DIR).glob("*.pt")):
+                state = torch.load(path, map_location="cpu", weights_only=True)
+                role = path.stem
+                self._items[f"{role}_state"] = (int(state["counters"][f"{role}_updates"]), ray.put(state))
 
     def publish(self, name: str, version: int, state: dict) -> None:
         if name not in self._items or version > self._items[name][0]:
             self._items[name] = (version, ray.put(state))
+            if self.run_dir is not None and name.endswith("_state"):
+                path = learner_state_path(self.run_dir, name.removesuffix("_state"))
+                path.parent.mkdir(exist_ok=True)
+                tmp = path.with_name(path.name + ".tmp")
+                torch.save(state, tmp)
+                os.replace(tmp, path)  # whole or absent, never half written
 
     def get(self, name: str, have: int = -1) -> tuple[int, list[ray.ObjectRef]] | None:
         """(version, [ref]) if newer than `have`, else None. The ref is wrapped in a list so Ray
@@ -122,7 +146,7 @@ class Subscription:
 @ray.remote(num_cpus=0.25)
 class ReplayActor:
     """The run's replay (the task kind's storage) behind Ray, with a per-learner samples-per-insert
-    rate limiter.
+    rate limiter and a write-ahead log (replay_log) that makes a restart lose nothing.
 
     Async: an insert or sample that the limiter refuses waits on a condition without blocking
     the actor, so the other side's calls still get through and release it.
@@ -132,33 +156,70 @@ class ReplayActor:
         config = RunConfig.from_flat(flat_config)
         kind = task_kind(config.task, config.runtime.seed)
         storage = kind.storage(config.envs_per_worker)
-        self.buffer = make_replay(storage, config.runtime.buffer_size)
-        # A fresh start (or a restart after a crash) begins from the newest checkpoint's snapshot.
-        snapshots = list_checkpoints(Path(run_dir))
-        if snapshots:
-            self.buffer = load_replay(snapshots[-1] / "replay.arrow", storage)
+        self.run_dir = Path(run_dir)
+        try:
+            self.log = ReplayLog(self.run_dir / "replay_log")
+        except OSError as exc:
+            raise ResourceError(f"the replay actor on node {ray.get_runtime_context().get_node_id()} cannot write the run "
+                                f"folder {run_dir} ({exc}); give a run folder every node of the cluster reaches") from None
+        # A fresh start, a restart after a crash or a resume: the newest snapshot that loads,
+        # then every logged chunk inserted after it.
+        self.buffer, self.sources = make_replay(storage, config.runtime.buffer_size), Sources()
+        for snapshot in reversed(list_checkpoints(self.run_dir)):
+            try:
+                self.buffer = load_replay(snapshot / "replay.arrow", storage)
+            except (ReplayError, OSError):
+                continue
+            self.sources = Sources.load(snapshot / SOURCES_FILE)
+            break
+        self.restored_snapshot = self.buffer.inserted
+        for cid, chunk in self.log.read_after(self.buffer.inserted):
+            if self.sources.is_new(cid):
+                self._apply(cid, chunk)
         self.restored_inserted = self.buffer.inserted
+        self.log.start_segment(self.buffer.inserted)
         self.min_size = config.min_replay_size
         self.limiter = None
+        self.spi = 0.0
         if config.rate_limiter() is not None:
-            spi, tolerance = config.rate_limiter()
-            self.limiter = SampleToInsertRatio(spi, self.min_size, tolerance, consumers, inserts=self.buffer.inserted)
-            balanced = int(max(0, self.buffer.inserted - self.min_size) * spi)  # a restored buffer owes nothing
-            self.limiter.samples = {c: balanced for c in consumers}
+            self.spi, tolerance = config.rate_limiter()
+            self.limiter = SampleToInsertRatio(self.spi, self.min_size, tolerance, consumers, inserts=self.buffer.inserted)
+            self.limiter.samples = {c: self._balanced() for c in consumers}  # a restored buffer owes nothing
         self.samples = {c: 0 for c in consumers}
+        self.consumer_updates: dict[str, int] = {}  # each learner's update count at its latest sample call
+        self.duplicates = 0  # re-sent chunks dropped (already applied)
         self.rng = np.random.default_rng(config.runtime.seed + (os.getpid() if _reconstructed() else 0))
         self.waited = {"insert": 0.0, "sample": 0.0}
         self.clock = Clock()
         self._cond: asyncio.Condition | None = None
+
+    def _balanced(self) -> int:
+        return int(max(0, self.buffer.inserted - self.min_size) * self.spi)
+
+    def _apply(self, cid: ChunkId, chunk: Chunk) -> None:
+        self.buffer.add(chunk)
+        self.sources.applied(cid, len(chunk))
 
     def _condition(self) -> asyncio.Condition:
         if self._cond is None:  # created lazily: it must belong to the actor's event loop
             self._cond = asyncio.Condition()
         return self._cond
 
-    async def insert(self, chunk: Chunk) -> int:
-        """Store a chunk, waiting while the limiter says the learners are too far behind.
-        Returns the number of transitions ever inserted."""
+    def register(self, source: int) -> dict[str, int]:
+        """A (re)started env worker's new epoch for its chunk ids, and what the replay holds from it."""
+        return {"epoch": self.sources.next_epoch(source), "inserted": self.buffer.inserted,
+                "inserted_from_source": self.sources.counts.get(source, 0)}
+
+    def rebase(self, consumer: str) -> None:
+        """A restarted learner resumes from an older state: its sample count restarts from what
+        the inserts so far owe, so the updates it lost do not hold it back."""
+        if self.limiter is not None:
+            self.limiter.samples[consumer] = self._balanced()
+
+    async def insert(self, chunk: Chunk, chunk_id: tuple[int, int, int]) -> int:
+        """Log and store a chunk (once: a chunk id already applied is dropped), waiting while the
+        limiter says the learners are too far behind. Returns the number of transitions ever inserted."""
+        cid = ChunkId(*chunk_id)
         n = len(chunk)
         cond = self._condition()
         start = time.perf_counter()
@@ -166,15 +227,22 @@ class ReplayActor:
             await cond.wait_for(lambda: self.limiter is None or self.limiter.can_insert(n, len(self.buffer)))
             begun = time.perf_counter()
             self.waited["insert"] += begun - start
-            self.buffer.add(chunk)
+            if not self.sources.is_new(cid):
+                self.duplicates += 1
+                return self.buffer.inserted
+            self.log.append(self.buffer.inserted, cid, chunk)
+            self._apply(cid, chunk)
             if self.limiter is not None:
                 self.limiter.inserts += n
             cond.notify_all()
         self.clock.busy += time.perf_counter() - begun
         return self.buffer.inserted
 
-    async def sample(self, consumer: str, batch_size: int, num_batches: int) -> Batch:
-        """`num_batches` uniform batches stacked, shaped (num_batches, batch_size, ...)."""
+    async def sample(self, consumer: str, batch_size: int, num_batches: int, updates: int | None = None) -> Batch:
+        """`num_batches` uniform batches stacked, shaped (num_batches, batch_size, ...). `updates`:
+        the consumer's update count so far (what a restart of it is measured against)."""
+        if updates is not None:
+            self.consumer_updates[consumer] = updates
         n = batch_size * num_batches
         cond = self._condition()
         start = time.perf_counter()
@@ -193,16 +261,26 @@ class ReplayActor:
         return batch
 
     def save(self, path: str) -> int:
-        """Snapshot to `path` (Arrow IPC); returns the transitions ever inserted it holds."""
+        """Snapshot to `path` (Arrow IPC) with the chunk ids it holds beside it, start a new log
+        segment, and drop the segments every kept checkpoint already holds. Returns the
+        transitions ever inserted the snapshot holds."""
+        path = Path(path)
         self.buffer.save(path)
+        self.sources.save(path.parent / SOURCES_FILE, self.buffer.inserted)
+        self.log.start_segment(self.buffer.inserted)
+        kept = [Sources.snapshot_inserted(p / SOURCES_FILE) for p in list_checkpoints(self.run_dir)]
+        self.log.prune(min(kept) if kept else 0)
         return self.buffer.inserted
 
     def stats(self) -> dict[str, Any]:
         counted = max(0, self.buffer.inserted - self.min_size)
         return {"size": len(self.buffer), "inserted": self.buffer.inserted, "samples": dict(self.samples),
                 "samples_per_insert": {c: (s / counted if counted else None) for c, s in self.samples.items()},
+                "inserted_by_source": dict(self.sources.counts), "consumer_updates": dict(self.consumer_updates),
+                "duplicates_dropped": self.duplicates,
                 "blocked_insert_s": self.waited["insert"], "blocked_sample_s": self.waited["sample"],
-                "pid": os.getpid(), "restored_inserted": self.restored_inserted, **self.clock.fractions()}
+                "pid": os.getpid(), "restored_inserted": self.restored_inserted, "restored_snapshot": self.restored_snapshot,
+                **self.clock.fractions()}
 
 
 @ray.remote(num_cpus=0.25, max_concurrency=4)
@@ -213,15 +291,19 @@ class EnvWorker:
         self.config = config = RunConfig.from_flat(flat_config)
         configure_torch(1)
         self.index, self.replay, self.store = index, replay, store
-        # Seeds distinct per worker (and per restart), derived from the run seed.
-        entropy = [config.runtime.seed, index] + ([os.getpid(), time.time_ns()] if _reconstructed() else [])
-        seed = int(np.random.SeedSequence(entropy).generate_state(1)[0] % 2**31)
+        # What the replay holds decides where this worker starts: a resumed or restarted worker
+        # skips the warm-up already done and, seeded by the run seed, its index and that count,
+        # collects new episodes (not the ones its predecessor collected).
+        joined = ray.get(replay.register.remote(index))
+        self.epoch, self.seq = joined["epoch"], 0
+        self.inserted = joined["inserted"]
+        self.inserted_base = joined["inserted_from_source"]  # what earlier incarnations of this worker inserted
+        seed = int(np.random.SeedSequence([config.runtime.seed, index, joined["inserted"], self.epoch]).generate_state(1)[0] % 2**31)
         kind = task_kind(config.task, config.runtime.seed)
         self.collector = kind.collector(kind.make_vector(config.envs_per_worker, seed), seed, source=index)
         self.policy = Policy(config.algo, kind.obs_shape, kind.act_dim)
         torch.manual_seed(seed)
         self.actor_weights = Subscription(store, "actor")
-        self.inserted = 0
         self.clock = Clock()
         self._lock = threading.Lock()
         self._finished: list[float] = []
@@ -244,7 +326,8 @@ class EnvWorker:
             chunk = self.collector.collect(None if warmup else self.policy.act, steps)
             with self._lock:
                 self._finished.extend(self.collector.pop_returns())
-            inflight.append(self.replay.insert.remote(chunk))
+            inflight.append(self.replay.insert.remote(chunk, (self.index, self.epoch, self.seq)))
+            self.seq += 1
             self.clock.busy += time.perf_counter() - start
             if len(inflight) >= MAX_INFLIGHT:
                 start = time.perf_counter()
@@ -260,7 +343,8 @@ class EnvWorker:
     def stats(self) -> dict[str, Any]:
         with self._lock:
             finished, self._finished = self._finished, []
-        return {"env_steps": self.collector.env_steps, "episode_returns": finished, "pid": os.getpid(),
+        return {"env_steps": self.collector.env_steps, "epoch": self.epoch, "collected_total": self.inserted_base + self.collector.env_steps,
+                "inserted_base": self.inserted_base, "episode_returns": finished, "pid": os.getpid(),
                 "node": ray.get_runtime_context().get_node_id(), "version": self.actor_weights.version, **self.clock.fractions()}
 
 
@@ -269,7 +353,7 @@ class LearnerActor:
     """One learner (a ModelLearner or a PolicyLearner) on the device Ray assigned it: sample,
     update, publish. `role` ("model" or "policy") picks the learner once, here."""
 
-    def __init__(self, role: str, flat_config: dict, replay: Any, store: Any, initial_state: list | None) -> None:
+    def __init__(self, role: str, flat_config: dict, replay: Any, store: Any) -> None:
         configure_torch(1)
         self.role, self.replay, self.store = role, replay, store
         self.config = config = RunConfig.from_flat(flat_config)
@@ -280,14 +364,19 @@ class LearnerActor:
         self.learner = make(config.algo, kind.obs_shape, kind.act_dim, kind.spec, self.device)
         rt = config.runtime
         self.publish_every = rt.model_publish_every if role == "model" else rt.publish_every
+        self.state_every = rt.publish_every  # updates between two full-state publications: at most this many are lost in a restart
         self.model_warmup, self.max_model_lag = config.model_warmup, rt.max_model_lag
+        # The starting state comes from the store, which owns it (the coordinator published a
+        # resumed checkpoint's there), never from a constructor argument Ray may have freed.
         published = ray.get(store.get.remote(f"{role}_state"))
         if published is not None:
             self.learner.load_state_dict(ray.get(published[1][0]))
-        elif initial_state:
-            policy_part, model_part = split_state(ray.get(initial_state[0]))
-            self.learner.load_state_dict(model_part if role == "model" else policy_part)
-        self.publications = 0
+        self.restored_updates = self.learner.updates
+        self.lost_updates: tuple[int, int] | None = None
+        if _reconstructed():  # what the previous incarnation did past the state restored here
+            known = ray.get(replay.stats.remote())["consumer_updates"].get(role, self.restored_updates)
+            self.lost_updates = (max(0, known - self.restored_updates), max(0, known - self.restored_updates) + rt.sample_batches)
+            replay.rebase.remote(role)
         self.model_weights = Subscription(store, "model") if "model" in self.learner.needs else None
         self.model_version = -1  # model updates of the model the policy learner imagines with
         self.lag_sum, self.lag_count, self.lag_max = 0, 0, 0
@@ -301,8 +390,7 @@ class LearnerActor:
     def _publish(self) -> None:
         version = self.learner.updates
         self.store.publish.remote(self.learner.publishes, version, to_cpu(self.learner.weights()))
-        self.publications += 1
-        if self.publications % FULL_STATE_EVERY == 0:
+        if version % self.state_every == 0:
             self.store.publish.remote(f"{self.role}_state", version, to_cpu(self.learner.state_dict()))
 
     def _take_model(self, force: bool) -> None:
@@ -333,7 +421,7 @@ class LearnerActor:
         rt, batch_size = self.config.runtime, self.config.algo.batch_size
         if self.learner.publishes == "actor":
             self._publish()  # env workers act with this learner's actor from the start
-        pending = self.replay.sample.remote(self.role, batch_size, rt.sample_batches)
+        pending = self.replay.sample.remote(self.role, batch_size, rt.sample_batches, self.learner.updates)
         while not self._stop.is_set():
             start = time.perf_counter()
             ready, _ = ray.wait([pending], timeout=1.0)
@@ -342,7 +430,7 @@ class LearnerActor:
                 continue
             batches = ray.get(pending)
             self.clock.blocked += time.perf_counter() - start
-            pending = self.replay.sample.remote(self.role, batch_size, rt.sample_batches)  # prefetch the next
+            pending = self.replay.sample.remote(self.role, batch_size, rt.sample_batches, self.learner.updates)  # prefetch the next
             for batch in batches.unstack():
                 if self.model_weights is not None and not self._fresh_model():
                     return self.learner.updates
@@ -353,7 +441,7 @@ class LearnerActor:
                     for k, v in metrics.items():
                         self.losses[k] = self.losses.get(k, 0.0) + float(v)
                     self.loss_count += 1
-                    if self.learner.updates % self.publish_every == 0:
+                    if self.learner.updates % self.publish_every == 0 or self.learner.updates % self.state_every == 0:
                         self._publish()
                 self.clock.busy += time.perf_counter() - start
         return self.learner.updates
@@ -362,6 +450,11 @@ class LearnerActor:
         """This learner's state dict (merged into checkpoints by the coordinator)."""
         with self._lock:
             return to_cpu(self.learner.state_dict())
+
+    def current_weights(self) -> tuple[int, dict]:
+        """(updates, the weights it publishes) as of now, not as of its last publication."""
+        with self._lock:
+            return self.learner.updates, to_cpu(self.learner.weights())
 
     def stop(self) -> None:
         self._stop.set()
@@ -376,5 +469,6 @@ class LearnerActor:
                        "model_lag_max": self.lag_max if self.lag_count else None, "model_version": self.model_version}
                 self.lag_sum, self.lag_count, self.lag_max = 0, 0, 0
             return {"updates": self.learner.updates, "losses": losses, "pid": os.getpid(), "version": self.learner.updates,
+                    "restored_updates": self.restored_updates, "lost_updates": self.lost_updates,
                     "update_cpu_s": self.update_cpu_s,
                     "device": self.device, "node": ray.get_runtime_context().get_node_id(), **lag, **self.clock.fractions()}

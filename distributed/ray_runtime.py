@@ -18,20 +18,22 @@ from typing import Any
 
 import numpy as np
 import ray
+import torch
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm
 
-from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state, save_checkpoint
+from afterstate_rl.distributed.checkpoint import latest_checkpoint, list_checkpoints, load_agent_state, save_checkpoint
 from afterstate_rl.distributed.config import RunConfig
+from afterstate_rl.distributed.interrupts import RunInterrupted, StopRequests
 from afterstate_rl.distributed.local import NonFiniteEnvError
-from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, ReplayActor, WeightStore
+from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, ReplayActor, WeightStore, learner_state_path
 from afterstate_rl.distributed.replay import load_replay
 from afterstate_rl.distributed.resources import ResourceError, check_resources
-from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, open_run_folder, write_evaluation
+from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import Policy, build, configure_torch
-from afterstate_rl.learners.agent import merge_states
+from afterstate_rl.learners.agent import merge_states, split_state
 
 RESTART = {"max_restarts": -1, "max_task_retries": -1}
 POLL_S = 0.5
@@ -39,18 +41,29 @@ CALL_TIMEOUT_S = 60.0
 WORKER_CPUS = REPLAY_CPUS = 0.25
 
 
+def _start_failure(name: str, exc: Exception) -> None:
+    """Raise what made an actor's constructor fail (a GPU it cannot use, ...): ResourceError if it was one."""
+    reason = next((line.split("ResourceError:", 1)[1].strip() for line in str(exc).splitlines() if "ResourceError:" in line), None)
+    if reason is not None:
+        raise ResourceError(f"{name} could not start: {reason}") from None
+    raise RuntimeError(f"{name} could not start: {exc}") from exc
+
+
 class RayRuntime:
     """Train one agent as Ray actors; `resume=True` continues the run folder's latest checkpoint."""
 
     def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False) -> None:
-        self.config, self.run_dir = config, Path(run_dir)
+        # Absolute before any actor sees it: an actor's working directory is not the driver's.
+        self.config, self.run_dir = config, Path(run_dir).resolve()
         rt = config.runtime
         configure_torch(rt.torch_threads)
         self.kind = task_kind(config.task, rt.seed)
         self.eval_env = self.kind.make_eval_env(rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
         self.roles = ("model", "policy") if config.algo.learned_models else ("policy",)
         self.initial_state: dict | None = None
+        self.resumed: dict | None = None  # what a resume restored, for events.jsonl
         self.env_step = 0
+        self.wall_before = 0.0  # seconds this run trained before the checkpoint it resumed from
         self.schedule = Schedule.of(rt)
         self.last_eval: float | None = None
         if resume:
@@ -58,20 +71,45 @@ class RayRuntime:
             ckpt = latest_checkpoint(self.run_dir, self.meta, lambda path: load_replay(path, storage))
             agent = build(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec)
             load_agent_state(agent, ckpt)  # proves the state fits before anything is started or written
+            self.initial_state = self._newer_learner_states(agent, ckpt)
+            counters = self.initial_state["counters"]
+            self.resumed = {"checkpoint": ckpt.path.name, "checkpoint_policy_updates": int(ckpt.agent["counters"]["policy_updates"]),
+                            "policy_updates": int(counters["policy_updates"]), "model_updates": int(counters["model_updates"])}
             self.policy = agent.policy
-            self.initial_state = ckpt.agent
             s = ckpt.runtime
             self.env_step = int(s["env_step"])
             self.schedule.load_state_dict(s)
             self.last_eval = s["last_eval"]
+            self.wall_before = float(s.get("wall_time", 0.0))
+            check_resumable(self.run_dir, config, self.env_step)
         else:
             self.policy = Policy(config.algo, self.kind.obs_shape, self.kind.act_dim)  # the driver's copy, for evaluation
         self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
+        self.started = time.perf_counter()
         self.events: list[dict] = []
 
     @property
     def meta(self) -> dict[str, Any]:
         return checkpoint_meta(self.config, self.kind)
+
+    def _newer_learner_states(self, agent: Any, ckpt: Any) -> dict:
+        """The checkpoint's agent state, with each learner's part replaced by the state it last
+        published to the run folder when that one is newer (a driver killed after the checkpoint)."""
+        policy_part, model_part = split_state(ckpt.agent)
+        parts = {"policy": policy_part, "model": model_part}
+        for role in self.roles:
+            path = learner_state_path(self.run_dir, role)
+            if not path.is_file():
+                continue
+            try:
+                newer = torch.load(path, map_location="cpu", weights_only=True)
+                if newer["counters"][f"{role}_updates"] > parts[role]["counters"][f"{role}_updates"]:
+                    candidate = merge_states(*(newer if r == role else parts[r] for r in ("policy", "model")))
+                    agent.load_state_dict(candidate)  # proves it fits this agent
+                    parts[role] = newer
+            except Exception as exc:  # a foreign or damaged file: the checkpoint's state is used, and said so
+                print(f"afterstate: {path} is not usable ({type(exc).__name__}: {exc}); resuming the {role} learner from {ckpt.path}")
+        return merge_states(parts["policy"], parts["model"])
 
     # ----- actors --------------------------------------------------------------------------
     def resource_requests(self) -> dict[str, dict[str, float]]:
@@ -89,14 +127,28 @@ class RayRuntime:
         check_resources(self.resource_requests(), rt.resource_wait_s)
         flat = c.to_flat()
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
-        self.store = WeightStore.options(**RESTART, scheduling_strategy=here).remote()
+        self.store = WeightStore.options(**RESTART, scheduling_strategy=here).remote(str(self.run_dir))
         # The replay lives on the driver's node: it restores from snapshots in the run folder.
         self.replay = ReplayActor.options(**RESTART, scheduling_strategy=here).remote(flat, self.roles, str(self.run_dir))
-        initial = [ray.put(self.initial_state)] if self.initial_state is not None else None
+        if self.initial_state is not None:  # the store owns the resumed state: a learner restarted at any moment finds it
+            policy_part, model_part = split_state(self.initial_state)
+            parts = {"policy": policy_part, "model": model_part}
+            ray.get([self.store.publish.remote(f"{role}_state", int(parts[role]["counters"][f"{role}_updates"]), parts[role])
+                     for role in self.roles], timeout=CALL_TIMEOUT_S)
         self.learners = {
             role: LearnerActor.options(**RESTART, num_cpus=getattr(rt, f"{role}_learner_cpus"),
-                                       num_gpus=getattr(rt, f"{role}_learner_gpus")).remote(role, flat, self.replay, self.store, initial)
+                                       num_gpus=getattr(rt, f"{role}_learner_gpus")).remote(role, flat, self.replay, self.store)
             for role in self.roles}
+        for role, learner in self.learners.items():  # constructed, or the reason it could not be
+            try:
+                ray.get(learner.stats.remote(), timeout=CALL_TIMEOUT_S)
+            except ray.exceptions.RayActorError as exc:
+                _start_failure(f"{role} learner", exc)
+        if not list_checkpoints(self.run_dir):
+            # A checkpoint at step 0 (empty replay, initial learners), before any worker collects: a
+            # driver killed before the first scheduled one resumes from it, the replay's log and the
+            # learners' newest states.
+            self.save()
         worker_options: dict[str, Any] = {**RESTART, "scheduling_strategy": "SPREAD"}
         if rt.worker_resource:
             worker_options["resources"] = {rt.worker_resource: 1}
@@ -104,6 +156,7 @@ class RayRuntime:
         self.running = {w.run.remote(): f"worker {i}" for i, w in enumerate(self.workers)}
         self.running.update({learner.run.remote(): f"{role} learner" for role, learner in self.learners.items()})
         self.pids: dict[str, int] = {}
+        self.collected: dict[int, int] = {}  # per worker: transitions collected, all its incarnations, at the last poll
 
     def _stop_actors(self, graceful: bool = True) -> None:
         # Workers first, while the learners still sample (a rate-limited insert in flight would
@@ -138,11 +191,8 @@ class RayRuntime:
                     raise NonFiniteEnvError(f"{exc.cause if exc.cause else exc}; the run stopped and checkpoint {path} "
                                             f"holds the replay and weights up to env step {self.env_step}") from None
                 raise RuntimeError(f"{name} failed: {exc}") from exc
-            except ray.exceptions.RayActorError as exc:  # its constructor failed (a GPU it cannot use, ...)
-                reason = next((line.split("ResourceError:", 1)[1].strip() for line in str(exc).splitlines() if "ResourceError:" in line), None)
-                if reason is not None:
-                    raise ResourceError(f"{name} could not start: {reason}") from None
-                raise RuntimeError(f"{name} could not start: {exc}") from exc
+            except ray.exceptions.RayActorError as exc:
+                _start_failure(name, exc)
 
     def _watch(self, bar: tqdm) -> dict[str, Any] | None:
         """One round of stats; logs restarts with what they lost. None if an actor is restarting."""
@@ -153,41 +203,66 @@ class RayRuntime:
         except (ray.exceptions.GetTimeoutError, ray.exceptions.RayActorError):
             return None
         if "replay" in self.pids and replay["pid"] != self.pids["replay"]:
-            lost = self.env_step - replay["restored_inserted"]
-            self._event(bar, "replay restarted", restored_transitions=replay["restored_inserted"], lost_transitions=lost)
+            self._event(bar, "replay restarted", restored_snapshot=replay["restored_snapshot"],
+                        restored_from_log=replay["restored_inserted"] - replay["restored_snapshot"],
+                        restored_transitions=replay["restored_inserted"], lost_transitions=max(0, self.env_step - replay["restored_inserted"]))
         self.pids["replay"] = replay["pid"]
         for i, w in enumerate(workers):
             key = f"worker {i}"
             if key in self.pids and w["pid"] != self.pids[key]:
-                self._event(bar, "env worker restarted", worker=i, replay_size=replay["size"], lost_transitions=0)
+                # What the dead incarnation collected (at the last poll) against what reached the replay from it.
+                seen = self.collected.get(i, w["inserted_base"])
+                self._event(bar, "env worker restarted", worker=i, replay_size=replay["size"],
+                            lost_transitions_at_least=max(0, seen - w["inserted_base"]))
             self.pids[key] = w["pid"]
+            self.collected[i] = w["collected_total"]
         for role, l in learners.items():
             key = f"{role} learner"
             if key in self.pids and l["pid"] != self.pids[key]:
-                self._event(bar, f"{role} learner restarted", from_version=l["version"], updates=l["updates"])
+                lost = l["lost_updates"] or (0, 0)
+                self._event(bar, f"{role} learner restarted", restored_updates=l["restored_updates"], updates=l["updates"],
+                            lost_updates_min=lost[0], lost_updates_max=lost[1])
             self.pids[key] = l["pid"]
         if not any(e["event"] == "actors placed" for e in self.events):
             self._event(bar, "actors placed", worker_nodes=[w["node"] for w in workers],
                         learners={role: {"node": l["node"], "device": l["device"]} for role, l in learners.items()})
+        if replay["inserted"] < self.env_step:  # never silently: the metrics would rewind
+            self._event(bar, "env step went back", from_step=self.env_step, to_step=replay["inserted"])
         self.env_step = replay["inserted"]
         return {"replay": replay, "workers": workers, "learners": learners}
 
     # ----- evaluation, checkpoints ----------------------------------------------------------
-    def _evaluate(self) -> float | None:
-        found = ray.get(self.store.get.remote("actor"), timeout=CALL_TIMEOUT_S)
-        if found is None:
-            return None
-        self.policy.actor.load_state_dict(ray.get(found[1][0]))
+    def _learner_states(self) -> dict[str, dict]:
+        return dict(zip(self.learners, ray.get([l.state.remote() for l in self.learners.values()], timeout=CALL_TIMEOUT_S)))
+
+    def _evaluate(self, states: dict[str, dict] | None) -> float:
+        """Evaluate the policy learner's actor as it is now, or as in `states` (the checkpoint
+        written at this step), so an evaluation and a checkpoint of one step agree."""
+        if states is not None:
+            version, actor = int(states["policy"]["counters"]["policy_updates"]), states["policy"]["actor"]
+        else:
+            version, actor = ray.get(self.learners["policy"].current_weights.remote(), timeout=CALL_TIMEOUT_S)
+        self.policy.actor.load_state_dict(actor)
         evaluation = self.kind.evaluate(self.policy.act_deterministic, self.eval_env, self.config.runtime.seed + EVAL_SEED_OFFSET)
         record = write_evaluation(self.run_dir, f"step_{self.env_step:012d}", self.kind, evaluation,
-                                  env_step=self.env_step, actor_version=found[0])
+                                  env_step=self.env_step, actor_version=version)
         self.last_eval = record["mean"]
         return self.last_eval
 
-    def save(self) -> Path:
-        parts = dict(zip(self.learners, ray.get([l.state.remote() for l in self.learners.values()], timeout=CALL_TIMEOUT_S)))
+    def wall_time(self) -> float:
+        """Seconds since the run started, summed over its resumed parts."""
+        return self.wall_before + time.perf_counter() - self.started
+
+    def save(self, states: dict[str, dict] | None = None, stats: dict | None = None) -> Path:
+        parts = states if states is not None else self._learner_states()
         agent_state = merge_states(parts["policy"], parts.get("model"))
-        runtime_state = {"env_step": self.env_step, **self.schedule.state_dict(), "last_eval": self.last_eval, "runtime": "ray"}
+        runtime_state = {"env_step": self.env_step, **self.schedule.state_dict(), "last_eval": self.last_eval, "runtime": "ray",
+                         "wall_time": self.wall_time()}
+        if stats is not None:  # every counter, for the record (a resume restores the learners' own from agent_state)
+            runtime_state["counters"] = json.dumps({
+                "replay": {k: stats["replay"][k] for k in ("inserted", "samples", "inserted_by_source", "consumer_updates", "duplicates_dropped")},
+                "workers": [{k: w[k] for k in ("collected_total", "epoch", "version")} for w in stats["workers"]],
+                "learners": {role: {"updates": l["updates"], "model_version": l.get("model_version")} for role, l in stats["learners"].items()}})
 
         def write_replay(path: Path) -> None:
             ray.get(self.replay.save.remote(str(path.resolve())), timeout=CALL_TIMEOUT_S)
@@ -208,9 +283,15 @@ class RayRuntime:
         window = (time.perf_counter(), self.env_step, 0)
         returns: list[float] = []
         actors_started, failed = False, True
+        stop = StopRequests()
         try:
+            stop.__enter__()
             self._start_actors()
             actors_started = True
+            if self.resumed is not None:
+                replay = ray.get(self.replay.stats.remote(), timeout=CALL_TIMEOUT_S)
+                self._event(bar, "resumed", **self.resumed, restored_snapshot=replay["restored_snapshot"],
+                            restored_from_log=replay["restored_inserted"] - replay["restored_snapshot"])
             while True:
                 time.sleep(POLL_S)
                 self._check_finished()
@@ -220,13 +301,15 @@ class RayRuntime:
                 bar.update(self.env_step - bar.n)
                 for w in stats["workers"]:
                     returns.extend(w["episode_returns"])
+                if stop.requested:
+                    raise RunInterrupted(stop.requested, self.env_step, self.run_dir, self.save(stats=stats))
                 due = self.schedule.tick(self.env_step)
+                states = self._learner_states() if due.checkpoint else None
                 evaluated = False
                 if due.evaluate:
-                    value = self._evaluate()
-                    if value is not None:
-                        evaluated = True
-                        bar.write(f"step {self.env_step}: eval return {value:.1f} over {rt.eval_episodes} episodes")
+                    value = self._evaluate(states)
+                    evaluated = True
+                    bar.write(f"step {self.env_step}: eval return {value:.1f} over {rt.eval_episodes} episodes")
                 if due.log or due.finished:
                     window = self._log(stats, window, returns, evaluated)
                     returns = []
@@ -234,11 +317,15 @@ class RayRuntime:
                     bar.set_postfix({"sps": f"{last['env_steps_per_s']:.0f}", "ups": f"{last['updates_per_s']:.0f}",
                                      "eval": "-" if self.last_eval is None else f"{self.last_eval:.1f}"}, refresh=False)
                 if due.checkpoint:
-                    self.save()
+                    self.save(states, stats)
                 if due.finished:
                     break
             failed = False
+        except RunInterrupted:
+            failed = False  # a clean stop: the actors are stopped gracefully
+            raise
         finally:
+            stop.__exit__()
             if actors_started:
                 self._stop_actors(graceful=not failed)
             bar.close()
@@ -253,10 +340,12 @@ class RayRuntime:
         elapsed = max(now - window[0], 1e-9)
         replay = stats["replay"]
         row: dict[str, Any] = {
-            "env_step": self.env_step, "updates": policy["updates"], "wall_time": now,
+            "env_step": self.env_step, "updates": policy["updates"], "wall_time": self.wall_time(),
             "env_steps_per_s": (self.env_step - window[1]) / elapsed, "updates_per_s": (policy["updates"] - window[2]) / elapsed,
             "train_return": float(np.mean(returns)) if returns else None, "eval_return": self.last_eval if evaluated else None,
-            "replay_size": replay["size"], "replay_blocked_insert_s": replay["blocked_insert_s"],
+            "replay_size": replay["size"], "replay_duplicates_dropped": replay["duplicates_dropped"],
+            "workers_collected": int(sum(w["collected_total"] for w in stats["workers"])),
+            "replay_blocked_insert_s": replay["blocked_insert_s"],
             "replay_blocked_sample_s": replay["blocked_sample_s"], "replay_busy_fraction": replay["busy_fraction"],
             "workers_blocked_s": float(sum(w["blocked_s"] for w in stats["workers"])),
             "workers_busy_fraction": float(np.mean([w["busy_fraction"] for w in stats["workers"]])),

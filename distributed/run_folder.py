@@ -11,9 +11,8 @@ import numpy as np
 import yaml
 
 from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state
-from afterstate_rl.distributed.config import KEY_SECTION, SECTIONS, ConfigError, RunConfig, flatten_yaml
+from afterstate_rl.distributed.config import KEY_SECTION, SECTIONS, ConfigError, RunConfig, read_yaml_config
 from afterstate_rl.distributed.metrics import MetricsLog
-from afterstate_rl.distributed.replay import load_replay
 from afterstate_rl.envs import Evaluation, TaskKind, task_kind
 from afterstate_rl.learners import build
 
@@ -24,7 +23,7 @@ def read_run_config(run_dir: Path) -> RunConfig:
     path = run_dir / "config.yaml"
     if not path.is_file():
         raise ConfigError(f"{run_dir} is not a run folder: it has no config.yaml")
-    return RunConfig.from_flat(flatten_yaml(yaml.safe_load(path.read_text()), str(path)))
+    return RunConfig.from_flat(read_yaml_config(path))
 
 
 def write_run_config(run_dir: Path, config: RunConfig) -> None:
@@ -33,14 +32,22 @@ def write_run_config(run_dir: Path, config: RunConfig) -> None:
     (run_dir / "config.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
 
 
+def check_resumable(run_dir: Path, config: RunConfig, env_step: int) -> None:
+    """ConfigError when a run resumed at `env_step` has nothing left to train."""
+    if env_step >= config.runtime.total_steps:
+        raise ConfigError(f"{run_dir} is already at env step {env_step} of total_steps={config.runtime.total_steps}: nothing to "
+                          f"train. Continue it further with --resume {run_dir} --steps N, N > {env_step}")
+
+
 def open_run_folder(run_dir: Path, config: RunConfig, resume_step: int | None) -> MetricsLog:
-    """Prepare the run folder: a fresh run writes config.yaml; a resumed one (resume_step, the
-    checkpoint's env step, already validated) keeps it and its metrics up to that step."""
-    if resume_step is None:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        write_run_config(run_dir, config)
+    """Prepare the run folder and write config.yaml. A resumed run (resume_step, the checkpoint's
+    env step, already validated) keeps its metrics up to that step, and its config.yaml takes
+    what the resume changed (`--steps`), so that a later plain `--resume` goes on from there."""
+    metrics = MetricsLog(run_dir / "metrics.parquet", resume_step=resume_step)  # reads (and may refuse) before writing
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_run_config(run_dir, config)
     (run_dir / "eval").mkdir(exist_ok=True)
-    return MetricsLog(run_dir / "metrics.parquet", resume_step=resume_step)
+    return metrics
 
 
 def checkpoint_meta(config: RunConfig, kind: TaskKind) -> dict[str, Any]:
@@ -61,11 +68,13 @@ def write_evaluation(run_dir: Path, name: str, kind: TaskKind, evaluation: Evalu
     return record
 
 
-def evaluate_run(run_dir: str | Path, episodes: int, seed: int | None = None, video: Path | None = None) -> dict[str, Any]:
+def evaluate_run(run_dir: str | Path, episodes: int, seed: int | None = None, video: Path | None = None,
+                 default_video: Path | None = None) -> dict[str, Any]:
     """Evaluate the latest checkpoint of a run folder: `episodes` deterministic episodes.
 
-    Writes eval/checkpoint_step_<N>.json (and the kind's figure) and returns the record; with
-    `video` (task kinds that draw figures), an MP4 of the first episode step by step.
+    Writes eval/checkpoint_step_<N>.json (and the kind's figure) and returns the record, with
+    `written`: the paths of the files written. With `video` (task kinds that draw figures), an
+    MP4 of the first episode step by step; `video == default_video` puts it beside the JSON.
     """
     run_dir = Path(run_dir)
     if episodes < 1:
@@ -77,8 +86,7 @@ def evaluate_run(run_dir: str | Path, episodes: int, seed: int | None = None, vi
         raise ConfigError(f"--video is available for tasks that draw their episodes (afterstate_rl/PaintGym-v0), not {config.task.env}")
     env = kind.make_eval_env(episodes, seed)
     agent = build(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
-    spec = kind.storage(config.task.num_envs)
-    ckpt = latest_checkpoint(run_dir, checkpoint_meta(config, kind), lambda path: load_replay(path, spec))
+    ckpt = latest_checkpoint(run_dir, checkpoint_meta(config, kind), load_replay=None)  # evaluation needs no replay
     load_agent_state(agent, ckpt)
     reward = kind.learned_reward()
     if reward is not None and "wgan" in ckpt.runtime:
@@ -86,10 +94,14 @@ def evaluate_run(run_dir: str | Path, episodes: int, seed: int | None = None, vi
     frames: list | None = [] if video is not None else None
     evaluation = kind.evaluate(agent.policy.act_deterministic, env, seed, frames)
     step = int(ckpt.runtime["env_step"])
-    record = write_evaluation(run_dir, f"checkpoint_step_{step:012d}", kind, evaluation, env_step=step, episodes=episodes, seed=seed)
+    name = f"checkpoint_step_{step:012d}"
+    record = write_evaluation(run_dir, name, kind, evaluation, env_step=step, episodes=episodes, seed=seed)
+    written = [run_dir / "eval" / f"{name}.json"] + ([run_dir / "eval" / f"{name}.png"] if evaluation.figure is not None else [])
     if video is not None:
+        video = run_dir / "eval" / f"{name}.mp4" if video == default_video else video
         write_video(video, evaluation.figure[0][0], frames)
-    return record
+        written.append(video)
+    return {**record, "written": ", ".join(map(str, written))}
 
 
 def write_video(path: Path, target, frames: list, fps: int = 5) -> None:

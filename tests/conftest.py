@@ -17,6 +17,13 @@ TINY = {
 }
 
 
+def applicable(flat: dict) -> dict:
+    """`flat` without TINY's model size when the algorithm has no models (RunConfig refuses keys it would ignore)."""
+    if str(flat.get("algo", "as-sac")).startswith("as-"):
+        return flat
+    return {k: v for k, v in flat.items() if k != "model_hidden"}
+
+
 @pytest.fixture
 def tiny() -> dict:
     return dict(TINY)

@@ -7,6 +7,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from afterstate_rl.cli import main, run_folder_name
+from conftest import applicable
 from afterstate_rl.learners import ALGOS
 
 
@@ -21,7 +22,7 @@ def sets(values: dict) -> list[str]:
 @pytest.mark.parametrize("algo", ALGOS)
 def test_every_algo_trains_end_to_end(algo, env, tiny, tmp_path):
     run = tmp_path / "run"
-    assert main(["train", "--algo", algo, "--env", env, "--steps", "300", "--seed", "0", "--run-dir", str(run), *sets(tiny)]) == 0
+    assert main(["train", "--algo", algo, "--env", env, "--steps", "300", "--seed", "0", "--run-dir", str(run), *sets(applicable({**tiny, "algo": algo}))]) == 0
     table = pq.read_table(run / "metrics.parquet").to_pylist()
     assert table[-1]["env_step"] == 300 and table[-1]["updates"] == 200  # 1 update per env step after warm-up
     assert table[-1]["critic_loss"] is not None and table[-1]["eval_return"] is not None
@@ -58,6 +59,12 @@ def test_preset_and_overrides(tmp_path, tiny):
         (["--config", "nowhere.yaml"], "nowhere.yaml: no such file"),
         (["--set", "device=tpu"], "device='tpu' is not one of cpu, cuda, cuda:N, auto"),
         (["--runtime", "ray", "--set", "device=cuda"], "each learner runs on the device Ray assigns it"),
+        (["--seed", "-1"], "seed must be an integer in [0, 2**32), got -1"),
+        (["--algo", "sac", "--set", "critic_input=afterstate"], "critic_input='afterstate' would be ignored: it applies to the afterstate"),
+        (["--set", "canvas_size=32"], "canvas_size=32 would be ignored: it applies to env afterstate_rl/PaintGym-v0 only"),
+        (["--algo", "td3", "--set", "init_alpha=0.5"], "init_alpha=0.5 would be ignored: it applies to sac and as-sac only"),
+        (["--steps", "1000"], "warmup_steps=1000 must be < total_steps=1000"),
+        (["--set", "hidden_sizes=[64,"], "the value is not valid YAML"),
     ],
 )
 def test_bad_input_fails_before_any_work(args, message, tmp_path, capsys):
@@ -65,6 +72,29 @@ def test_bad_input_fails_before_any_work(args, message, tmp_path, capsys):
     assert main(["train", "--run-dir", str(run), *args]) == 2
     assert message in capsys.readouterr().err
     assert not run.exists()
+
+
+def test_malformed_yaml_preset_is_reported_with_its_line(tmp_path, capsys):
+    preset = tmp_path / "bad.yaml"
+    preset.write_text("algo:\n  gamma: 0.99\n  batch_size: [256\n")
+    assert main(["train", "--config", str(preset), "--run-dir", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert f"{preset} is not valid YAML at line" in err and "Traceback" not in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_version_and_help_defaults(capsys):
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    from afterstate_rl import __version__
+
+    assert capsys.readouterr().out.strip() == f"afterstate {__version__}"
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for default in ("(default as-sac)", "(default Pendulum-v1)", "(default 10000, or the preset's)", "(default 0)",
+                    "(default local)", "(default 2)"):
+        assert default in text, default
 
 
 def test_help_lists_algos_and_tasks(capsys):

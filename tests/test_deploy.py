@@ -743,7 +743,7 @@ def test_train_job_via_ray_job_submit(cluster):
     t0 = time.monotonic()
     result = _submit_cli(cluster, [
         "afterstate", "train", "--algo", "sac", "--env", "Pendulum-v1", "--steps", "300",
-        "--seed", "0", "--run-dir", str(run_dir),
+        "--seed", "0", "--run-dir", str(run_dir), "--set", "warmup_steps=100",
     ])
     elapsed = time.monotonic() - t0
     output = result.stdout[-6000:] + result.stderr[-3000:]
@@ -820,7 +820,7 @@ def test_ray_runtime_job_spans_both_nodes(cluster):
     result = _submit_cli(cluster, [
         "afterstate", "train", "--algo", "sac", "--env", "Pendulum-v1", "--steps", "300",
         "--seed", "0", "--runtime", "ray", "--address", "auto", "--no-progress",
-        "--run-dir", str(run_dir), "--num-workers", "2", "--set", "worker_resource=env_slot",
+        "--run-dir", str(run_dir), "--num-workers", "2", "--set", "worker_resource=env_slot", "--set", "warmup_steps=100",
     ], timeout=400)
     assert result.returncode == 0, result.stdout[-6000:] + result.stderr[-3000:]
     assert (run_dir / "config.yaml").is_file() and (run_dir / "metrics.parquet").is_file()

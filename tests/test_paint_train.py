@@ -38,7 +38,7 @@ def test_paint_trains_end_to_end_and_writes_the_grid(tmp_path, algo, models):
     assert grid[:32, : 4 * 32].max() > 0  # the targets are there
 
 
-def test_paint_run_resumes_with_its_canvas_replay(tmp_path):
+def test_paint_run_resumes_with_its_canvas_replay(tmp_path, capsys):
     first = LocalRuntime(_config(algo="as-ddpg", total_steps=80, eval_interval=80, checkpoint_interval=80), tmp_path)
     first.run()
     resumed = LocalRuntime(_config(algo="as-ddpg", total_steps=120, eval_interval=80, checkpoint_interval=80), tmp_path, resume=True)
@@ -54,6 +54,11 @@ def test_paint_run_resumes_with_its_canvas_replay(tmp_path):
     assert cv2.imread(str(tmp_path / "eval" / "checkpoint_step_000000000120.png")).shape == (64, 320, 3)
     frames = cv2.VideoCapture(str(video))
     assert int(frames.get(cv2.CAP_PROP_FRAME_COUNT)) == 10  # one frame per step of the 10-step episode
+    # --video without a path writes beside the evaluation's JSON, and every file written is named.
+    capsys.readouterr()
+    assert main(["eval", str(tmp_path), "--episodes", "1", "--video"]) == 0
+    beside = tmp_path / "eval" / "checkpoint_step_000000000120.mp4"
+    assert beside.is_file() and str(beside) in capsys.readouterr().out
 
 
 def test_bad_paint_configs_fail_before_any_work(tmp_path, capsys):

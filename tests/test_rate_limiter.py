@@ -72,9 +72,11 @@ def test_replay_actor_holds_the_ratio_when_one_side_is_slow(ray_local, tmp_path,
     stop = threading.Event()
 
     def insert_loop():
+        seq = 0
         while not stop.is_set():
             try:
-                ray.get(replay.insert.remote(Chunk(rows(CHUNK), lanes=1)))
+                ray.get(replay.insert.remote(Chunk(rows(CHUNK), lanes=1), (0, 0, seq)))
+                seq += 1
             except ray.exceptions.RayActorError:  # killed at the end of the test while waiting
                 return
             if slow_side == "inserter":

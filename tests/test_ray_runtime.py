@@ -1,15 +1,12 @@
-"""The Ray runtime end to end, and its recovery from killed actors."""
+"""The Ray runtime end to end, and resume (killed actors and drivers: test_faults.py)."""
 
 import json
-import os
-import signal
-import threading
-import time
 
 import pyarrow.parquet as pq
 import pytest
 
 from afterstate_rl.cli import main
+from conftest import applicable
 from afterstate_rl.distributed import RunConfig
 from afterstate_rl.distributed.checkpoint import list_checkpoints
 from afterstate_rl.distributed.ray_runtime import RayRuntime
@@ -19,11 +16,6 @@ RAY_TINY = {"runtime": "ray", "num_workers": 2, "chunk_size": 32, "sample_batche
 
 def as_sets(values: dict) -> list[str]:
     return [a for k, v in values.items() for a in ("--set", f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}")]
-
-
-def events(run_dir) -> list[dict]:
-    path = run_dir / "events.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
 
 
 @pytest.mark.parametrize("env", ["Pendulum-v1", pytest.param("HalfCheetah-v5", marks=pytest.mark.slow)])
@@ -50,64 +42,10 @@ def test_as_sac_through_the_ray_runtime(env, tiny, ray_local, tmp_path):
     assert main(["eval", str(run), "--episodes", "2"]) == 0  # the checkpoint format is the local runtime's
 
 
-def run_in_thread(runtime: RayRuntime) -> tuple[threading.Thread, dict]:
-    outcome: dict = {}
-
-    def target():
-        try:
-            outcome["last"] = runtime.run()
-        except BaseException as exc:  # surfaced by the test
-            outcome["error"] = exc
-
-    thread = threading.Thread(target=target, daemon=True)
-    thread.start()
-    return thread, outcome
-
-
-def wait_until(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.2)
-
-
-@pytest.mark.slow  # a fault-tolerance run of half a minute
-def test_killed_env_worker_is_restarted_and_replay_kept(tiny, ray_local, tmp_path):
-    config = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "sac", "total_steps": 2500, "log_interval": 100})
-    runtime = RayRuntime(config, tmp_path / "run")
-    thread, outcome = run_in_thread(runtime)
-    wait_until(lambda: "worker 0" in getattr(runtime, "pids", {}) and runtime.env_step > 600, 180, "the run to get going")
-    os.kill(runtime.pids["worker 0"], signal.SIGKILL)
-    thread.join(300)
-    assert "error" not in outcome, outcome.get("error")
-    restarts = [e for e in events(tmp_path / "run") if e["event"] == "env worker restarted"]
-    assert restarts and restarts[0]["worker"] == 0 and restarts[0]["lost_transitions"] == 0
-    sizes = [r["replay_size"] for r in pq.read_table(tmp_path / "run" / "metrics.parquet").to_pylist()]
-    assert sizes == sorted(sizes) and sizes[-1] >= 2500  # replay never shrank
-
-
-@pytest.mark.slow  # a fault-tolerance run of half a minute
-def test_killed_replay_is_restored_from_its_snapshot_and_the_loss_reported(tiny, ray_local, tmp_path):
-    config = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "sac", "total_steps": 3000, "checkpoint_interval": 500,
-                                  "log_interval": 100})
-    run_dir = tmp_path / "run"
-    runtime = RayRuntime(config, run_dir)
-    thread, outcome = run_in_thread(runtime)
-    wait_until(lambda: list_checkpoints(run_dir) and runtime.env_step > 900, 180, "a checkpoint")
-    os.kill(runtime.pids["replay"], signal.SIGKILL)
-    thread.join(300)
-    assert "error" not in outcome, outcome.get("error")
-    (restored,) = [e for e in events(run_dir) if e["event"] == "replay restarted"]
-    assert restored["restored_transitions"] >= 500
-    assert restored["lost_transitions"] == restored["env_step"] - restored["restored_transitions"] >= 0
-    assert pq.read_table(run_dir / "metrics.parquet").to_pylist()[-1]["env_step"] >= 3000
-
-
 @pytest.mark.slow  # a fault-tolerance run of half a minute
 def test_resume_continues_with_the_replay_of_the_checkpoint(tiny, ray_local, tmp_path):
     run_dir = tmp_path / "run"
-    first = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "td3", "total_steps": 500})
+    first = RunConfig.from_flat(applicable({**tiny, **RAY_TINY, "algo": "td3", "total_steps": 500}))
     RayRuntime(first, run_dir).run()
     (ckpt,) = list_checkpoints(run_dir)[-1:]
     held = int(ckpt.name.removeprefix("step_"))

@@ -1,0 +1,168 @@
+"""The replay actor's write-ahead log: zero-loss replay across replay restarts.
+
+Reverb-style snapshots lose whatever was inserted after the last one. Here every chunk the replay
+actor accepts is first appended to a log segment (an Arrow IPC stream, one record batch per chunk)
+beside the run's checkpoints, and a restarted replay loads the newest snapshot and re-applies the
+logged chunks inserted after it, in order: the buffer is rebuilt exactly as it was.
+
+Layout: `<run>/replay_log/from_<inserted>.arrow`, a new segment started at every snapshot (named by
+the buffer's `inserted` count at that moment). A segment is deleted once every checkpoint still on
+disk holds a snapshot taken after its last chunk.
+
+Exactly once: each chunk carries (source, epoch, seq). An env worker registers with the replay
+for a new epoch when it starts (or restarts) and numbers its chunks 0, 1, ... within it; the
+replay keeps the last (epoch, seq) per source, in the log and beside each snapshot, and drops a
+chunk it has already applied (Ray re-sends an insert whose reply the killed replay never gave).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import pyarrow as pa
+
+from afterstate_rl.envs import Chunk
+
+_SEGMENT = re.compile(r"^from_(\d+)\.arrow$")
+SOURCES_FILE = "replay_sources.json"  # beside a snapshot: the (epoch, seq) applied per source
+
+
+@dataclass(frozen=True)
+class ChunkId:
+    """Which chunk of which producer: `seq` counts the chunks of incarnation `epoch` of `source`."""
+
+    source: int
+    epoch: int
+    seq: int
+
+
+class Sources:
+    """Per source: the last chunk applied and the transitions inserted from it; the epochs handed out."""
+
+    def __init__(self, last: dict[int, tuple[int, int]] | None = None, counts: dict[int, int] | None = None) -> None:
+        self.last: dict[int, tuple[int, int]] = dict(last or {})
+        self.counts: dict[int, int] = dict(counts or {})
+
+    def is_new(self, cid: ChunkId) -> bool:
+        return (cid.epoch, cid.seq) > self.last.get(cid.source, (-1, -1))
+
+    def applied(self, cid: ChunkId, transitions: int) -> None:
+        self.last[cid.source] = (cid.epoch, cid.seq)
+        self.counts[cid.source] = self.counts.get(cid.source, 0) + transitions
+
+    def next_epoch(self, source: int) -> int:
+        epoch = self.last.get(source, (-1, -1))[0] + 1
+        self.last[source] = (epoch, -1)
+        return epoch
+
+    def save(self, path: Path, inserted: int) -> None:
+        """Beside a snapshot holding `inserted` transitions."""
+        path.write_text(json.dumps({"inserted": inserted, "last": {str(s): list(v) for s, v in self.last.items()},
+                                    "counts": {str(s): n for s, n in self.counts.items()}}))
+
+    @classmethod
+    def load(cls, path: Path) -> "Sources":
+        if not path.is_file():  # a snapshot written before the log existed
+            return cls()
+        doc = json.loads(path.read_text())
+        return cls({int(s): (int(v[0]), int(v[1])) for s, v in doc["last"].items()}, {int(s): int(n) for s, n in doc["counts"].items()})
+
+    @staticmethod
+    def snapshot_inserted(path: Path) -> int:
+        """`inserted` of the snapshot beside `path` (0 when unknown: nothing may be pruned for it)."""
+        try:
+            return int(json.loads(path.read_text())["inserted"])
+        except (OSError, ValueError, KeyError):
+            return 0
+
+
+def _to_batch(start: int, cid: ChunkId, chunk: Chunk) -> pa.RecordBatch:
+    columns = {"start": pa.array([start], pa.int64()), "lanes": pa.array([chunk.lanes], pa.int32()),
+               "source": pa.array([cid.source], pa.int32()), "epoch": pa.array([cid.epoch], pa.int32()),
+               "seq": pa.array([cid.seq], pa.int64())}
+    layout = {}
+    for name, values in chunk.rows.items():
+        values = np.ascontiguousarray(values)
+        columns[f"field.{name}"] = pa.array([values.tobytes()], pa.large_binary())
+        layout[name] = [values.dtype.str, list(values.shape)]
+    columns["layout"] = pa.array([json.dumps(layout)], pa.string())
+    return pa.RecordBatch.from_pydict(columns)
+
+
+def _from_batch(batch: pa.RecordBatch) -> tuple[int, ChunkId, Chunk]:
+    layout = json.loads(batch.column("layout")[0].as_py())
+    rows = {name: np.frombuffer(batch.column(f"field.{name}")[0].as_py(), dtype=np.dtype(dtype)).reshape(shape).copy()
+            for name, (dtype, shape) in layout.items()}
+    cid = ChunkId(int(batch.column("source")[0].as_py()), int(batch.column("epoch")[0].as_py()), int(batch.column("seq")[0].as_py()))
+    return int(batch.column("start")[0].as_py()), cid, Chunk(rows, int(batch.column("lanes")[0].as_py()), cid.source)
+
+
+class ReplayLog:
+    """Append-only log of the chunks a replay applied, in segments started at each snapshot."""
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._writer: pa.ipc.RecordBatchStreamWriter | None = None
+        self._sink: pa.OSFile | None = None
+        self._segment_start: int | None = None
+
+    def segments(self) -> list[tuple[int, Path]]:
+        found = [(int(m.group(1)), p) for p in self.folder.iterdir() if (m := _SEGMENT.match(p.name))]
+        return sorted(found)
+
+    def start_segment(self, inserted: int) -> None:
+        """Close the current segment and log what follows into from_<inserted>.arrow."""
+        self.close()
+        self._segment_start = inserted
+
+    def append(self, start: int, cid: ChunkId, chunk: Chunk) -> None:
+        """Log a chunk before it is applied; `start` is the buffer's `inserted` count before it."""
+        batch = _to_batch(start, cid, chunk)
+        if self._writer is None:
+            first = start if self._segment_start is None else self._segment_start
+            path = self.folder / f"from_{first:012d}.arrow"
+            if path.exists():  # a restarted replay resumes logging where the restored state ends
+                path = self.folder / f"from_{start:012d}.arrow"
+            self._sink = pa.OSFile(str(path), "wb")
+            self._writer = pa.ipc.new_stream(self._sink, batch.schema)
+        self._writer.write_batch(batch)
+        self._sink.flush()  # in the OS's hands: survives the process being killed
+
+    def read_after(self, inserted: int) -> Iterator[tuple[ChunkId, Chunk]]:
+        """Chunks logged with start >= `inserted`, oldest first. A segment's torn last record (the
+        process died mid-write, so that insert was never acknowledged) ends it."""
+        for _, path in self.segments():
+            try:
+                reader = pa.ipc.open_stream(pa.memory_map(str(path)))
+            except (pa.ArrowInvalid, OSError):
+                continue  # nothing complete was written to it
+            while True:
+                try:
+                    batch = reader.read_next_batch()
+                except StopIteration:
+                    break
+                except (pa.ArrowInvalid, OSError):
+                    break
+                start, cid, chunk = _from_batch(batch)
+                if start >= inserted:
+                    yield cid, chunk
+
+    def prune(self, covered: int) -> None:
+        """Delete segments whose every chunk is older than `covered` (the `inserted` count of the
+        oldest snapshot still kept): a segment ends where the next one starts."""
+        segments = self.segments()
+        for (_, path), (next_start, _) in zip(segments, segments[1:]):
+            if next_start <= covered:
+                path.unlink(missing_ok=True)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._sink.close()
+        self._writer, self._sink = None, None

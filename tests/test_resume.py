@@ -1,0 +1,109 @@
+"""Resume, interrupts and the run folder as a user meets them on the local runtime."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from afterstate_rl.cli import main
+from afterstate_rl.distributed.checkpoint import list_checkpoints
+from conftest import applicable
+
+
+def sets(values: dict) -> list[str]:
+    return [a for k, v in values.items() for a in ("--set", f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}")]
+
+
+def train(run, tiny, steps: int, **changes) -> int:
+    return main(["train", "--algo", "sac", "--steps", str(steps), "--run-dir", str(run),
+                 *sets(applicable({**tiny, "algo": "sac", **changes}))])
+
+
+def test_steps_given_on_resume_are_stored_and_a_finished_run_says_so(tiny, tmp_path, capsys):
+    run = tmp_path / "r"
+    assert train(run, tiny, 200) == 0
+    assert main(["train", "--resume", str(run), "--steps", "300", "--no-progress"]) == 0
+    stored = yaml.safe_load((run / "config.yaml").read_text())["runtime"]
+    assert stored["total_steps"] == 300 and stored["progress"] is False
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run)]) == 2  # nothing left: said, not silently done
+    err = capsys.readouterr().err
+    assert "already at env step 300 of total_steps=300: nothing to train" in err and f"--resume {run} --steps N" in err
+    assert pq.read_table(run / "metrics.parquet").column("env_step").to_pylist()[-1] == 300
+
+
+def test_resume_keeps_the_checkpoint_it_resumed_from_and_writes_on_schedule(tiny, tmp_path):
+    run = tmp_path / "r"
+    assert train(run, tiny, 300, checkpoint_interval=200, keep_checkpoints=2) == 0
+    assert [p.name for p in list_checkpoints(run)] == ["step_000000000200", "step_000000000300"]
+    assert main(["train", "--resume", str(run), "--steps", "500"]) == 0
+    # The next checkpoint after 300 is 400 (the schedule's), then the end at 500; 300 survived until 400 existed.
+    assert [p.name for p in list_checkpoints(run)] == ["step_000000000400", "step_000000000500"]
+
+
+def test_corrupt_newest_checkpoint_offers_the_intact_previous_one(tiny, tmp_path, capsys):
+    run = tmp_path / "r"
+    assert train(run, tiny, 300, checkpoint_interval=200) == 0
+    older, newest = list_checkpoints(run)
+    (newest / "state.pt").write_bytes(b"not a checkpoint")
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--steps", "400"]) == 2
+    err = capsys.readouterr().err
+    assert f"The previous checkpoint {older} is intact" in err and f"mv {newest} " in err
+    os.replace(newest, newest.with_name("corrupt_" + newest.name))  # what the message says to do
+    assert main(["train", "--resume", str(run), "--steps", "400"]) == 0
+    assert pq.read_table(run / "metrics.parquet").column("env_step").to_pylist()[-1] == 400
+
+
+def test_eval_does_not_need_the_replay(tiny, tmp_path):
+    run = tmp_path / "r"
+    assert train(run, tiny, 200) == 0
+    (list_checkpoints(run)[-1] / "replay.arrow").write_bytes(b"truncated")
+    assert main(["eval", str(run), "--episodes", "1"]) == 0
+
+
+def test_truncated_metrics_on_resume_is_reported_and_nothing_written(tiny, tmp_path, capsys):
+    run = tmp_path / "r"
+    assert train(run, tiny, 200) == 0
+    metrics = run / "metrics.parquet"
+    metrics.write_bytes(metrics.read_bytes()[:40])
+    before = {p: p.stat().st_mtime_ns for p in run.rglob("*") if p.is_file()}
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--steps", "300"]) == 2
+    err = capsys.readouterr().err
+    assert f"{metrics} cannot be read" in err and "Traceback" not in err
+    assert {p: p.stat().st_mtime_ns for p in run.rglob("*") if p.is_file()} == before
+
+
+def test_wall_time_counts_from_the_run_start_across_a_resume(tiny, tmp_path):
+    run = tmp_path / "r"
+    assert train(run, tiny, 200) == 0
+    first = pq.read_table(run / "metrics.parquet").column("wall_time").to_pylist()
+    assert 0 < first[0] < 120 and first == sorted(first)
+    assert main(["train", "--resume", str(run), "--steps", "300"]) == 0
+    both = pq.read_table(run / "metrics.parquet").column("wall_time").to_pylist()
+    assert both == sorted(both) and both[-1] < first[-1] + 120
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupt_writes_a_final_checkpoint_and_says_how_to_continue(sig, code, tiny, tmp_path):
+    run = tmp_path / "r"
+    flat = applicable({**tiny, "algo": "sac", "checkpoint_interval": 100_000, "log_interval": 50})
+    proc = subprocess.Popen([sys.executable, "-m", "afterstate_rl", "train", "--algo", "sac", "--steps", "200000",
+                             "--run-dir", str(run), *sets(flat)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (run / "metrics.parquet").exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err and f"continue with: afterstate train --resume {run}" in err
+    (ckpt,) = list_checkpoints(run)
+    step = int(ckpt.name.removeprefix("step_"))
+    assert f"interrupted at step {step};" in err and 0 < step < 200_000
+    assert main(["train", "--resume", str(run), "--steps", str(step + 100)]) == 0
