@@ -78,13 +78,16 @@ class LocalRuntime:
         self.schedule = Schedule.of(rt)
         self.last_eval: float | None = None
         self.wall_before = 0.0  # seconds this run trained before the checkpoint it resumed from
-        collector_rng = None
+        collector_state = None
         if resume:
-            collector_rng = self._restore()  # reads and validates everything before the run folder is touched
+            collector_state = self._restore()  # reads and validates everything before the run folder is touched
             check_resumable(self.run_dir, config, self.env_step)
+        # Resumed: new episodes from a seed of the run seed and the step, unless the checkpoint holds
+        # the envs' own states (kinds that can read them), which makes the resume exact.
         self.collector = self.kind.collector(self.env, resume_seed(rt.seed, self.env_step))
-        if collector_rng is not None:
-            self.collector.set_rng_state(collector_rng)
+        self.exact_resume = False
+        if collector_state is not None:
+            self.exact_resume = self.collector.load_state(collector_state)
         self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
         self.started = time.perf_counter()
 
@@ -98,7 +101,7 @@ class LocalRuntime:
             "env_step": self.env_step, "updates": self.updates, "update_credit": self.update_credit,
             **self.schedule.state_dict(), "last_eval": self.last_eval,
             "numpy_rng": json.dumps(self.rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
-            "collector_rng": json.dumps(self.collector.rng_state()), "wall_time": self.wall_time(),
+            "collector": self.collector.state(), "wall_time": self.wall_time(),
         }
         if self.learned_reward is not None:
             runtime_state["wgan"] = self.learned_reward.state_dict()
@@ -106,7 +109,7 @@ class LocalRuntime:
                                self.replay.save, self.config.runtime.keep_checkpoints)
 
     def _restore(self) -> dict | None:
-        """Load the latest checkpoint; returns the collector's RNG state if it has one."""
+        """Load the latest checkpoint; returns the collector's state if it has one."""
         ckpt = latest_checkpoint(self.run_dir, self.meta, lambda path: load_replay(path, self.storage))
         if ckpt.replay.capacity != self.replay.capacity:
             raise CheckpointError(f"checkpoint {ckpt.path} replay has capacity {ckpt.replay.capacity}, this run {self.replay.capacity}")
@@ -121,7 +124,9 @@ class LocalRuntime:
         torch.set_rng_state(s["torch_rng"])
         if self.learned_reward is not None:
             self.learned_reward.load_state_dict(s["wgan"])
-        return json.loads(s["collector_rng"]) if "collector_rng" in s else None
+        if "collector" in s:
+            return s["collector"]
+        return {"rng": json.loads(s["collector_rng"])} if "collector_rng" in s else None  # older checkpoints: the RNG only
 
     def wall_time(self) -> float:
         """Seconds since the run started, summed over its resumed parts."""

@@ -298,6 +298,7 @@ class EnvWorker:
         self.epoch, self.seq = joined["epoch"], 0
         self.inserted = joined["inserted"]
         self.inserted_base = joined["inserted_from_source"]  # what earlier incarnations of this worker inserted
+        self.acknowledged = 0  # transitions of this incarnation the replay confirmed
         seed = int(np.random.SeedSequence([config.runtime.seed, index, joined["inserted"], self.epoch]).generate_state(1)[0] % 2**31)
         kind = task_kind(config.task, config.runtime.seed)
         self.collector = kind.collector(kind.make_vector(config.envs_per_worker, seed), seed, source=index)
@@ -326,16 +327,20 @@ class EnvWorker:
             chunk = self.collector.collect(None if warmup else self.policy.act, steps)
             with self._lock:
                 self._finished.extend(self.collector.pop_returns())
-            inflight.append(self.replay.insert.remote(chunk, (self.index, self.epoch, self.seq)))
+            inflight.append((self.replay.insert.remote(chunk, (self.index, self.epoch, self.seq)), len(chunk)))
             self.seq += 1
             self.clock.busy += time.perf_counter() - start
             if len(inflight) >= MAX_INFLIGHT:
                 start = time.perf_counter()
-                self.inserted = ray.get(inflight.popleft())
+                self._acknowledge(*inflight.popleft())
                 self.clock.blocked += time.perf_counter() - start
-        for ref in inflight:
-            self.inserted = ray.get(ref)
+        for ref, n in inflight:
+            self._acknowledge(ref, n)
         return self.collector.env_steps
+
+    def _acknowledge(self, ref: ray.ObjectRef, n: int) -> None:
+        self.inserted = ray.get(ref)
+        self.acknowledged += n  # the replay holds these n: it logged them before replying
 
     def stop(self) -> None:
         self._stop.set()
@@ -344,7 +349,7 @@ class EnvWorker:
         with self._lock:
             finished, self._finished = self._finished, []
         return {"env_steps": self.collector.env_steps, "epoch": self.epoch, "collected_total": self.inserted_base + self.collector.env_steps,
-                "inserted_base": self.inserted_base, "episode_returns": finished, "pid": os.getpid(),
+                "inserted_base": self.inserted_base, "acknowledged_total": self.inserted_base + self.acknowledged, "episode_returns": finished, "pid": os.getpid(),
                 "node": ray.get_runtime_context().get_node_id(), "version": self.actor_weights.version, **self.clock.fractions()}
 
 

@@ -139,11 +139,11 @@ class RayRuntime:
             role: LearnerActor.options(**RESTART, num_cpus=getattr(rt, f"{role}_learner_cpus"),
                                        num_gpus=getattr(rt, f"{role}_learner_gpus")).remote(role, flat, self.replay, self.store)
             for role in self.roles}
-        for role, learner in self.learners.items():  # constructed, or the reason it could not be
-            try:
-                ray.get(learner.stats.remote(), timeout=CALL_TIMEOUT_S)
+        for name, actor in [("replay", self.replay), *((f"{r} learner", l) for r, l in self.learners.items())]:
+            try:  # constructed, or the reason it could not be
+                ray.get(actor.stats.remote(), timeout=CALL_TIMEOUT_S)
             except ray.exceptions.RayActorError as exc:
-                _start_failure(f"{role} learner", exc)
+                _start_failure(name, exc)
         if not list_checkpoints(self.run_dir):
             # A checkpoint at step 0 (empty replay, initial learners), before any worker collects: a
             # driver killed before the first scheduled one resumes from it, the replay's log and the
@@ -197,15 +197,19 @@ class RayRuntime:
     def _watch(self, bar: tqdm) -> dict[str, Any] | None:
         """One round of stats; logs restarts with what they lost. None if an actor is restarting."""
         try:
-            replay = ray.get(self.replay.stats.remote(), timeout=CALL_TIMEOUT_S)
+            # Workers before the replay: what a worker saw acknowledged must be in the replay polled after it.
             workers = ray.get([w.stats.remote() for w in self.workers], timeout=CALL_TIMEOUT_S)
+            replay = ray.get(self.replay.stats.remote(), timeout=CALL_TIMEOUT_S)
             learners = dict(zip(self.learners, ray.get([l.stats.remote() for l in self.learners.values()], timeout=CALL_TIMEOUT_S)))
         except (ray.exceptions.GetTimeoutError, ray.exceptions.RayActorError):
             return None
+        # Transitions a worker had acknowledged that the replay does not hold: lost by the replay (0 with its log).
+        replay["lost_acknowledged"] = int(sum(max(0, w["acknowledged_total"] - replay["inserted_by_source"].get(i, 0))
+                                              for i, w in enumerate(workers)))
         if "replay" in self.pids and replay["pid"] != self.pids["replay"]:
             self._event(bar, "replay restarted", restored_snapshot=replay["restored_snapshot"],
                         restored_from_log=replay["restored_inserted"] - replay["restored_snapshot"],
-                        restored_transitions=replay["restored_inserted"], lost_transitions=max(0, self.env_step - replay["restored_inserted"]))
+                        restored_transitions=replay["restored_inserted"], lost_transitions=replay["lost_acknowledged"])
         self.pids["replay"] = replay["pid"]
         for i, w in enumerate(workers):
             key = f"worker {i}"
@@ -344,6 +348,7 @@ class RayRuntime:
             "env_steps_per_s": (self.env_step - window[1]) / elapsed, "updates_per_s": (policy["updates"] - window[2]) / elapsed,
             "train_return": float(np.mean(returns)) if returns else None, "eval_return": self.last_eval if evaluated else None,
             "replay_size": replay["size"], "replay_duplicates_dropped": replay["duplicates_dropped"],
+            "replay_lost_acknowledged": replay["lost_acknowledged"],
             "workers_collected": int(sum(w["collected_total"] for w in stats["workers"])),
             "replay_blocked_insert_s": replay["blocked_insert_s"],
             "replay_blocked_sample_s": replay["blocked_sample_s"], "replay_busy_fraction": replay["busy_fraction"],

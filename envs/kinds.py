@@ -149,14 +149,93 @@ class Collector:
     def set_rng_state(self, state: dict) -> None:
         self.rng.bit_generator.state = state
 
+    def state(self) -> dict:
+        """Everything a resumed run needs to continue exactly where this collector is: its RNG,
+        the running episode returns and, where the kind can read them (`env_state`), the envs'
+        own states. Plain containers and tensors (what `torch.load(weights_only=True)` reads)."""
+        return {"rng": self.rng_state(), "episode_return": self.episode_return.tolist(), "env_steps": self.env_steps,
+                "finished": list(self._finished), "env": self.env_state()}
+
+    def load_state(self, state: dict) -> bool:
+        """Continue from `state()`; True if the envs were restored too (an exact resume), False if
+        they go on from the fresh episodes they were reset to (the kind cannot read their state)."""
+        self.set_rng_state(state["rng"])
+        if state.get("env") is None or not self.set_env_state(state["env"]):
+            return False
+        self.episode_return = np.asarray(state["episode_return"], np.float64)
+        self.env_steps, self._finished = int(state["env_steps"]), list(state["finished"])
+        return True
+
+    def env_state(self) -> dict | None:
+        """The envs' states (simulator, RNG, time limit), or None where this kind cannot read them."""
+        return None
+
+    def set_env_state(self, state: dict) -> bool:
+        return False
+
     def _non_finite(self, bad: np.ndarray, what: str) -> NonFiniteTransitionError:
         lane = int(np.flatnonzero(bad)[0])
         return NonFiniteTransitionError(f"source {self.source} env {lane} emitted a non-finite {what} at its env step {self.env_steps}")
 
 
+def _time_limit(env: gym.Env) -> gym.wrappers.TimeLimit | None:
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, gym.wrappers.TimeLimit):
+            return env
+        env = env.env
+    return None
+
+
+def _simulator_state(env: gym.Env) -> dict | None:
+    """A sub-env's physical state, exactly: MuJoCo's qpos, qvel, act, warm start and time
+    (the solver starts from qacc_warmstart, so it is part of the state), Pendulum's (θ, θ̇) and
+    last torque; None for an env this does not know."""
+    data = getattr(env, "data", None)
+    if data is not None and hasattr(env, "set_state"):
+        return {"mujoco": {k: np.asarray(getattr(data, k)).tolist() for k in ("qpos", "qvel", "act", "qacc_warmstart")} | {"time": float(data.time)}}
+    if type(env).__name__ == "PendulumEnv":
+        return {"pendulum": {"state": np.asarray(env.state).tolist(), "last_u": None if env.last_u is None else float(env.last_u)}}
+    return None
+
+
+def _set_simulator_state(env: gym.Env, state: dict) -> None:
+    if "mujoco" in state:
+        s = state["mujoco"]
+        env.set_state(np.asarray(s["qpos"]), np.asarray(s["qvel"]))
+        env.data.act[:] = s["act"]
+        env.data.qacc_warmstart[:] = s["qacc_warmstart"]
+        env.data.time = s["time"]
+    else:
+        env.state = np.asarray(state["pendulum"]["state"])
+        env.last_u = state["pendulum"]["last_u"]
+
+
 class VectorCollector(Collector):
     def _reset(self, seed: int) -> None:
         self.obs = self.env.reset(seed=seed)[0].astype(np.float32)
+
+    def env_state(self) -> dict | None:
+        lanes = []
+        for sub in getattr(self.env, "envs", None) or []:  # a synchronous vector env's sub-envs
+            simulator, limit = _simulator_state(sub.unwrapped), _time_limit(sub)
+            if simulator is None:
+                return None
+            lanes.append({"simulator": simulator, "np_random": sub.unwrapped.np_random.bit_generator.state,
+                          "elapsed_steps": None if limit is None else limit._elapsed_steps})
+        return {"lanes": lanes, "obs": self.obs.tolist()} if lanes else None
+
+    def set_env_state(self, state: dict) -> bool:
+        envs = getattr(self.env, "envs", None) or []
+        if len(envs) != len(state["lanes"]):
+            return False
+        for sub, lane in zip(envs, state["lanes"]):
+            _set_simulator_state(sub.unwrapped, lane["simulator"])
+            sub.unwrapped.np_random.bit_generator.state = lane["np_random"]
+            limit = _time_limit(sub)
+            if limit is not None and lane["elapsed_steps"] is not None:
+                limit._elapsed_steps = lane["elapsed_steps"]
+        self.obs = np.asarray(state["obs"], np.float32)
+        return True
 
     def _policy_obs(self) -> np.ndarray:
         return self.obs
@@ -187,6 +266,15 @@ class CanvasCollector(Collector):
     def _reset(self, seed: int) -> None:
         self.obs, info = self.env.reset(seed=seed)
         self.target_index = info["target_index"]
+
+    def env_state(self) -> dict | None:
+        return {"paint": self.env.unwrapped.get_state()}
+
+    def set_env_state(self, state: dict) -> bool:
+        env = self.env.unwrapped
+        env.set_state(state["paint"])
+        self.obs, self.target_index = env.observation(), env.target_index.copy()
+        return True
 
     def _policy_obs(self) -> np.ndarray:
         return planes(self.obs, self.episode_steps)

@@ -82,6 +82,7 @@ def check_run(run_dir: Path, total: int) -> list[dict]:
         assert values == sorted(values), f"{key} went back: {values}"
     assert rows[-1]["env_step"] >= total
     assert not [e for e in events(run_dir) if e["event"] == "env step went back"]
+    assert all(r["replay_lost_acknowledged"] == 0 for r in rows if r.get("replay_lost_acknowledged") is not None)
     stored = replay_rows(run_dir)
     assert len(stored) == len(set(stored)), "duplicate transitions in replay"
     return rows

@@ -148,3 +148,20 @@ def test_wgan_reward_trains_alongside_and_is_checkpointed(tmp_path, capsys):
     assert "reward='wgan' runs on runtime='local' only" in capsys.readouterr().err
     assert main([*base, "--set", "reward=gan"]) == 2
     assert "reward='gan' is not one of l2, wgan" in capsys.readouterr().err
+
+
+def test_paint_run_stopped_mid_episode_and_resumed_is_the_run_never_stopped(tmp_path):
+    """The canvases, targets, step counters and target RNG of the env are in the checkpoint."""
+    changes = dict(algo="ddpg", eval_interval=60, checkpoint_interval=60, warmup_steps=20)
+    LocalRuntime(_config(total_steps=120, **changes), tmp_path / "whole").run()
+    LocalRuntime(_config(total_steps=60, **changes), tmp_path / "parts").run()  # 15 vector steps: mid-episode
+    resumed = LocalRuntime(_config(total_steps=120, **changes), tmp_path / "parts", resume=True)
+    assert resumed.exact_resume
+    resumed.run()
+    records = [json.loads((tmp_path / run / "eval" / "step_000000000120.json").read_text()) for run in ("whole", "parts")]
+    assert records[0]["returns"] == records[1]["returns"]
+    import pyarrow.parquet as pq
+
+    rows = [[(r["env_step"], r["critic_loss"]) for r in pq.read_table(tmp_path / run / "metrics.parquet").to_pylist() if r["env_step"] > 60]
+            for run in ("whole", "parts")]
+    assert rows[0] == rows[1] and rows[0]

@@ -40,6 +40,11 @@ def test_as_sac_through_the_ray_runtime(env, tiny, ray_local, tmp_path):
     assert lags and max(lags) <= config.runtime.max_model_lag
     assert all(0.0 <= last[k] <= 1.0 for k in ("policy_learner_busy_fraction", "workers_busy_fraction", "replay_busy_fraction"))
     assert main(["eval", str(run), "--episodes", "2"]) == 0  # the checkpoint format is the local runtime's
+    import torch
+
+    state = torch.load(list_checkpoints(run)[-1] / "state.pt", weights_only=True)
+    counters = state["agent"]["counters"]
+    assert counters["model_updates"] >= last["model_updates"] > 0 and counters["policy_updates"] > 0
 
 
 @pytest.mark.slow  # a fault-tolerance run of half a minute

@@ -107,3 +107,23 @@ def test_an_interrupt_writes_a_final_checkpoint_and_says_how_to_continue(sig, co
     step = int(ckpt.name.removeprefix("step_"))
     assert f"interrupted at step {step};" in err and 0 < step < 200_000
     assert main(["train", "--resume", str(run), "--steps", str(step + 100)]) == 0
+
+
+@pytest.mark.parametrize("env", ["Pendulum-v1", "HalfCheetah-v5"])
+def test_a_run_stopped_and_resumed_is_the_run_never_stopped(env, tiny, tmp_path):
+    """The envs' own states (simulator, RNG, time limit) are in the checkpoint, so the resumed run
+    takes the very transitions and updates the uninterrupted one does."""
+    import json
+
+    changes = {"max_episode_steps": 70, "eval_interval": 200, "checkpoint_interval": 200}  # the stop lands mid-episode
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    assert train(whole, tiny, 400, env=env, **changes) == 0
+    assert train(parts, tiny, 200, env=env, **changes) == 0
+    assert main(["train", "--resume", str(parts), "--steps", "400"]) == 0
+    for run in (whole, parts):
+        assert (run / "eval" / "step_000000000400.json").is_file()
+    returns = [json.loads((run / "eval" / "step_000000000400.json").read_text())["returns"] for run in (whole, parts)]
+    assert returns[0] == returns[1]
+    losses = [[(r["env_step"], r["critic_loss"], r["train_return"]) for r in pq.read_table(run / "metrics.parquet").to_pylist()
+               if r["env_step"] > 200] for run in (whole, parts)]
+    assert losses[0] == losses[1]

@@ -138,6 +138,25 @@ class PaintVectorEnv(gym.vector.VectorEnv):
         self.step_index[mask] = 0
         self.canvas[torch.from_numpy(mask).to(self.device)] = 0.0
 
+    def get_state(self) -> dict[str, Any]:
+        """Everything that decides what the next steps do (canvases as the uint8 the agent sees,
+        targets, step counters, the RNG that draws new targets), for an exact resume."""
+        return {"canvas": (self.canvas * 255.0).round().to(torch.uint8).cpu(), "target_index": self.target_index.tolist(),
+                "step_index": self.step_index.tolist(), "rng": self._rng.bit_generator.state}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        canvas = state["canvas"]
+        if tuple(canvas.shape) != tuple(self.canvas.shape):
+            raise ValueError(f"state canvas {tuple(canvas.shape)} does not fit this env's {tuple(self.canvas.shape)}")
+        self.canvas = canvas.to(self.device).float() / 255.0
+        self.target_index = np.asarray(state["target_index"], np.int64)
+        self.step_index = np.asarray(state["step_index"], np.int64)
+        self._rng.bit_generator.state = state["rng"]
+
+    def observation(self) -> dict[str, np.ndarray]:
+        """The current observation (what the last reset or step returned)."""
+        return self._observation(self.canvas, self.target_index, self.step_index)
+
     # ----- the VectorEnv API ---------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
