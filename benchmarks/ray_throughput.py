@@ -78,13 +78,17 @@ def replay_rates(flat: dict, chunk_steps: int, batch: int = 256, batches: int = 
 
     out["local_insert"] = _rate(add, seconds)
     out["local_sample"] = _rate(lambda: (local.sample(batch, rng, batches), batch * batches)[1], seconds)
-    with tempfile.TemporaryDirectory() as tmp:
-        actor = ReplayActor.remote(config.to_flat(), ("policy",), tmp)
-        ray.get(actor.stats.remote())
-        chunk_ref = ray.put(chunk)  # put once, as an env worker's chunk is shipped
-        out["ray_insert"] = _pipelined(lambda: actor.insert.remote(chunk_ref), len(chunk), seconds)
-        out["ray_sample"] = _pipelined(lambda: actor.sample.remote("policy", batch, batches), batch * batches, seconds)
-        ray.kill(actor)
+    chunk_ref = ray.put(chunk)  # put once, as an env worker's chunk is shipped
+    for logged in (False, True):  # the write-ahead log's cost: the same inserts with and without it
+        with tempfile.TemporaryDirectory() as tmp:
+            actor = ReplayActor.remote(config.replace(replay_log=logged).to_flat(), ("policy",), tmp)
+            ray.get(actor.stats.remote())
+            seq = iter(range(10**9))  # chunk ids: each insert a new chunk, as an env worker numbers them
+            key = "ray_insert" if logged else "ray_insert_no_log"
+            out[key] = _pipelined(lambda: actor.insert.remote(chunk_ref, (0, 0, next(seq))), len(chunk), seconds)
+            if logged:
+                out["ray_sample"] = _pipelined(lambda: actor.sample.remote("policy", batch, batches), batch * batches, seconds)
+            ray.kill(actor)
     return out
 
 
@@ -200,7 +204,8 @@ def main() -> None:
         results["runtimes"] = runtime_rates(args.steps)
         ray.shutdown()
         for name, r in results["replay"].items():
-            print(f"replay {name} (chunks of {r['chunk']}): insert ray {r['ray_insert']:,.0f}/s vs in-process {r['local_insert']:,.0f}/s; "
+            print(f"replay {name} (chunks of {r['chunk']}): insert ray {r['ray_insert']:,.0f}/s (without its log "
+                  f"{r['ray_insert_no_log']:,.0f}/s) vs in-process {r['local_insert']:,.0f}/s; "
                   f"sample ray {r['ray_sample']:,.0f}/s vs in-process {r['local_sample']:,.0f}/s")
         c = results["collection"]
         raw = c["raw_env_steps_per_s"]

@@ -80,6 +80,7 @@ class RuntimeConfig:
     model_learner_gpus: float = 0.0
     model_learner_cpus: float = 0.5
     resource_wait_s: float = 10.0  # how long to wait for the cluster to offer what the actors need
+    replay_log: bool = True  # the replay actor's write-ahead log: a restarted replay loses nothing (off: back to the last snapshot)
 
     def __post_init__(self) -> None:
         if self.runtime not in RUNTIMES:

@@ -158,7 +158,7 @@ class ReplayActor:
         storage = kind.storage(config.envs_per_worker)
         self.run_dir = Path(run_dir)
         try:
-            self.log = ReplayLog(self.run_dir / "replay_log")
+            self.log = ReplayLog(self.run_dir / "replay_log") if config.runtime.replay_log else None
         except OSError as exc:
             raise ResourceError(f"the replay actor on node {ray.get_runtime_context().get_node_id()} cannot write the run "
                                 f"folder {run_dir} ({exc}); give a run folder every node of the cluster reaches") from None
@@ -173,11 +173,12 @@ class ReplayActor:
             self.sources = Sources.load(snapshot / SOURCES_FILE)
             break
         self.restored_snapshot = self.buffer.inserted
-        for cid, chunk in self.log.read_after(self.buffer.inserted):
-            if self.sources.is_new(cid):
-                self._apply(cid, chunk)
+        if self.log is not None:
+            for cid, chunk in self.log.read_after(self.buffer.inserted):
+                if self.sources.is_new(cid):
+                    self._apply(cid, chunk)
+            self.log.start_segment(self.buffer.inserted)
         self.restored_inserted = self.buffer.inserted
-        self.log.start_segment(self.buffer.inserted)
         self.min_size = config.min_replay_size
         self.limiter = None
         self.spi = 0.0
@@ -230,7 +231,8 @@ class ReplayActor:
             if not self.sources.is_new(cid):
                 self.duplicates += 1
                 return self.buffer.inserted
-            self.log.append(self.buffer.inserted, cid, chunk)
+            if self.log is not None:
+                self.log.append(self.buffer.inserted, cid, chunk)
             self._apply(cid, chunk)
             if self.limiter is not None:
                 self.limiter.inserts += n
@@ -267,9 +269,10 @@ class ReplayActor:
         path = Path(path)
         self.buffer.save(path)
         self.sources.save(path.parent / SOURCES_FILE, self.buffer.inserted)
-        self.log.start_segment(self.buffer.inserted)
-        kept = [Sources.snapshot_inserted(p / SOURCES_FILE) for p in list_checkpoints(self.run_dir)]
-        self.log.prune(min(kept) if kept else 0)
+        if self.log is not None:
+            self.log.start_segment(self.buffer.inserted)
+            kept = [Sources.snapshot_inserted(p / SOURCES_FILE) for p in list_checkpoints(self.run_dir)]
+            self.log.prune(min(kept) if kept else 0)
         return self.buffer.inserted
 
     def stats(self) -> dict[str, Any]:
@@ -381,6 +384,10 @@ class LearnerActor:
         if _reconstructed():  # what the previous incarnation did past the state restored here
             known = ray.get(replay.stats.remote())["consumer_updates"].get(role, self.restored_updates)
             self.lost_updates = (max(0, known - self.restored_updates), max(0, known - self.restored_updates) + rt.sample_batches)
+            # The count goes on from the most the dead incarnation can have done: it counts updates
+            # made (the lost ones included) and never goes back, and this learner's next
+            # publications are newer than any of its predecessor's.
+            self.learner.updates = self.restored_updates + self.lost_updates[1]
             replay.rebase.remote(role)
         self.model_weights = Subscription(store, "model") if "model" in self.learner.needs else None
         self.model_version = -1  # model updates of the model the policy learner imagines with

@@ -11,7 +11,7 @@ disk holds a snapshot taken after its last chunk.
 
 Exactly once: each chunk carries (source, epoch, seq). An env worker registers with the replay
 for a new epoch when it starts (or restarts) and numbers its chunks 0, 1, ... within it; the
-replay keeps the last (epoch, seq) per source, in the log and beside each snapshot, and drops a
+replay keeps the ids it applied (`Sources`, in the log and beside each snapshot) and drops a
 chunk it has already applied (Ray re-sends an insert whose reply the killed replay never gave).
 """
 
@@ -42,35 +42,50 @@ class ChunkId:
 
 
 class Sources:
-    """Per source: the last chunk applied and the transitions inserted from it; the epochs handed out."""
+    """Which chunks were applied (per source and epoch: every seq up to `contiguous`, and the ones
+    above it), the transitions inserted from each source, and the epochs handed out. A set, not a
+    high-water mark: Ray may run an async actor's calls out of submission order, so seq k+1 can
+    be applied before k, and k is then new, not a duplicate."""
 
-    def __init__(self, last: dict[int, tuple[int, int]] | None = None, counts: dict[int, int] | None = None) -> None:
-        self.last: dict[int, tuple[int, int]] = dict(last or {})
+    def __init__(self, applied: dict[tuple[int, int], tuple[int, set[int]]] | None = None,
+                 counts: dict[int, int] | None = None, epochs: dict[int, int] | None = None) -> None:
+        self.applied_ids: dict[tuple[int, int], tuple[int, set[int]]] = dict(applied or {})
         self.counts: dict[int, int] = dict(counts or {})
+        self.epochs: dict[int, int] = dict(epochs or {})
 
     def is_new(self, cid: ChunkId) -> bool:
-        return (cid.epoch, cid.seq) > self.last.get(cid.source, (-1, -1))
+        contiguous, above = self.applied_ids.get((cid.source, cid.epoch), (-1, set()))
+        return cid.seq > contiguous and cid.seq not in above
 
     def applied(self, cid: ChunkId, transitions: int) -> None:
-        self.last[cid.source] = (cid.epoch, cid.seq)
+        key = (cid.source, cid.epoch)
+        contiguous, above = self.applied_ids.get(key, (-1, set()))
+        above = above | {cid.seq}
+        while contiguous + 1 in above:
+            contiguous += 1
+            above.discard(contiguous)
+        self.applied_ids[key] = (contiguous, above)
         self.counts[cid.source] = self.counts.get(cid.source, 0) + transitions
+        self.epochs[cid.source] = max(self.epochs.get(cid.source, -1), cid.epoch)
 
     def next_epoch(self, source: int) -> int:
-        epoch = self.last.get(source, (-1, -1))[0] + 1
-        self.last[source] = (epoch, -1)
-        return epoch
+        self.epochs[source] = self.epochs.get(source, -1) + 1
+        return self.epochs[source]
 
     def save(self, path: Path, inserted: int) -> None:
         """Beside a snapshot holding `inserted` transitions."""
-        path.write_text(json.dumps({"inserted": inserted, "last": {str(s): list(v) for s, v in self.last.items()},
-                                    "counts": {str(s): n for s, n in self.counts.items()}}))
+        path.write_text(json.dumps({
+            "inserted": inserted, "epochs": {str(s): e for s, e in self.epochs.items()},
+            "applied": [[s, e, c, sorted(above)] for (s, e), (c, above) in self.applied_ids.items()],
+            "counts": {str(s): n for s, n in self.counts.items()}}))
 
     @classmethod
     def load(cls, path: Path) -> "Sources":
         if not path.is_file():  # a snapshot written before the log existed
             return cls()
         doc = json.loads(path.read_text())
-        return cls({int(s): (int(v[0]), int(v[1])) for s, v in doc["last"].items()}, {int(s): int(n) for s, n in doc["counts"].items()})
+        return cls({(int(s), int(e)): (int(c), set(map(int, above))) for s, e, c, above in doc["applied"]},
+                   {int(s): int(n) for s, n in doc["counts"].items()}, {int(s): int(e) for s, e in doc["epochs"].items()})
 
     @staticmethod
     def snapshot_inserted(path: Path) -> int:

@@ -45,6 +45,9 @@ def test_as_sac_through_the_ray_runtime(env, tiny, ray_local, tmp_path):
     state = torch.load(list_checkpoints(run)[-1] / "state.pt", weights_only=True)
     counters = state["agent"]["counters"]
     assert counters["model_updates"] >= last["model_updates"] > 0 and counters["policy_updates"] > 0
+    # The evaluation of the final step is of the checkpoint's actor, not of an older publication.
+    final = json.loads(sorted((run / "eval").glob("step_*.json"))[-1].read_text())
+    assert final["actor_version"] == counters["policy_updates"]
 
 
 @pytest.mark.slow  # a fault-tolerance run of half a minute

@@ -69,15 +69,21 @@ def test_snapshot_plus_log_rebuilds_the_buffer_exactly(tmp_path):
     assert restored_sources.counts == sources.counts == {0: 16, 1: 8}
 
 
-def test_chunk_ids_are_applied_once_and_a_new_epoch_starts_over():
+def test_chunk_ids_are_applied_once_in_any_order_and_a_new_epoch_starts_over(tmp_path):
     sources = Sources()
     epoch = sources.next_epoch(3)
-    assert sources.is_new(ChunkId(3, epoch, 0))
     sources.applied(ChunkId(3, epoch, 0), 4)
     assert not sources.is_new(ChunkId(3, epoch, 0))  # Ray re-sent it after a replay restart
+    sources.applied(ChunkId(3, epoch, 2), 4)  # an async actor ran seq 2 before seq 1
+    assert sources.is_new(ChunkId(3, epoch, 1)) and not sources.is_new(ChunkId(3, epoch, 2))
+    sources.applied(ChunkId(3, epoch, 1), 4)
+    assert not any(sources.is_new(ChunkId(3, epoch, k)) for k in range(3)) and sources.is_new(ChunkId(3, epoch, 3))
     later = sources.next_epoch(3)  # the worker restarted: its numbering starts again
     assert later == epoch + 1 and sources.is_new(ChunkId(3, later, 0))
-    assert not sources.is_new(ChunkId(3, epoch, 1))  # a straggler of the dead incarnation
+    sources.save(tmp_path / SOURCES_FILE, 12)
+    back = Sources.load(tmp_path / SOURCES_FILE)
+    assert back.applied_ids == sources.applied_ids and back.counts == {3: 12} and back.next_epoch(3) == later + 1
+    assert Sources.snapshot_inserted(tmp_path / SOURCES_FILE) == 12
 
 
 def test_prune_keeps_every_segment_a_kept_snapshot_still_needs(tmp_path):
