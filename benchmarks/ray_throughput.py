@@ -183,6 +183,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=4000)
     parser.add_argument("--json")
     parser.add_argument("--paint", action="store_true", help="only the PaintGym runtimes (4.)")
+    parser.add_argument("--replay", action="store_true", help="only the replay insert/sample rates (1.)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     ray.init(num_cpus=2, include_dashboard=False)
@@ -199,14 +200,19 @@ def main() -> None:
         paint = {"env": "afterstate_rl/PaintGym-v0", "canvas_size": 64, "num_envs": 16, "buffer_size": 50_000}
         results["replay"] = {"humanoid": replay_rates({"env": "Humanoid-v5", "num_envs": 8, "buffer_size": 200_000}, 125),
                              "paint64": replay_rates(paint, 16)}
+    if args.replay:
+        ray.shutdown()
+    elif not args.paint:
         results["collection"] = {"raw_env_steps_per_s": raw_env_rate(), "local_collector_env_steps_per_s": local_collector_rate(),
                                  "env_workers": env_workers_rate()}
         results["runtimes"] = runtime_rates(args.steps)
         ray.shutdown()
+    if not args.paint:
         for name, r in results["replay"].items():
             print(f"replay {name} (chunks of {r['chunk']}): insert ray {r['ray_insert']:,.0f}/s (without its log "
                   f"{r['ray_insert_no_log']:,.0f}/s) vs in-process {r['local_insert']:,.0f}/s; "
                   f"sample ray {r['ray_sample']:,.0f}/s vs in-process {r['local_sample']:,.0f}/s")
+    if not args.paint and not args.replay:
         c = results["collection"]
         raw = c["raw_env_steps_per_s"]
         print(f"collection: raw vector env {raw:,.0f} env steps/s; local collector {c['local_collector_env_steps_per_s']:,.0f} "

@@ -103,7 +103,9 @@ def _to_batch(start: int, cid: ChunkId, chunk: Chunk) -> pa.RecordBatch:
     layout = {}
     for name, values in chunk.rows.items():
         values = np.ascontiguousarray(values)
-        columns[f"field.{name}"] = pa.array([values.tobytes()], pa.large_binary())
+        # One large_binary value over the array's own memory (no copy before the file write).
+        offsets = pa.py_buffer(np.array([0, values.nbytes], np.int64))
+        columns[f"field.{name}"] = pa.LargeBinaryArray.from_buffers(pa.large_binary(), 1, [None, offsets, pa.py_buffer(values)])
         layout[name] = [values.dtype.str, list(values.shape)]
     columns["layout"] = pa.array([json.dumps(layout)], pa.string())
     return pa.RecordBatch.from_pydict(columns)
@@ -111,7 +113,7 @@ def _to_batch(start: int, cid: ChunkId, chunk: Chunk) -> pa.RecordBatch:
 
 def _from_batch(batch: pa.RecordBatch) -> tuple[int, ChunkId, Chunk]:
     layout = json.loads(batch.column("layout")[0].as_py())
-    rows = {name: np.frombuffer(batch.column(f"field.{name}")[0].as_py(), dtype=np.dtype(dtype)).reshape(shape).copy()
+    rows = {name: np.frombuffer(batch.column(f"field.{name}").buffers()[2], dtype=np.dtype(dtype), count=int(np.prod(shape))).reshape(shape).copy()
             for name, (dtype, shape) in layout.items()}
     cid = ChunkId(int(batch.column("source")[0].as_py()), int(batch.column("epoch")[0].as_py()), int(batch.column("seq")[0].as_py()))
     return int(batch.column("start")[0].as_py()), cid, Chunk(rows, int(batch.column("lanes")[0].as_py()), cid.source)
