@@ -441,7 +441,7 @@ class CanvasTask:
             obs, reward, terminated, truncated, info = env.step(act(planes(obs, self.episode_steps)))
             returns += reward
             if frames is not None:
-                frames.append(info["final_obs"]["canvas"][0] if truncated[0] else obs["canvas"][0])
+                frames.append(info["final_obs"]["canvas"][0] if terminated[0] else obs["canvas"][0])
         targets, canvases = base.images[chosen], info["final_obs"]["canvas"]
         relative = relative_l2(targets, canvases)
         return Evaluation(returns, {"relative_l2": float(relative.mean()), "relative_l2_std": float(relative.std())},

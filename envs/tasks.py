@@ -49,7 +49,7 @@ PAINT_EPISODE_STEPS = 50
 
 def paint_spec(episode_steps: int) -> TaskSpec:
     """PaintGym's spec for episodes of `episode_steps` steps: GT = the renderer and its L2 reward."""
-    return TaskSpec(paint.ENV_ID, never_terminates, functools.partial(paint.planes_dynamics, episode_steps=episode_steps),
+    return TaskSpec(paint.ENV_ID, paint.planes_terminated, functools.partial(paint.planes_dynamics, episode_steps=episode_steps),
                     functools.partial(paint.planes_reward, episode_steps=episode_steps), paint.planes_transition_reward,
                     episode_steps, kind="canvas")
 

@@ -23,7 +23,7 @@ from afterstate_rl.learners import losses
 from afterstate_rl.learners.batch import Batch
 from afterstate_rl.learners.config import AlgoConfig
 from afterstate_rl.learners.networks import DeterministicActor, GaussianActor, ObsShape, make_critic
-from afterstate_rl.learners.optim import adam, frozen, polyak
+from afterstate_rl.learners.optim import adam, evaluating, frozen, polyak
 
 Metrics = dict[str, torch.Tensor]
 CriticInput = tuple[torch.Tensor, torch.Tensor | None]  # critic(x, extra)
@@ -48,7 +48,11 @@ class Policy:
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        """Acting is in eval mode: each observation's action is its own, whatever the batch."""
+        with evaluating(self.actor):
+            return self._act(torch.as_tensor(obs, dtype=torch.float32, device=self.device), deterministic)
+
+    def _act(self, o: torch.Tensor, deterministic: bool) -> np.ndarray:
         if deterministic:
             action = self.actor(o)
         elif self.stochastic:
@@ -107,7 +111,7 @@ class DeterministicRule:
 
     def __init__(self, config: AlgoConfig, actor: nn.Module, target_noise: float, actor_every: int, heads: int) -> None:
         self.actor, self.tau = actor, config.tau
-        self.actor_target = copy.deepcopy(actor).requires_grad_(False)
+        self.actor_target = copy.deepcopy(actor).requires_grad_(False).eval()  # targets are computed in eval mode
         self.target_noise, self.noise_clip = target_noise, config.target_noise_clip
         self.actor_every, self.heads, self.penalty = actor_every, heads, config.action_penalty
 
@@ -248,7 +252,7 @@ class PolicyLearner:
         self.rule = make_rule(config, self.actor, self.log_alpha, act_dim)
         copies, extra = self.value.layout(config, act_dim)
         self.critic = make_critic(self.rule.heads, tuple(obs_shape), copies, extra, config.hidden_sizes, config.encoder).to(self.device)
-        self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.target_critic = copy.deepcopy(self.critic).requires_grad_(False).eval()  # targets are computed in eval mode
         self.actor_opt = adam(self.actor.parameters(), config.actor_lr)
         self.critic_opt = adam(self.critic.parameters(), config.critic_lr)
         self.needs: tuple[str, ...] = ("model",) if config.learned_models else ()
@@ -265,13 +269,14 @@ class PolicyLearner:
     @torch.no_grad()
     def td_target(self, batch: Batch) -> torch.Tensor:
         """The critic's regression target y (B,): Eq. 2 for afterstate agents, else the Bellman target."""
-        next_action, next_log_prob = self.rule.next_action(batch.next_obs)
-        return self.value.target(batch, next_action, next_log_prob, self.target_critic, self.rule.alpha())
+        with evaluating(self.actor, self.model):  # train mode is for the network being trained only
+            next_action, next_log_prob = self.rule.next_action(batch.next_obs)
+            return self.value.target(batch, next_action, next_log_prob, self.target_critic, self.rule.alpha())
 
     def actor_loss(self, obs: torch.Tensor) -> tuple[torch.Tensor, Scalar]:
         """The actor's loss (Eq. 3 for afterstate agents) and log π of its actions (0 if deterministic).
         Gradients reach only the actor: critic and models are frozen while it is built."""
-        with frozen(self.critic, self.model):
+        with frozen(self.critic, self.model), evaluating(self.critic, self.model):
             action, log_prob, penalty = self.rule.actor_action(obs)
             loss = self.value.actor_loss(obs, action, log_prob, self.critic, self.rule.ascended, self.rule.alpha())
         return loss + penalty, log_prob

@@ -11,6 +11,7 @@ from afterstate_rl.envs.paint import (
     PaintVectorEnv,
     observation_planes,
     planes_dynamics,
+    planes_terminated,
     planes_reward,
     render,
     render_reference,
@@ -91,7 +92,7 @@ def test_single_env_passes_gymnasium_check_and_registers():
     assert obs["canvas"].shape == (16, 16, 3) and obs["canvas"].max() == 0 and obs["step"] == 0
     for t in range(3):
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
-    assert truncated and not terminated and obs["step"] == 3 and obs["canvas"].max() > 0
+    assert terminated and not truncated and obs["step"] == 3 and obs["canvas"].max() > 0  # the horizon is terminal
 
 
 def test_vector_env_autoresets_in_the_same_step_and_keeps_the_final_canvas():
@@ -100,7 +101,7 @@ def test_vector_env_autoresets_in_the_same_step_and_keeps_the_final_canvas():
     obs, info = env.reset(seed=0)
     env.step(env.action_space.sample())
     obs, reward, terminated, truncated, info = env.step(np.ones((3, 13), np.float32))  # opaque white, full width
-    assert truncated.all() and not terminated.any()
+    assert terminated.all() and not truncated.any()
     assert (obs["step"] == 0).all() and obs["canvas"].max() == 0  # the new episodes
     assert (info["final_obs"]["step"] == 2).all() and info["final_obs"]["canvas"].max() == 255
 
@@ -117,5 +118,16 @@ def test_ground_truth_planes_model_matches_the_env_step():
     action = torch.from_numpy(action01) * 2 - 1  # the agents' normalised actions
     predicted = planes_dynamics(planes, action, 10)
     actual = observation_planes(torch.from_numpy(next_obs["canvas"]), torch.from_numpy(next_obs["target"]), torch.from_numpy(next_obs["step"]), 10)
-    assert (predicted - actual).abs().max() <= 1 / 255 + 1e-6  # the env stores the uint8 canvas
-    assert np.allclose(planes_reward(planes, action, 10).numpy(), reward, atol=0.02)
+    assert torch.equal(predicted, actual)  # the env's own transition, bit for bit (uint8 canvas, step plane)
+    assert np.allclose(planes_reward(planes, action, 10).numpy(), reward, atol=1e-6)
+    # ... and still differentiable in every stroke parameter (the rounding passes the gradient straight through).
+    action = action.clone().requires_grad_(True)
+    planes_dynamics(planes, action, 10)[:, :3].sum().backward()
+    assert action.grad.abs().sum() > 0
+
+
+def test_imagined_last_step_is_terminal():
+    planes = torch.zeros(2, 7, 16, 16)
+    planes[0, 6], planes[1, 6] = 8 / 10, 9 / 10  # steps 8 and 9 of a 10-step episode
+    next_planes = planes_dynamics(planes, torch.zeros(2, 13), 10)
+    assert planes_terminated(next_planes).tolist() == [False, True]

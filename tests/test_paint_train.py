@@ -6,6 +6,7 @@ import json
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from afterstate_rl.cli import main
 from afterstate_rl.distributed import RunConfig
@@ -165,3 +166,57 @@ def test_paint_run_stopped_mid_episode_and_resumed_is_the_run_never_stopped(tmp_
     rows = [[(r["env_step"], r["critic_loss"]) for r in pq.read_table(tmp_path / run / "metrics.parquet").to_pylist() if r["env_step"] > 60]
             for run in ("whole", "parts")]
     assert rows[0] == rows[1] and rows[0]
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "as-ddpg"])
+def test_nothing_is_bootstrapped_past_the_last_stroke(algo):
+    """The horizon is terminal: at the last step DDPG's target is the reward alone, and the
+    afterstate value of a terminal afterstate is 0 (Q = f_rew + γ·V, so Q's target is r)."""
+    from afterstate_rl.envs import task_kind
+    from afterstate_rl.learners import Batch, build
+
+    config = _config(algo=algo, models="ground-truth" if algo == "as-ddpg" else "learned", gamma=0.99)
+    kind = task_kind(config.task)
+    agent = build(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
+    env = kind.make_vector(4, 0)
+    collector = kind.collector(env, 0)
+    chunk = collector.collect(None, config.task.max_episode_steps)  # one whole episode per lane
+    rows = chunk.rows
+    last = rows["terminated"] == 1
+    assert last.sum() == 4 and (rows["step"][last] == config.task.max_episode_steps - 1).all()
+    replay = kind.storage(4)
+    from afterstate_rl.distributed import make_replay
+
+    buffer = make_replay(replay, 100)
+    buffer.add(chunk)
+    batch = buffer.sample(64, np.random.default_rng(0)).to("cpu")
+    target = agent.policy_learner.td_target(batch).detach()
+    done = batch.terminated == 1
+    assert done.any() and (~done).any()
+    expected = batch.reward[done] if algo == "ddpg" else torch.zeros(int(done.sum()))
+    assert torch.allclose(target[done], expected)
+    assert not torch.allclose(target[~done], batch.reward[~done] if algo == "ddpg" else torch.zeros(int((~done).sum())))
+
+
+def test_batchnorm_networks_act_and_bootstrap_per_sample():
+    """The ResNet-18 encoders have BatchNorm: acting and targets are in eval mode, so a canvas's
+    action and target do not depend on the other canvases in the batch; training stays in train mode."""
+    from afterstate_rl.envs import task_kind
+    from afterstate_rl.learners import Batch, build
+
+    config = _config(algo="ddpg", encoder="resnet18", canvas_size=16, hidden_sizes=[16])
+    kind = task_kind(config.task)
+    agent = build(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
+    rng = np.random.default_rng(0)
+    for _ in range(3):  # a few updates, so BatchNorm's running statistics are not the initial ones
+        planes = torch.rand(8, *kind.obs_shape)
+        agent.update(Batch(planes, torch.rand(8, kind.act_dim) * 2 - 1, torch.rand(8), torch.rand(8, *kind.obs_shape), torch.zeros(8)))
+    a, b, c = (rng.uniform(0, 1, (1, *kind.obs_shape)).astype(np.float32) for _ in range(3))
+    alone = agent.policy.act_deterministic(a)
+    with_others = agent.policy.act_deterministic(np.concatenate([a, b, c]))
+    np.testing.assert_allclose(with_others[:1], alone, rtol=1e-5, atol=1e-6)
+    learner = agent.policy_learner
+    batch = Batch(torch.from_numpy(np.concatenate([a, b])), torch.zeros(2, kind.act_dim), torch.zeros(2), torch.from_numpy(np.concatenate([a, c])), torch.zeros(2))
+    other = Batch(batch.obs[:1], batch.action[:1], batch.reward[:1], batch.next_obs[:1], batch.terminated[:1])
+    assert torch.allclose(learner.td_target(batch)[:1], learner.td_target(other), atol=1e-6)
+    assert learner.actor.training and learner.critic.training and not learner.target_critic.training

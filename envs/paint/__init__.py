@@ -17,6 +17,8 @@ from afterstate_rl.envs.paint.env import (
     l2_reward,
     observation_planes,
     planes_dynamics,
+    planes_terminated,
+    quantise,
     planes_reward,
     planes_transition_reward,
     save_grid,
@@ -29,5 +31,5 @@ if ENV_ID not in gym.registry:
 
 __all__ = [
     "DATASETS", "DatasetError", "ENV_ID", "REWARDS", "ImageSet", "PaintEnv", "PaintVectorEnv", "STROKE_DIM", "l2_distance",
-    "l2_reward", "load_images", "observation_planes", "planes_dynamics", "planes_reward", "planes_transition_reward", "render", "render_reference", "save_grid", "WGANReward",
+    "l2_reward", "load_images", "observation_planes", "planes_dynamics", "planes_reward", "planes_terminated", "quantise", "planes_transition_reward", "render", "render_reference", "save_grid", "WGANReward",
 ]

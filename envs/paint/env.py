@@ -7,8 +7,10 @@ is D(C_{t+1}, I) − D(C_t, I) with the discriminator of wgan.py):
     r_t = (L_t − L_{t+1}) / L_0,   L_t = mean over pixels and channels of (C_t − I)², in [0, 1] units,
 
 so an episode's return is 1 − L_T / L_0, the share of the blank canvas's error the painting
-removed (Learning to Paint normalises by L_0 the same way). Episodes end by the time limit only
-(truncation, never termination), after `episode_steps` steps.
+removed (Learning to Paint normalises by L_0 the same way). An episode is `episode_steps` steps
+and its last step is terminal (`terminated`, never `truncated`): the step index is part of the
+state and nothing follows step T, so a critic must not bootstrap past it (Learning to Paint
+masks the value there too). A Gymnasium time limit shorter than the horizon would truncate.
 
 Observations: {"canvas": (H, W, 3) uint8, "target": (H, W, 3) uint8, "step": t}; the canvas is
 stored as uint8 after every step, so the observation *is* the state. `info["target_index"]` is
@@ -61,14 +63,29 @@ def l2_reward(canvas: torch.Tensor, next_canvas: torch.Tensor, target: torch.Ten
     return (l2_distance(canvas, target) - l2_distance(next_canvas, target)) / (blank + 1e-8)
 
 
+def quantise(canvas: torch.Tensor) -> torch.Tensor:
+    """The canvas as the uint8 the env stores, (B, 3, H, W) in [0, 1]. The forward value is the
+    env's exactly; the gradient passes straight through the rounding (its own is zero almost
+    everywhere), so GT imagination is the env bit for bit and still differentiable."""
+    rounded = (canvas * 255.0).round() / 255.0
+    return rounded + (canvas - canvas.detach())
+
+
 def planes_dynamics(planes: torch.Tensor, action: torch.Tensor, episode_steps: int) -> torch.Tensor:
-    """GT f_trans on learner planes: render the strokes of `action` (B, k·13) in [-1, 1] (the
-    agents' normalised actions) on the canvas, keep the target, advance the step plane."""
+    """GT f_trans on learner planes, the env's own transition: render the strokes of `action`
+    (B, k·13) in [-1, 1] (the agents' normalised actions) on the canvas, quantise it as the env
+    does, keep the target, advance the step plane (as `observation_planes` writes it)."""
     canvas = planes[:, :3]
     strokes = (action + 1.0) / 2.0
     for k in range(strokes.shape[1] // STROKE_DIM):
         canvas = render(canvas, strokes[:, k * STROKE_DIM : (k + 1) * STROKE_DIM])
-    return torch.cat([canvas, planes[:, 3:6], planes[:, 6:7] + 1.0 / episode_steps], 1)
+    next_step = ((planes[:, 6:7] * episode_steps).round() + 1.0) / episode_steps
+    return torch.cat([quantise(canvas), planes[:, 3:6], next_step], 1)
+
+
+def planes_terminated(next_planes: torch.Tensor) -> torch.Tensor:
+    """Whether a (possibly imagined) next state is the last of its episode: its step plane is 1."""
+    return next_planes[:, 6, 0, 0] >= 1.0 - 1e-6
 
 
 def planes_transition_reward(planes: torch.Tensor, next_planes: torch.Tensor) -> torch.Tensor:
@@ -189,15 +206,15 @@ class PaintVectorEnv(gym.vector.VectorEnv):
         reward = reward.cpu().numpy().astype(np.float32)
         self.canvas = canvas
         self.step_index += 1
-        truncated = self.step_index >= self.episode_steps
-        terminated = np.zeros(self.num_envs, bool)
+        terminated = self.step_index >= self.episode_steps  # the horizon is part of the state: terminal
+        truncated = np.zeros(self.num_envs, bool)
         info: dict[str, Any] = {"target_index": self.target_index.copy()}
-        if truncated.any():
+        if terminated.any():
             final = self._observation(canvas, self.target_index, self.step_index)
             info["final_obs"] = final
-            info["_final_obs"] = truncated.copy()
+            info["_final_obs"] = terminated.copy()
             info["final_target_index"] = self.target_index.copy()
-            self._new_episodes(truncated)
+            self._new_episodes(terminated)
             info["target_index"] = self.target_index.copy()
         return self._observation(self.canvas, self.target_index, self.step_index), reward, terminated, truncated, info
 
@@ -221,9 +238,9 @@ class PaintEnv(gym.Env):
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
         target_index = int(self._vector.target_index[0])
         obs, reward, terminated, truncated, info = self._vector.step(np.asarray(action, np.float32)[None])
-        if truncated[0]:  # report the final state itself; the next episode starts at reset()
+        if terminated[0]:  # report the final state itself; the next episode starts at reset()
             obs = info["final_obs"]
-        return _first(obs), float(reward[0]), False, bool(truncated[0]), {"target_index": target_index}
+        return _first(obs), float(reward[0]), bool(terminated[0]), False, {"target_index": target_index}
 
     def render(self) -> np.ndarray:
         return (self._vector.canvas[0] * 255).round().to(torch.uint8).permute(1, 2, 0).cpu().numpy()
