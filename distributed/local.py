@@ -147,6 +147,8 @@ class LocalRuntime:
 
     def _update(self, window: _Window) -> None:
         batch = self.replay.sample(self.config.algo.batch_size, self.rng).to(self.device)
+        if self.learned_reward is not None:
+            batch = self.learned_reward.relabel(batch)  # the reward as the current learned reward gives it
         metrics = self.agent.update(batch)
         if self.learned_reward is not None:
             metrics.update(self.learned_reward.update(batch))

@@ -471,6 +471,15 @@ class PlanesWGAN:
     def update(self, batch: Any) -> dict[str, torch.Tensor]:
         return self.wgan.update(batch.next_obs[:, :3], batch.obs[:, 3:6])
 
+    def relabel(self, batch: Any) -> Any:
+        """The batch with its rewards recomputed by the current discriminator from the stored
+        (C, C₁, I), as Learning to Paint does: every agent learns the same, current reward (the
+        one stored at collection came from an older discriminator, and AS agents' imagined
+        rewards come from the current one)."""
+        with torch.no_grad():
+            reward = self.wgan.reward(batch.obs[:, :3], batch.next_obs[:, :3], batch.obs[:, 3:6])
+        return dataclasses.replace(batch, reward=reward.to(batch.reward.dtype))
+
     def state_dict(self) -> dict:
         return self.wgan.state_dict()
 

@@ -220,3 +220,28 @@ def test_batchnorm_networks_act_and_bootstrap_per_sample():
     other = Batch(batch.obs[:1], batch.action[:1], batch.reward[:1], batch.next_obs[:1], batch.terminated[:1])
     assert torch.allclose(learner.td_target(batch)[:1], learner.td_target(other), atol=1e-6)
     assert learner.actor.training and learner.critic.training and not learner.target_critic.training
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "as-ddpg"])
+def test_every_agent_learns_the_current_wgan_reward(algo, tmp_path):
+    """Learning to Paint recomputes the WGAN reward from the stored canvases at update time: the
+    batch an agent learns from carries D's reward as D is now, not the one paid at collection."""
+    config = _config(algo=algo, reward="wgan", total_steps=80, eval_interval=80, checkpoint_interval=80)
+    runtime = LocalRuntime(config, tmp_path)
+    seen = []
+    update = runtime.agent.update
+
+    def spy(batch):
+        with torch.no_grad():
+            current = runtime.learned_reward.wgan.reward(batch.obs[:, :3], batch.next_obs[:, :3], batch.obs[:, 3:6])
+        seen.append((batch.reward.clone(), current))
+        return update(batch)
+
+    runtime.agent.update = spy
+    runtime.run()
+    assert len(seen) == runtime.updates > 5
+    for learned, current in seen:
+        assert torch.allclose(learned, current, atol=1e-6)
+    # ...and that is not what the replay stored: the discriminator moved since collection.
+    stored = runtime.replay.sample(config.algo.batch_size, np.random.default_rng(0)).to("cpu")
+    assert not torch.allclose(runtime.learned_reward.relabel(stored).reward, stored.reward, atol=1e-4)
