@@ -1,7 +1,7 @@
 """PaintGym learning on the embedded synthetic targets at 64×64 on CPU: AS-DDPG against DDPG.
 
 Each run: configs/paint-synthetic.yaml (16 envs, 50 one-stroke steps per episode, small CNN,
-cVAE world model for AS-DDPG, γ 0, pre-tanh action penalty 0.01, a quarter update per env step),
+cVAE world model for AS-DDPG, γ 0.99 (the paper's), pre-tanh action penalty 0.01, a quarter update per env step),
 the same env steps for both algorithms. Every evaluation paints the 20 held-out test targets;
 the figure of merit is the final canvas's L2 relative to the blank canvas's, L_T / L_0 (lower is
 better; 1 = no better than a blank canvas), mean ± std over seeds of the last evaluation. The

@@ -12,11 +12,11 @@ task:
 algo:
   algo: as-ddpg
   encoder: small
-  # γ = 0 and the pre-tanh penalty: at CPU budgets both made learning work where it did not
-  # (BENCHMARKS.md, PaintGym learning). With γ 0.9 the barely trained critic's gradient through
-  # the canvas outweighs the exact reward's, and without the penalty the actor's opacity
-  # saturates at 0: it paints nothing and gets no gradient to come back.
-  gamma: 0.0
+  # The paper's γ (Table 4). The earlier γ = 0 CPU setting (a greedy painter, the afterstate
+  # critic unused) is kept in BENCHMARKS.md only as a labelled ablation; it predates the terminal
+  # horizon and eval-mode targets. The pre-tanh penalty (not the paper's) keeps the actor's
+  # opacity off tanh's bound at 0, where it would paint nothing and get no gradient to come back.
+  gamma: 0.99
   action_penalty: 0.01
   batch_size: 32
   hidden_sizes: [256]

@@ -11,7 +11,7 @@ State planes (B, 7, H, W): canvas C, target I, step plane (envs.paint.observatio
 - Loss: BCE(Ĉ₁, C₁) (canvas values in [0, 1]) + β·KL(q ‖ N(0, I)), summed over pixels and
   averaged over the batch, as a VAE's ELBO.
 - Prediction (imagination) decodes the prior mean z = 0, so f_trans is deterministic and
-  differentiable in a. The target plane is copied, the step plane advances by 1/episode_steps.
+  differentiable in a. The target plane is copied, the step plane advances one step.
 - f_rew is the task's reward of the predicted canvas (exact L2, or the current WGAN
   discriminator's): the reward is a known function of (C, C₁, I), so only the dynamics are learned.
 """
@@ -22,7 +22,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from afterstate_rl.envs.paint import planes_transition_reward
+from afterstate_rl.envs.paint import next_step_plane, planes_transition_reward
 
 
 class PaintWorldModel(nn.Module):
@@ -34,7 +34,7 @@ class PaintWorldModel(nn.Module):
             raise ValueError(f"PaintWorldModel needs PaintGym planes (7, S, S) with S a multiple of 8, got {obs_shape}")
         if episode_steps is None:
             raise ValueError("PaintWorldModel needs the task's episode length (TaskSpec.episode_steps)")
-        self.step_increment = 1.0 / episode_steps
+        self.episode_steps = episode_steps
         # (obs, next obs) -> reward: the exact L2 reward, or the task's learned one (PaintGym's WGAN)
         self.transition_reward = transition_reward or planes_transition_reward
         self.latent_dim, self.kl_weight, self.cells = latent, kl_weight, size // 8
@@ -58,7 +58,7 @@ class PaintWorldModel(nn.Module):
         return canvas * (1 - opacity) + opacity * colour
 
     def _next_planes(self, obs: torch.Tensor, canvas: torch.Tensor) -> torch.Tensor:
-        return torch.cat([canvas, obs[:, 3:6], obs[:, 6:7] + self.step_increment], 1)
+        return torch.cat([canvas, obs[:, 3:6], next_step_plane(obs[:, 6:7], self.episode_steps)], 1)
 
     def next_obs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         z = obs.new_zeros(obs.shape[0], self.latent_dim)

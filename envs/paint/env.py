@@ -79,8 +79,13 @@ def planes_dynamics(planes: torch.Tensor, action: torch.Tensor, episode_steps: i
     strokes = (action + 1.0) / 2.0
     for k in range(strokes.shape[1] // STROKE_DIM):
         canvas = render(canvas, strokes[:, k * STROKE_DIM : (k + 1) * STROKE_DIM])
-    next_step = ((planes[:, 6:7] * episode_steps).round() + 1.0) / episode_steps
-    return torch.cat([quantise(canvas), planes[:, 3:6], next_step], 1)
+    return torch.cat([quantise(canvas), planes[:, 3:6], next_step_plane(planes[:, 6:7], episode_steps)], 1)
+
+
+def next_step_plane(step_plane: torch.Tensor, episode_steps: int) -> torch.Tensor:
+    """The step plane one step on, written as `observation_planes` writes it ((t + 1) / T, not
+    t / T + 1 / T, which differs in the last bits)."""
+    return ((step_plane * episode_steps).round() + 1.0) / episode_steps
 
 
 def planes_terminated(next_planes: torch.Tensor) -> torch.Tensor:
