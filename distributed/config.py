@@ -221,7 +221,9 @@ class RunConfig:
                   (_SAC_KEYS, self.algo, base == "sac", "sac and as-sac"),
                   (_DETERMINISTIC_KEYS, self.algo, base != "sac", "td3, ddpg, as-td3 and as-ddpg"),
                   (_TD3_KEYS, self.algo, base == "td3", "td3 and as-td3"),
-                  (_PAINT_KEYS, self.task, self.task.is_paint, "env afterstate_rl/PaintGym-v0")]
+                  (_PAINT_KEYS, self.task, self.task.is_paint, "env afterstate_rl/PaintGym-v0"),
+                  (("model_maps",), self.algo, self.task.is_paint and self.algo.learned_models,
+                   "the learned PaintGym world model (as-* algorithms, models=learned, on afterstate_rl/PaintGym-v0)")]
         for keys, section, applies, readers in groups:
             if applies:
                 continue

@@ -36,7 +36,8 @@ def make_model(config: AlgoConfig, shape: ObsShape, act_dim: int, task: TaskSpec
         if config.critic_input == "state-latent":
             raise ValueError("critic_input='state-latent' is not available for image observations: "
                              "the cVAE's latent is inferred from the next canvas, which imagination does not have")
-        return PaintWorldModel(shape, act_dim, task.episode_steps, config.model_latent, transition_reward=task.gt_transition_reward)
+        return PaintWorldModel(shape, act_dim, task.episode_steps, config.model_latent, transition_reward=task.gt_transition_reward,
+                               maps_at=config.model_maps)
     return WorldModel(shape[0], act_dim, config.model_hidden, config.model_latent)
 
 

@@ -8,7 +8,8 @@ ALGOS = ("sac", "td3", "ddpg", "as-sac", "as-td3", "as-ddpg")
 CRITIC_INPUTS = ("state-afterstate", "afterstate", "state-latent")
 MODELS = ("learned", "ground-truth")
 IMAGINED_TERMINATIONS = ("known", "value")
-ENCODERS = ("small", "resnet18")  # conv encoders for image observations (conv_networks)
+ENCODERS = ("small", "resnet18")
+MODEL_MAPS = ("full", "half")  # PaintWorldModel decoder resolution of its stroke maps  # conv encoders for image observations (conv_networks)
 
 
 def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -60,6 +61,7 @@ class AlgoConfig:
     model_hidden: int = 256
     model_latent: int = 32
     encoder: str = "small"  # image observations only: "small" (CPU) or "resnet18" (the paper's)
+    model_maps: str = "full"  # PaintGym's cVAE: stroke opacity/colour maps decoded at "full" or "half" resolution (upsampled; ~1.8x faster)
 
     def __post_init__(self) -> None:
         _check_choice("algo", self.algo, ALGOS)
@@ -67,6 +69,7 @@ class AlgoConfig:
         _check_choice("models", self.models, MODELS)
         _check_choice("imagined_termination", self.imagined_termination, IMAGINED_TERMINATIONS)
         _check_choice("encoder", self.encoder, ENCODERS)
+        _check_choice("model_maps", self.model_maps, MODEL_MAPS)
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
         if not 0.0 < self.tau <= 1.0:

@@ -27,7 +27,7 @@ from afterstate_rl.envs.paint import next_step_plane, planes_transition_reward
 
 class PaintWorldModel(nn.Module):
     def __init__(self, obs_shape: tuple[int, ...], act_dim: int, episode_steps: int | None, latent: int = 32,
-                 width: int = 32, kl_weight: float = 1.0, transition_reward=None) -> None:
+                 width: int = 32, kl_weight: float = 1.0, transition_reward=None, maps_at: str = "full") -> None:
         super().__init__()
         channels, size, _ = obs_shape
         if channels != 7 or size % 8:
@@ -43,17 +43,27 @@ class PaintWorldModel(nn.Module):
             nn.Conv2d(2 * width, 2 * width, 4, 2, 1), nn.ReLU(), nn.Flatten())
         self.posterior_head = nn.Linear(2 * width * self.cells**2 + act_dim, 2 * latent)
         # Channels halve as the resolution doubles: full-resolution convolutions dominate the cost.
+        if maps_at not in ("full", "half"):
+            raise ValueError(f"maps_at must be 'full' or 'half', got {maps_at!r}")
+        self.maps_at = maps_at
         self.decoder_in = nn.Linear(latent + act_dim, 2 * width * self.cells**2)
-        self.decoder = nn.Sequential(
+        layers: list[nn.Module] = [
             nn.ReLU(), nn.Conv2d(2 * width, 2 * width, 3, 1, 1), nn.ReLU(),
             nn.Upsample(scale_factor=2), nn.Conv2d(2 * width, width, 3, 1, 1), nn.ReLU(),
-            nn.Upsample(scale_factor=2), nn.Conv2d(width, width // 2, 3, 1, 1), nn.ReLU(),
-            nn.Upsample(scale_factor=2), nn.Conv2d(width // 2, width // 4, 3, 1, 1), nn.ReLU())
-        self.output = nn.Conv2d(width // 4 + 3, 4, 3, 1, 1)  # opacity logit and colour logits, also seeing C
+            nn.Upsample(scale_factor=2), nn.Conv2d(width, width // 2, 3, 1, 1), nn.ReLU()]
+        if maps_at == "full":
+            layers += [nn.Upsample(scale_factor=2), nn.Conv2d(width // 2, width // 4, 3, 1, 1), nn.ReLU()]
+            self.output = nn.Conv2d(width // 4 + 3, 4, 3, 1, 1)  # opacity logit and colour logits, also seeing C
+        else:  # the maps at half resolution, upsampled bilinearly: no convolution at full resolution
+            self.output = nn.Conv2d(width // 2, 4, 3, 1, 1)
+        self.decoder = nn.Sequential(*layers)
 
     def _decode(self, z: torch.Tensor, canvas: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         hidden = self.decoder_in(torch.cat([z, action], -1)).view(z.shape[0], -1, self.cells, self.cells)
-        maps = self.output(torch.cat([self.decoder(hidden), canvas], 1))
+        if self.maps_at == "full":
+            maps = self.output(torch.cat([self.decoder(hidden), canvas], 1))
+        else:
+            maps = F.interpolate(self.output(self.decoder(hidden)), scale_factor=2, mode="bilinear", align_corners=False)
         opacity, colour = torch.sigmoid(maps[:, :1]), torch.sigmoid(maps[:, 1:])
         return canvas * (1 - opacity) + opacity * colour
 

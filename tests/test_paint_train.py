@@ -245,3 +245,18 @@ def test_every_agent_learns_the_current_wgan_reward(algo, tmp_path):
     # ...and that is not what the replay stored: the discriminator moved since collection.
     stored = runtime.replay.sample(config.algo.batch_size, np.random.default_rng(0)).to("cpu")
     assert not torch.allclose(runtime.learned_reward.relabel(stored).reward, stored.reward, atol=1e-4)
+
+
+def test_half_resolution_maps_decode_the_same_shapes_and_learn():
+    from afterstate_rl.envs import task_kind
+    from afterstate_rl.learners import build
+
+    config = _config(algo="as-ddpg", model_maps="half")
+    kind = task_kind(config.task)
+    agent = build(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
+    assert agent.model_learner.model.maps_at == "half"
+    planes = torch.rand(4, *kind.obs_shape)
+    nxt = agent.model_learner.model.next_obs(planes, torch.zeros(4, kind.act_dim))
+    assert nxt.shape == planes.shape
+    with pytest.raises(Exception, match="model_maps='half' would be ignored"):
+        RunConfig.from_flat({"env": "Pendulum-v1", "model_maps": "half"})
