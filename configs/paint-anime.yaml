@@ -13,7 +13,7 @@ algo:
   algo: as-ddpg
   encoder: resnet18
   gamma: 0.99  # the paper's (Table 4)
-  action_penalty: 0.01  # keeps the DDPG actor off tanh's bounds (see paint-synthetic.yaml)
+  action_penalty: 0.01  # not the paper's: keeps the DDPG actor off tanh's bounds (see paint-synthetic.yaml)
   batch_size: 96
   hidden_sizes: [256]
   actor_lr: 3.0e-4

@@ -185,40 +185,38 @@ class LocalRuntime:
         window = _Window(time.perf_counter(), self.env_step, self.updates, {}, 0, [])
         bar = tqdm(total=rt.total_steps, initial=self.env_step, unit="step", disable=not rt.progress, dynamic_ncols=True)
         last_bar = time.perf_counter()
-        stop = StopRequests()
-        try:
-            stop.__enter__()
-            while self.env_step < rt.total_steps:
-                if stop.requested:  # between two phases: the agent and replay are whole
-                    raise RunInterrupted(stop.requested, self.env_step, self.run_dir, self.save())
-                phase_start = self.env_step
-                self.collect(rt.train_every)
-                window.episode_returns.extend(self.collector.pop_returns())
-                bar.update(self.env_step - phase_start)
-                # Updates are owed for env steps taken after warm-up: C = ratio · (T·N) per phase.
-                self.update_credit += rt.updates_per_step * max(0, self.env_step - max(phase_start, rt.warmup_steps))
-                if len(self.replay) >= algo.batch_size:
-                    for _ in range(int(self.update_credit)):
-                        self._update(window)
-                    self.update_credit -= int(self.update_credit)
+        with StopRequests() as stop:
+            try:
+                while self.env_step < rt.total_steps:
+                    if stop.requested:  # between two phases: the agent and replay are whole
+                        raise RunInterrupted(stop.requested, self.env_step, self.run_dir, self.save())
+                    phase_start = self.env_step
+                    self.collect(rt.train_every)
+                    window.episode_returns.extend(self.collector.pop_returns())
+                    bar.update(self.env_step - phase_start)
+                    # Updates are owed for env steps taken after warm-up: C = ratio · (T·N) per phase.
+                    self.update_credit += rt.updates_per_step * max(0, self.env_step - max(phase_start, rt.warmup_steps))
+                    if len(self.replay) >= algo.batch_size:
+                        for _ in range(int(self.update_credit)):
+                            self._update(window)
+                        self.update_credit -= int(self.update_credit)
 
-                due = self.schedule.tick(self.env_step)
-                if due.evaluate:
-                    eval_return = self._evaluate()
-                    bar.write(f"step {self.env_step}: eval return {eval_return:.1f} over {rt.eval_episodes} episodes")
-                if due.log:
-                    window = self._log(window, due.evaluate)
-                if due.checkpoint:
-                    self.save()
-                if rt.progress and time.perf_counter() - last_bar > 1.0 and self.metrics.rows:
-                    last = self.metrics.rows[-1]
-                    bar.set_postfix({"sps": f"{last['env_steps_per_s']:.0f}", "ups": f"{last['updates_per_s']:.0f}",
-                                     "eval": "-" if self.last_eval is None else f"{self.last_eval:.1f}",
-                                     **{k: f"{last[k]:.3g}" for k in ("critic_loss", "actor_loss", "dynamics_loss") if last.get(k) is not None}},
-                                    refresh=False)
-                    last_bar = time.perf_counter()
-        finally:
-            stop.__exit__()
-            bar.close()
-            self.metrics.flush()
+                    due = self.schedule.tick(self.env_step)
+                    if due.evaluate:
+                        eval_return = self._evaluate()
+                        bar.write(f"step {self.env_step}: eval return {eval_return:.1f} over {rt.eval_episodes} episodes")
+                    if due.log:
+                        window = self._log(window, due.evaluate)
+                    if due.checkpoint:
+                        self.save()
+                    if rt.progress and time.perf_counter() - last_bar > 1.0 and self.metrics.rows:
+                        last = self.metrics.rows[-1]
+                        bar.set_postfix({"sps": f"{last['env_steps_per_s']:.0f}", "ups": f"{last['updates_per_s']:.0f}",
+                                         "eval": "-" if self.last_eval is None else f"{self.last_eval:.1f}",
+                                         **{k: f"{last[k]:.3g}" for k in ("critic_loss", "actor_loss", "dynamics_loss") if last.get(k) is not None}},
+                                        refresh=False)
+                        last_bar = time.perf_counter()
+            finally:
+                bar.close()
+                self.metrics.flush()
         return self.metrics.rows[-1] if self.metrics.rows else {}

@@ -60,7 +60,7 @@ class RayRuntime:
         self.kind = task_kind(config.task, rt.seed)
         self.eval_env = self.kind.make_eval_env(rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
         self.roles = ("model", "policy") if config.algo.learned_models else ("policy",)
-        self.initial_state: dict | None = None
+        self.initial_parts: dict[str, dict] | None = None  # a resumed run's learner states, by role
         self.resumed: dict | None = None  # what a resume restored, for events.jsonl
         self.env_step = 0
         self.wall_before = 0.0  # seconds this run trained before the checkpoint it resumed from
@@ -71,10 +71,9 @@ class RayRuntime:
             ckpt = latest_checkpoint(self.run_dir, self.meta, lambda path: load_replay(path, storage))
             agent = build(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec)
             load_agent_state(agent, ckpt)  # proves the state fits before anything is started or written
-            self.initial_state = self._newer_learner_states(agent, ckpt)
-            counters = self.initial_state["counters"]
+            self.initial_parts = self._newer_learner_states(agent, ckpt)
             self.resumed = {"checkpoint": ckpt.path.name, "checkpoint_policy_updates": int(ckpt.agent["counters"]["policy_updates"]),
-                            "policy_updates": int(counters["policy_updates"]), "model_updates": int(counters["model_updates"])}
+                            **{f"{role}_updates": int(part["counters"][f"{role}_updates"]) for role, part in self.initial_parts.items()}}
             self.policy = agent.policy
             s = ckpt.runtime
             self.env_step = int(s["env_step"])
@@ -92,9 +91,9 @@ class RayRuntime:
     def meta(self) -> dict[str, Any]:
         return checkpoint_meta(self.config, self.kind)
 
-    def _newer_learner_states(self, agent: Any, ckpt: Any) -> dict:
-        """The checkpoint's agent state, with each learner's part replaced by the state it last
-        published to the run folder when that one is newer (a driver killed after the checkpoint)."""
+    def _newer_learner_states(self, agent: Any, ckpt: Any) -> dict[str, dict]:
+        """Each learner's state (by role): the checkpoint's, or the one it last published to the
+        run folder when that one is newer (a driver killed after the checkpoint)."""
         policy_part, model_part = split_state(ckpt.agent)
         parts = {"policy": policy_part, "model": model_part}
         for role in self.roles:
@@ -109,7 +108,7 @@ class RayRuntime:
                     parts[role] = newer
             except Exception as exc:  # a foreign or damaged file: the checkpoint's state is used, and said so
                 print(f"afterstate: {path} is not usable ({type(exc).__name__}: {exc}); resuming the {role} learner from {ckpt.path}")
-        return merge_states(parts["policy"], parts["model"])
+        return {role: parts[role] for role in self.roles}
 
     # ----- actors --------------------------------------------------------------------------
     def resource_requests(self) -> dict[str, dict[str, float]]:
@@ -130,11 +129,9 @@ class RayRuntime:
         self.store = WeightStore.options(**RESTART, scheduling_strategy=here).remote(str(self.run_dir))
         # The replay lives on the driver's node: it restores from snapshots in the run folder.
         self.replay = ReplayActor.options(**RESTART, scheduling_strategy=here).remote(flat, self.roles, str(self.run_dir))
-        if self.initial_state is not None:  # the store owns the resumed state: a learner restarted at any moment finds it
-            policy_part, model_part = split_state(self.initial_state)
-            parts = {"policy": policy_part, "model": model_part}
-            ray.get([self.store.publish.remote(f"{role}_state", int(parts[role]["counters"][f"{role}_updates"]), parts[role])
-                     for role in self.roles], timeout=CALL_TIMEOUT_S)
+        if self.initial_parts is not None:  # the store owns the resumed state: a learner restarted at any moment finds it
+            ray.get([self.store.publish.remote(f"{role}_state", int(part["counters"][f"{role}_updates"]), part)
+                     for role, part in self.initial_parts.items()], timeout=CALL_TIMEOUT_S)
         self.learners = {
             role: LearnerActor.options(**RESTART, num_cpus=getattr(rt, f"{role}_learner_cpus"),
                                        num_gpus=getattr(rt, f"{role}_learner_gpus")).remote(role, flat, self.replay, self.store)
@@ -287,55 +284,53 @@ class RayRuntime:
         window = (time.perf_counter(), self.env_step, 0)
         returns: list[float] = []
         actors_started, failed = False, True
-        stop = StopRequests()
-        try:
-            stop.__enter__()
-            self._start_actors()
-            actors_started = True
-            if self.resumed is not None:
-                replay = ray.get(self.replay.stats.remote(), timeout=CALL_TIMEOUT_S)
-                self._event(bar, "resumed", **self.resumed, restored_snapshot=replay["restored_snapshot"],
-                            restored_from_log=replay["restored_inserted"] - replay["restored_snapshot"])
-            while True:
-                time.sleep(POLL_S)
-                self._check_finished()
-                stats = self._watch(bar)
-                if stats is None:
-                    continue
-                bar.update(self.env_step - bar.n)
-                for w in stats["workers"]:
-                    returns.extend(w["episode_returns"])
-                if stop.requested:
-                    raise RunInterrupted(stop.requested, self.env_step, self.run_dir, self.save(stats=stats))
-                due = self.schedule.tick(self.env_step)
-                states = self._learner_states() if due.checkpoint else None
-                evaluated = False
-                if due.evaluate:
-                    value = self._evaluate(states)
-                    evaluated = True
-                    bar.write(f"step {self.env_step}: eval return {value:.1f} over {rt.eval_episodes} episodes")
-                if due.log or due.finished:
-                    window = self._log(stats, window, returns, evaluated)
-                    returns = []
-                    last = self.metrics.rows[-1]
-                    bar.set_postfix({"sps": f"{last['env_steps_per_s']:.0f}", "ups": f"{last['updates_per_s']:.0f}",
-                                     "eval": "-" if self.last_eval is None else f"{self.last_eval:.1f}"}, refresh=False)
-                if due.checkpoint:
-                    self.save(states, stats)
-                if due.finished:
-                    break
-            failed = False
-        except RunInterrupted:
-            failed = False  # a clean stop: the actors are stopped gracefully
-            raise
-        finally:
-            stop.__exit__()
-            if actors_started:
-                self._stop_actors(graceful=not failed)
-            bar.close()
-            self.metrics.flush()
-            if started:
-                ray.shutdown()
+        with StopRequests() as stop:
+            try:
+                self._start_actors()
+                actors_started = True
+                if self.resumed is not None:
+                    replay = ray.get(self.replay.stats.remote(), timeout=CALL_TIMEOUT_S)
+                    self._event(bar, "resumed", **self.resumed, restored_snapshot=replay["restored_snapshot"],
+                                restored_from_log=replay["restored_inserted"] - replay["restored_snapshot"])
+                while True:
+                    time.sleep(POLL_S)
+                    self._check_finished()
+                    stats = self._watch(bar)
+                    if stats is None:
+                        continue
+                    bar.update(self.env_step - bar.n)
+                    for w in stats["workers"]:
+                        returns.extend(w["episode_returns"])
+                    if stop.requested:
+                        raise RunInterrupted(stop.requested, self.env_step, self.run_dir, self.save(stats=stats))
+                    due = self.schedule.tick(self.env_step)
+                    states = self._learner_states() if due.checkpoint else None
+                    evaluated = False
+                    if due.evaluate:
+                        value = self._evaluate(states)
+                        evaluated = True
+                        bar.write(f"step {self.env_step}: eval return {value:.1f} over {rt.eval_episodes} episodes")
+                    if due.log or due.finished:
+                        window = self._log(stats, window, returns, evaluated)
+                        returns = []
+                        last = self.metrics.rows[-1]
+                        bar.set_postfix({"sps": f"{last['env_steps_per_s']:.0f}", "ups": f"{last['updates_per_s']:.0f}",
+                                         "eval": "-" if self.last_eval is None else f"{self.last_eval:.1f}"}, refresh=False)
+                    if due.checkpoint:
+                        self.save(states, stats)
+                    if due.finished:
+                        break
+                failed = False
+            except RunInterrupted:
+                failed = False  # a clean stop: the actors are stopped gracefully
+                raise
+            finally:
+                if actors_started:
+                    self._stop_actors(graceful=not failed)
+                bar.close()
+                self.metrics.flush()
+                if started:
+                    ray.shutdown()
         return self.metrics.rows[-1] if self.metrics.rows else {}
 
     def _log(self, stats: dict, window: tuple[float, int, int], returns: list[float], evaluated: bool) -> tuple[float, int, int]:

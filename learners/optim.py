@@ -41,7 +41,7 @@ def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
 _MODE_LAYERS = (nn.modules.batchnorm._BatchNorm, nn.Dropout)
 
 
-def _mode_matters(module: nn.Module) -> bool:
+def mode_matters(module: nn.Module) -> bool:
     """Whether train/eval changes what `module` computes (cached: the scan is per module, once)."""
     found = module.__dict__.get("_mode_matters")
     if found is None:
@@ -54,7 +54,7 @@ def _mode_matters(module: nn.Module) -> bool:
 def evaluating(*modules: nn.Module | None) -> Iterator[None]:
     """These modules in eval mode (BatchNorm normalises with its running statistics, so one
     sample's output does not depend on the others in its batch), restored afterwards."""
-    changed = [m for m in modules if isinstance(m, nn.Module) and m.training and _mode_matters(m)]
+    changed = [m for m in modules if isinstance(m, nn.Module) and m.training and mode_matters(m)]
     for m in changed:
         m.eval()
     try:

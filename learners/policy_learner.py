@@ -23,7 +23,7 @@ from afterstate_rl.learners import losses
 from afterstate_rl.learners.batch import Batch
 from afterstate_rl.learners.config import AlgoConfig
 from afterstate_rl.learners.networks import DeterministicActor, GaussianActor, ObsShape, make_critic
-from afterstate_rl.learners.optim import adam, evaluating, frozen, polyak
+from afterstate_rl.learners.optim import adam, evaluating, frozen, mode_matters, polyak
 
 Metrics = dict[str, torch.Tensor]
 CriticInput = tuple[torch.Tensor, torch.Tensor | None]  # critic(x, extra)
@@ -49,8 +49,11 @@ class Policy:
     @torch.inference_mode()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         """Acting is in eval mode: each observation's action is its own, whatever the batch."""
+        o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        if not mode_matters(self.actor):  # the per-step path of MLP actors: no mode to switch
+            return self._act(o, deterministic)
         with evaluating(self.actor):
-            return self._act(torch.as_tensor(obs, dtype=torch.float32, device=self.device), deterministic)
+            return self._act(o, deterministic)
 
     def _act(self, o: torch.Tensor, deterministic: bool) -> np.ndarray:
         if deterministic:

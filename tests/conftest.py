@@ -24,6 +24,11 @@ def applicable(flat: dict) -> dict:
     return {k: v for k, v in flat.items() if k != "model_hidden"}
 
 
+def as_sets(values: dict) -> list[str]:
+    """`values` as the CLI's repeated `--set key=value` arguments (lists written a,b,c)."""
+    return [a for k, v in values.items() for a in ("--set", f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}")]
+
+
 @pytest.fixture
 def tiny() -> dict:
     return dict(TINY)

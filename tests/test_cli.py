@@ -7,15 +7,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from afterstate_rl.cli import main, run_folder_name
-from conftest import applicable
+from conftest import applicable, as_sets as sets
 from afterstate_rl.learners import ALGOS
-
-
-def sets(values: dict) -> list[str]:
-    out = []
-    for k, v in values.items():
-        out += ["--set", f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}"]
-    return out
 
 
 @pytest.mark.parametrize("env", ["Pendulum-v1", "HalfCheetah-v5"])

@@ -17,7 +17,7 @@ import pytest
 
 from afterstate_rl.distributed import RunConfig
 from afterstate_rl.distributed.checkpoint import list_checkpoints
-from conftest import applicable
+from conftest import applicable, as_sets
 
 pytestmark = pytest.mark.slow  # a fault-tolerance run takes about a minute
 
@@ -145,7 +145,7 @@ def test_env_worker_killed_reports_what_it_lost_and_the_run_finishes(cluster, ti
 def test_driver_sigkilled_then_resumed_continues_without_duplicates(cluster, tiny, tmp_path):
     run = "runs/driver"
     flat = applicable({**tiny, **FAULT, "algo": "sac", "checkpoint_interval": 400})
-    sets = [a for k, v in flat.items() for a in ("--set", f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}")]
+    sets = as_sets(flat)
     cmd = [sys.executable, "-m", "afterstate_rl", "train", "--algo", "sac", "--steps", "2000", "--run-dir", run,
            "--address", cluster.address, *sets]
     env = dict(os.environ)
@@ -174,7 +174,7 @@ def test_driver_sigkilled_then_resumed_continues_without_duplicates(cluster, tin
 def test_ray_run_interrupted_writes_a_final_checkpoint(cluster, tiny, tmp_path):
     run = "runs/interrupted"
     flat = applicable({**tiny, **FAULT, "algo": "sac"})
-    sets = [a for k, v in flat.items() for a in ("--set", f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}")]
+    sets = as_sets(flat)
     driver = subprocess.Popen([sys.executable, "-m", "afterstate_rl", "train", "--algo", "sac", "--steps", "100000",
                                "--run-dir", run, "--address", cluster.address, *sets],
                               cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

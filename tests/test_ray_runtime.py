@@ -6,16 +6,13 @@ import pyarrow.parquet as pq
 import pytest
 
 from afterstate_rl.cli import main
-from conftest import applicable
+from conftest import applicable, as_sets
 from afterstate_rl.distributed import RunConfig
 from afterstate_rl.distributed.checkpoint import list_checkpoints
 from afterstate_rl.distributed.ray_runtime import RayRuntime
 
 RAY_TINY = {"runtime": "ray", "num_workers": 2, "chunk_size": 32, "sample_batches": 2, "publish_every": 20}
 
-
-def as_sets(values: dict) -> list[str]:
-    return [a for k, v in values.items() for a in ("--set", f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}")]
 
 
 @pytest.mark.parametrize("env", ["Pendulum-v1", pytest.param("HalfCheetah-v5", marks=pytest.mark.slow)])

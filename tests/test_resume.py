@@ -12,11 +12,8 @@ import yaml
 
 from afterstate_rl.cli import main
 from afterstate_rl.distributed.checkpoint import list_checkpoints
-from conftest import applicable
+from conftest import applicable, as_sets as sets
 
-
-def sets(values: dict) -> list[str]:
-    return [a for k, v in values.items() for a in ("--set", f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}")]
 
 
 def train(run, tiny, steps: int, **changes) -> int:

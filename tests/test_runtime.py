@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from afterstate_rl.distributed import CheckpointError, LocalRuntime, NonFiniteEnvError, RunConfig
-from conftest import applicable
+from conftest import applicable, as_sets
 from afterstate_rl.envs import kinds as kinds_module
 from afterstate_rl.distributed.checkpoint import list_checkpoints, load_checkpoint
 from afterstate_rl.envs.pendulum_gt import pendulum_dynamics
@@ -72,7 +72,7 @@ def test_resume_via_cli_continues(tiny, tmp_path):
     from afterstate_rl.cli import main
 
     run = tmp_path / "r"
-    flat = [a for k, v in applicable({**tiny, "algo": "sac"}).items() for a in ("--set", f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}")]
+    flat = as_sets(applicable({**tiny, "algo": "sac"}))
     assert main(["train", "--algo", "sac", "--steps", "200", "--run-dir", str(run), *flat]) == 0
     assert main(["train", "--resume", str(run), "--steps", "300"]) == 0
     assert pq.read_table(run / "metrics.parquet").column("env_step").to_pylist()[-1] == 300
