@@ -218,5 +218,5 @@ class LocalRuntime:
                         last_bar = time.perf_counter()
             finally:
                 bar.close()
-                self.metrics.flush()
+                self.metrics.close()
         return self.metrics.rows[-1] if self.metrics.rows else {}

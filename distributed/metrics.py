@@ -3,6 +3,9 @@
 Parquet files cannot be appended to, and a run logs a few hundred rows at most, so the logger
 keeps the rows in memory and rewrites the file on `flush`. On resume it starts from the rows
 already on disk, dropping those logged after the checkpoint it resumes from.
+
+Every row also goes to TensorBoard event files beside the Parquet file (distributed.tensorboard),
+the same scalars under the same names; a resumed run's events purge the steps it logs again.
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ from typing import Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from afterstate_rl.distributed.tensorboard import ScalarEvents
 
 
 class MetricsError(RuntimeError):
@@ -31,11 +36,14 @@ class MetricsLog:
                 raise MetricsError(f"{self.path} cannot be read ({type(exc).__name__}: {exc}); move it aside "
                                    f"(mv {self.path} {aside}) to resume with a new metrics log, the checkpoints are not affected") from None
             self.rows = [r for r in table.to_pylist() if r["env_step"] <= resume_step]
+        self.events = ScalarEvents(self.path.parent, purge_step=None if resume_step is None else resume_step + 1)
 
     def append(self, row: dict[str, Any]) -> None:
         self.rows.append(row)
+        self.events.add(row)
 
     def flush(self) -> None:
+        self.events.flush()
         if not self.rows:
             return
         keys = list(dict.fromkeys(k for row in self.rows for k in row))
@@ -43,3 +51,8 @@ class MetricsLog:
         tmp = self.path.with_name(self.path.name + ".tmp")
         pq.write_table(table, tmp)
         os.replace(tmp, self.path)
+
+    def close(self) -> None:
+        """Flush, and close the event file (a later `append` opens a new one)."""
+        self.flush()
+        self.events.close()

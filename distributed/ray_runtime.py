@@ -328,7 +328,7 @@ class RayRuntime:
                 if actors_started:
                     self._stop_actors(graceful=not failed)
                 bar.close()
-                self.metrics.flush()
+                self.metrics.close()
                 if started:
                     ray.shutdown()
         return self.metrics.rows[-1] if self.metrics.rows else {}

@@ -10,6 +10,7 @@ from conftest import applicable, as_sets
 from afterstate_rl.distributed import RunConfig
 from afterstate_rl.distributed.checkpoint import list_checkpoints
 from afterstate_rl.distributed.ray_runtime import RayRuntime
+from afterstate_rl.distributed.tensorboard import read_scalars
 
 RAY_TINY = {"runtime": "ray", "num_workers": 2, "chunk_size": 32, "sample_batches": 2, "publish_every": 20}
 
@@ -36,6 +37,9 @@ def test_as_sac_through_the_ray_runtime(env, tiny, ray_local, tmp_path):
     lags = [r["model_lag_max"] for r in rows if r.get("model_lag_max") is not None]
     assert lags and max(lags) <= config.runtime.max_model_lag
     assert all(0.0 <= last[k] <= 1.0 for k in ("policy_learner_busy_fraction", "workers_busy_fraction", "replay_busy_fraction"))
+    events = read_scalars(run)  # the driver's metrics as TensorBoard events too, same names and steps
+    for column in ("critic_loss", "model_lag_max", "replay_size", "eval_return"):
+        assert [s for s, _ in events[column]] == [r["env_step"] for r in rows if r.get(column) is not None], column
     assert main(["eval", str(run), "--episodes", "2"]) == 0  # the checkpoint format is the local runtime's
     import torch
 
