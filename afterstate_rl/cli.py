@@ -1,4 +1,4 @@
-"""`afterstate` command line: `train` and `eval`. Turns flags and YAML into a RunConfig, nothing more."""
+"""`afterstate` command line: `train`, `eval` and `report`. Turns flags and YAML into a RunConfig, nothing more."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from afterstate_rl import __version__
 from afterstate_rl.distributed.config import RuntimeConfig, read_yaml_config
 from afterstate_rl.distributed.interrupts import RunInterrupted
 from afterstate_rl.distributed.metrics import MetricsError
+from afterstate_rl.distributed.report import ReportError, write_report
 from afterstate_rl.distributed.resources import ResourceError
 from afterstate_rl.envs import TASKS, TaskConfig
 from afterstate_rl.envs.paint import DatasetError
@@ -63,6 +64,13 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--video", type=Path, nargs="?", const=DEFAULT_VIDEO, metavar="PATH",
                     help="PaintGym: write an MP4 of the first episode, stroke by stroke "
                          "(default path: RUN_DIR/eval/checkpoint_step_<N>.mp4)")
+    rep = sub.add_parser("report", help="tables and figures of the paper from run folders (nothing is re-run)",
+                         description="Final-return table (Markdown and CSV), learning curves, Fig. 4 (Q landscape), Fig. 6 "
+                                     "(learned vs GT models) and Fig. 3 (paint grids) from run folders.")
+    rep.add_argument("runs", nargs="+", type=Path, metavar="RUNS", help="run folders, or folders holding run folders (e.g. runs)")
+    rep.add_argument("--out", type=Path, default=Path("report"), help="report folder (default report)")
+    rep.add_argument("--columns", help="comma-separated labels, in order (e.g. AS-SAC,AS-SAC-SingleInput,AS-SAC-Latent,AS-SAC-AR); "
+                                       "default: every label found")
     return parser
 
 
@@ -122,6 +130,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 runtime = LocalRuntime(config, run_dir, resume=resume)
             last = runtime.run()
             print(f"run folder: {run_dir}  env steps: {runtime.env_step}  last eval return: {last.get('eval_return')}")
+        elif args.command == "report":
+            columns = [c.strip() for c in args.columns.split(",") if c.strip()] if args.columns else None
+            report = write_report(args.runs, args.out, columns)
+            for note in report.notes:
+                print(f"afterstate: note: {note}", file=sys.stderr)
+            print(f"{len(report.table.tasks)} task(s) x {len(report.table.labels)} label(s): {', '.join(report.table.labels)}")
+            print(f"wrote {', '.join(map(str, report.written))}")
         else:
             record = evaluate_run(args.run_dir, args.episodes, args.seed, args.video, default_video=DEFAULT_VIDEO)
             print(f"{args.run_dir} at env step {record['env_step']}: return {record['mean']:.2f} ± {record['std']:.2f} over {record['episodes']} episodes")
@@ -132,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:  # a second Ctrl-C, before the run reached a safe point
         print("afterstate: stopped at once on a second interrupt; the newest checkpoint is the run's last", file=sys.stderr)
         return 130
-    except (ConfigError, CheckpointError, DatasetError, ResourceError, MetricsError) as exc:
+    except (ConfigError, CheckpointError, DatasetError, ResourceError, MetricsError, ReportError) as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)
         return 2
     except NonFiniteEnvError as exc:
