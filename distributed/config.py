@@ -18,7 +18,7 @@ import yaml
 
 from afterstate_rl.distributed.rate_limiter import RateLimiterConfigError, SampleToInsertRatio
 from afterstate_rl.envs import TASKS, TaskConfig, task_spec
-from afterstate_rl.learners import AlgoConfig
+from afterstate_rl.learners import ALGOS, AlgoConfig
 
 RUNTIMES = ("local", "ray")
 # Keys that only some algorithms or tasks read: set to anything but their default elsewhere, they
@@ -28,6 +28,10 @@ _SAC_KEYS = ("init_alpha", "alpha_lr", "target_entropy")
 _DETERMINISTIC_KEYS = ("exploration_noise",)
 _TD3_KEYS = ("target_noise", "target_noise_clip", "policy_delay")
 _PAINT_KEYS = ("canvas_size", "strokes_per_step", "dataset", "data_path", "dataset_limit", "reward")
+_RECSIM_KEYS = ("categories", "candidates", "catalogue_size", "score_skip", "interest_step", "item_spread")
+_DQN_KEYS = ("epsilon_start", "epsilon_final", "epsilon_decay_updates", "double_q")
+_ACTOR_KEYS = ("actor_lr",)
+_AFTERSTATE_ACTOR_KEYS = ("reward_in_actor", "imagined_termination")  # AS-DQN has no actor, and masks by the task's termination
 DEFAULT_MODEL_WARMUP = 50
 
 
@@ -187,6 +191,14 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         self._refuse_keys_that_do_not_apply()
+        candidate_task = task_spec(self.task.env).candidates is not None
+        if self.algo.discrete != candidate_task:
+            discrete = [a for a in ALGOS if AlgoConfig(algo=a).discrete]
+            if candidate_task:
+                raise ConfigError(f"algo={self.algo.algo!r} needs continuous actions; env={self.task.env!r} offers candidate "
+                                  f"items to choose from: use one of {', '.join(discrete)}")
+            raise ConfigError(f"algo={self.algo.algo!r} chooses among candidate items; env={self.task.env!r} has continuous "
+                              f"actions: use one of {', '.join(a for a in ALGOS if a not in discrete)}")
         if self.runtime.runtime == "ray" and self.rate_limiter() is not None:
             spi, tolerance = self.rate_limiter()
             try:
@@ -205,8 +217,8 @@ class RunConfig:
         if self.task.is_paint and self.task.reward == "wgan" and self.runtime.runtime == "ray":
             raise ConfigError("reward='wgan' runs on runtime='local' only: the Ray env workers would need the "
                               "discriminator, which is trained alongside, broadcast to them")
-        if self.task.is_paint and self.algo.critic_input == "state-latent":
-            raise ConfigError("critic_input='state-latent' is not available on PaintGym: the cVAE's latent is inferred "
+        if self.task.is_paint and self.algo.critic_input in ("state-latent", "latent"):
+            raise ConfigError(f"critic_input={self.algo.critic_input!r} is not available on PaintGym: the cVAE's latent is inferred "
                               "from the next canvas, which imagination does not have; use state-afterstate or afterstate")
         if self.algo.batch_size > self.runtime.buffer_size:
             raise ConfigError(f"batch_size={self.algo.batch_size} is larger than buffer_size={self.runtime.buffer_size}")
@@ -217,11 +229,15 @@ class RunConfig:
 
     def _refuse_keys_that_do_not_apply(self) -> None:
         algo, base = self.algo.algo, self.algo.base
-        groups = [(_AFTERSTATE_KEYS, self.algo, self.algo.afterstate, "the afterstate algorithms (as-sac, as-td3, as-ddpg)"),
+        groups = [(_AFTERSTATE_KEYS, self.algo, self.algo.afterstate, "the afterstate algorithms (as-sac, as-td3, as-ddpg, as-dqn)"),
                   (_SAC_KEYS, self.algo, base == "sac", "sac and as-sac"),
-                  (_DETERMINISTIC_KEYS, self.algo, base != "sac", "td3, ddpg, as-td3 and as-ddpg"),
+                  (_DETERMINISTIC_KEYS, self.algo, base in ("td3", "ddpg"), "td3, ddpg, as-td3 and as-ddpg"),
                   (_TD3_KEYS, self.algo, base == "td3", "td3 and as-td3"),
+                  (_ACTOR_KEYS, self.algo, not self.algo.discrete, "the actor-critics (sac, td3, ddpg and their as- forms)"),
+                  (_DQN_KEYS, self.algo, self.algo.discrete, "dqn and as-dqn"),
+                  (_AFTERSTATE_ACTOR_KEYS, self.algo, self.algo.afterstate and not self.algo.discrete, "as-sac, as-td3 and as-ddpg"),
                   (_PAINT_KEYS, self.task, self.task.is_paint, "env afterstate_rl/PaintGym-v0"),
+                  (_RECSIM_KEYS, self.task, self.task.is_recsim, "env afterstate_rl/RecSim-v0"),
                   (("model_maps",), self.algo, self.task.is_paint and self.algo.learned_models,
                    "the learned PaintGym world model (as-* algorithms, models=learned, on afterstate_rl/PaintGym-v0)")]
         for keys, section, applies, readers in groups:

@@ -44,7 +44,7 @@ from afterstate_rl.distributed.replay import ReplayError, load_replay, make_repl
 from afterstate_rl.distributed.replay_log import SOURCES_FILE, ChunkId, ReplayLog, Sources
 from afterstate_rl.distributed.resources import ResourceError, current_learner_device
 from afterstate_rl.envs import Chunk, task_kind
-from afterstate_rl.learners import Batch, Policy, configure_torch, make_model_learner, make_policy_learner
+from afterstate_rl.learners import Batch, configure_torch, make_model_learner, make_policy, make_policy_learner
 
 MAX_INFLIGHT = 2  # outstanding calls per producer or consumer: back-pressure, not a full object store
 WEIGHT_POLL_S = 0.2  # consumers ask the WeightStore for a newer version at most this often
@@ -305,7 +305,7 @@ class EnvWorker:
         seed = int(np.random.SeedSequence([config.runtime.seed, index, joined["inserted"], self.epoch]).generate_state(1)[0] % 2**31)
         kind = task_kind(config.task, config.runtime.seed)
         self.collector = kind.collector(kind.make_vector(config.envs_per_worker, seed), seed, source=index)
-        self.policy = Policy(config.algo, kind.obs_shape, kind.act_dim)
+        self.policy = make_policy(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
         torch.manual_seed(seed)
         self.actor_weights = Subscription(store, "actor")
         self.clock = Clock()

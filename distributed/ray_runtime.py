@@ -32,7 +32,7 @@ from afterstate_rl.distributed.resources import ResourceError, check_resources
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
-from afterstate_rl.learners import Policy, build, configure_torch
+from afterstate_rl.learners import build, configure_torch, make_policy
 from afterstate_rl.learners.agent import merge_states, split_state
 
 RESTART = {"max_restarts": -1, "max_task_retries": -1}
@@ -82,7 +82,7 @@ class RayRuntime:
             self.wall_before = float(s.get("wall_time", 0.0))
             check_resumable(self.run_dir, config, self.env_step)
         else:
-            self.policy = Policy(config.algo, self.kind.obs_shape, self.kind.act_dim)  # the driver's copy, for evaluation
+            self.policy = make_policy(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec)  # the driver's copy, for evaluation
         self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
         self.started = time.perf_counter()
         self.events: list[dict] = []

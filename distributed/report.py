@@ -74,8 +74,11 @@ def variant_label(flat: dict[str, Any]) -> str:
         return label
     suffixes = []
     critic_input = _algo_setting(flat, "critic_input")
+    if algo_family(algo) == "dqn":  # appendix C.2 names V(f_trans(s, a)) AS-DQN and V(z) AS-DQN-Latent; no actor, so no AR
+        suffix = {"afterstate": None, "latent": "Latent", "state-afterstate": "StateInput", "state-latent": "StateLatent"}[critic_input]
+        return "-".join([label, *([suffix] if suffix else [])])
     if critic_input != "state-afterstate":
-        suffixes.append({"afterstate": "SingleInput", "state-latent": "Latent"}.get(critic_input, str(critic_input)))
+        suffixes.append({"afterstate": "SingleInput", "state-latent": "Latent", "latent": "LatentOnly"}.get(critic_input, str(critic_input)))
     if _algo_setting(flat, "reward_in_actor"):
         suffixes.append("AR")
     if _algo_setting(flat, "models") == "ground-truth":

@@ -6,11 +6,14 @@ storage and evaluates a policy. Runtimes hold a TaskKind and never ask which tas
 kind (RecSim's candidate sets) is a new class registered in `KINDS`, touching no runtime file.
 
 Kinds:
-  "vector"  state-vector tasks (Pendulum, MuJoCo): float32 observation vectors.
-  "canvas"  PaintGym: canvases and targets as uint8 images, targets stored by data-set index.
+  "vector"      state-vector tasks (Pendulum, MuJoCo): float32 observation vectors.
+  "canvas"      PaintGym: canvases and targets as uint8 images, targets stored by data-set index.
+  "candidates"  RecSim: the user and K candidate items in one flat vector; the action is a
+                candidate's index, and replay stores the chosen item's representation as the action.
 
-A policy, to this module, is any callable `act(obs (N, *obs_shape) float32) -> actions (N, act_dim)`
-in [-1, 1] (learners.Policy.act); `None` means uniform random actions (warm-up).
+A policy, to this module, is any callable `act(obs (N, *obs_shape) float32) -> actions`: (N, act_dim)
+in [-1, 1] for continuous kinds, (N,) candidate indices for "candidates" (learners' `act`);
+`None` means uniform random actions (warm-up).
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from afterstate_rl.envs import paint
+from afterstate_rl.envs import paint, recsim
 from afterstate_rl.envs.tasks import PAINT_EPISODE_STEPS, TaskConfig, TaskSpec, make_eval_vector, make_vector, real_next_obs, task_spec
 
 Act = Callable[[np.ndarray], np.ndarray]
@@ -120,14 +123,17 @@ class Collector:
         """One vector step: (this step's rows, done flags); advances the current observation."""
         raise NotImplementedError
 
+    def _random_action(self) -> np.ndarray:
+        return self.rng.uniform(-1.0, 1.0, (self.lanes, self.act_dim)).astype(np.float32)
+
+    def _policy_action(self, act: Act) -> np.ndarray:
+        return np.asarray(act(self._policy_obs()), np.float32)
+
     def collect(self, act: Act | None, steps: int) -> Chunk:
         """`steps` vector steps (steps·lanes transitions); `act=None` acts uniformly at random."""
         parts = []
         for _ in range(steps):
-            if act is None:
-                action = self.rng.uniform(-1.0, 1.0, (self.lanes, self.act_dim)).astype(np.float32)
-            else:
-                action = np.asarray(act(self._policy_obs()), np.float32)
+            action = self._random_action() if act is None else self._policy_action(act)
             rows, done = self._step(action)
             parts.append(rows)
             self.episode_return += rows["reward"]
@@ -289,6 +295,46 @@ class CanvasCollector(Collector):
                 "step": np.asarray(self.obs["step"], np.int64), "action": action, "reward": reward.astype(np.float32),
                 "terminated": terminated.astype(np.float32)}
         self.obs, self.target_index = next_obs, info["target_index"]
+        return rows, done
+
+
+class CandidateCollector(Collector):
+    """RecSim rows: (s, a, r, s₁, d₁) flat vectors with a = the chosen item's representation (d,),
+    so learners score (state, item) pairs without knowing catalogue indices."""
+
+    def __init__(self, env: gym.vector.VectorEnv, seed: int, source: int = 0) -> None:
+        super().__init__(env, seed, source)
+        self.candidates = env.single_action_space.n
+        self.act_dim = env.unwrapped.params.categories
+
+    def _reset(self, seed: int) -> None:
+        self.obs = self.env.reset(seed=seed)[0]
+
+    def _random_action(self) -> np.ndarray:
+        return self.rng.integers(self.candidates, size=self.lanes)
+
+    def _policy_action(self, act: Act) -> np.ndarray:
+        return np.asarray(act(self.obs)).reshape(self.lanes)
+
+    def _policy_obs(self) -> np.ndarray:
+        return self.obs
+
+    def env_state(self) -> dict | None:
+        return {"recsim": self.env.unwrapped.get_state(), "obs": self.obs.tolist()}
+
+    def set_env_state(self, state: dict) -> bool:
+        self.env.unwrapped.set_state(state["recsim"])
+        self.obs = np.asarray(state["obs"], np.float32)
+        return True
+
+    def _step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        _, items = recsim.split_observation(self.obs, self.candidates, self.act_dim)
+        done = terminated | truncated
+        final_obs = np.where(done[:, None], info["final_obs"], next_obs) if done.any() else next_obs
+        rows = {"obs": self.obs, "action": items[np.arange(self.lanes), np.asarray(action, np.int64)], "reward": reward,
+                "next_obs": final_obs, "terminated": terminated.astype(np.float32)}
+        self.obs = next_obs
         return rows, done
 
 
@@ -487,7 +533,58 @@ class PlanesWGAN:
         self.wgan.load_state_dict(state)
 
 
-KINDS: dict[str, type] = {"vector": VectorTask, "canvas": CanvasTask}
+def greedy_affinity(candidates: int, item_dim: int) -> Act:
+    """The oracle recommender: the candidate of highest ⟨e_u, e_i⟩ (the click score; it ignores
+    how a click moves the interest), the ceiling a learned recommender is compared with."""
+    def act(obs: np.ndarray) -> np.ndarray:
+        user, items = recsim.split_observation(obs, candidates, item_dim)
+        return np.einsum("nd,nkd->nk", user, items).argmax(1)
+    return act
+
+
+class CandidateTask:
+    """RecSim: the batched numpy users (envs.recsim.RecSimVectorEnv) on one catalogue drawn from
+    the run seed, shared by training and evaluation envs."""
+
+    supports_video = False
+
+    def __init__(self, config: TaskConfig, seed: int = 0, device: str = "cpu") -> None:
+        self.config, self.seed = config, seed
+        self.params = config.recsim_params()
+        self.spec = config.spec()
+        self.catalogue = recsim.Catalogue.sample(self.params, seed)
+        self.obs_shape = (self.params.observation_size,)
+        self.act_dim = self.params.categories  # the stored action: the chosen item's representation
+
+    def make_vector(self, num_envs: int, seed: int) -> gym.vector.VectorEnv:
+        return recsim.RecSimVectorEnv(num_envs, self.params, catalogue=self.catalogue)
+
+    def make_eval_env(self, episodes: int, seed: int) -> gym.vector.VectorEnv:
+        return recsim.RecSimVectorEnv(episodes, self.params, catalogue=self.catalogue)
+
+    def collector(self, env: gym.vector.VectorEnv, seed: int, source: int = 0) -> Collector:
+        return CandidateCollector(env, seed, source)
+
+    def storage(self, max_lanes: int) -> VectorStorage:
+        return VectorStorage(transition_fields(self.obs_shape[0], self.act_dim))
+
+    def evaluate(self, act: Act, env: gym.vector.VectorEnv, seed: int, frames: list | None = None) -> Evaluation:
+        """One episode per lane (clicks per episode), and on the same users the greedy-affinity
+        oracle's and a uniformly random recommender's clicks as `greedy_return` and `random_return`."""
+        rng = np.random.default_rng(seed)
+        reference = {"greedy_return": greedy_affinity(self.params.candidates, self.params.categories),
+                     "random_return": lambda obs: rng.integers(self.params.candidates, size=len(obs))}
+        metrics = {name: float(evaluate_vector(policy, env, seed).mean()) for name, policy in reference.items()}
+        return Evaluation(evaluate_vector(act, env, seed), metrics)
+
+    def save_figure(self, path: Path, evaluation: Evaluation) -> None:
+        pass
+
+    def learned_reward(self) -> None:
+        return None
+
+
+KINDS: dict[str, type] = {"vector": VectorTask, "canvas": CanvasTask, "candidates": CandidateTask}
 
 
 def task_kind(config: TaskConfig, seed: int = 0, device: str = "cpu") -> TaskKind:

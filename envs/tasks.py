@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from afterstate_rl.envs import paint, pendulum_gt
+from afterstate_rl.envs import paint, pendulum_gt, recsim
 from afterstate_rl.envs.termination import (
     TerminationFn,
     ant_terminated,
@@ -42,6 +42,7 @@ class TaskSpec:
     gt_transition_reward: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None  # (obs, next obs) -> reward
     episode_steps: int | None = None  # fixed episode length (PaintGym: its step plane advances by 1/episode_steps)
     kind: str = "vector"  # the envs.kinds TaskKind that makes, collects, stores and evaluates it
+    candidates: tuple[int, int] | None = None  # (K, d): observations end with K candidate actions of d features (RecSim)
 
 
 PAINT_EPISODE_STEPS = 50
@@ -52,6 +53,13 @@ def paint_spec(episode_steps: int) -> TaskSpec:
     return TaskSpec(paint.ENV_ID, paint.planes_terminated, functools.partial(paint.planes_dynamics, episode_steps=episode_steps),
                     functools.partial(paint.planes_reward, episode_steps=episode_steps), paint.planes_transition_reward,
                     episode_steps, kind="canvas")
+
+
+def recsim_spec(params: recsim.RecSimParams) -> TaskSpec:
+    """RecSim's spec: K candidates of n features at the end of each observation; no termination
+    (episodes are cut by the time limit), no exact models (the user is stochastic)."""
+    return TaskSpec(recsim.ENV_ID, never_terminates, episode_steps=recsim.EPISODE_STEPS, kind="candidates",
+                    candidates=(params.candidates, params.categories))
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -67,6 +75,7 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("Swimmer-v5", never_terminates),
         TaskSpec("Walker2d-v5", walker2d_terminated),
         paint_spec(PAINT_EPISODE_STEPS),
+        recsim_spec(recsim.RecSimParams()),
     ]
 }
 
@@ -99,6 +108,10 @@ class TaskConfig:
         evaluation paints the held-out test split.
     reward: "l2" (normalised L2 progress) or "wgan" (D(C₁, I) − D(C, I), the discriminator
         trained alongside, as Huang et al.).
+
+    RecSim only (``env: afterstate_rl/RecSim-v0``; 20-step episodes; envs.recsim.RecSimParams):
+    categories (n), candidates (K), catalogue_size (M), score_skip, interest_step (y),
+    item_spread. The catalogue is drawn from the run seed.
     """
 
     env: str = "Pendulum-v1"
@@ -111,6 +124,12 @@ class TaskConfig:
     data_path: str | None = None
     dataset_limit: int | None = None
     reward: str = "l2"
+    categories: int = 10
+    candidates: int = 10
+    catalogue_size: int = 1000
+    score_skip: float = 0.0
+    interest_step: float = 0.1
+    item_spread: float = 0.1
 
     def __post_init__(self) -> None:
         task_spec(self.env)
@@ -133,10 +152,22 @@ class TaskConfig:
                 raise ValueError(f"dataset={self.dataset!r} needs data_path (the folder that holds it)")
             if self.eval_max_episode_steps is not None and self.eval_max_episode_steps != self.max_episode_steps:
                 raise ValueError("PaintGym evaluates with the training episode length; leave eval_max_episode_steps unset")
+        if self.is_recsim:
+            self.recsim_params()  # validates n, K, M, y, spread
+            for name in ("max_episode_steps", "eval_max_episode_steps"):
+                if getattr(self, name) not in (None, recsim.EPISODE_STEPS):
+                    raise ValueError(f"{name}={getattr(self, name)}: RecSim episodes are {recsim.EPISODE_STEPS} steps (Table 4); leave it unset")
 
     @property
     def is_paint(self) -> bool:
         return self.env == paint.ENV_ID
+
+    @property
+    def is_recsim(self) -> bool:
+        return self.env == recsim.ENV_ID
+
+    def recsim_params(self) -> recsim.RecSimParams:
+        return recsim.RecSimParams(self.categories, self.candidates, self.catalogue_size, self.score_skip, self.interest_step, self.item_spread)
 
     @property
     def episode_steps(self) -> int:
@@ -145,7 +176,9 @@ class TaskConfig:
 
     def spec(self) -> TaskSpec:
         """What the learners may know about this task, with its options applied."""
-        return paint_spec(self.episode_steps) if self.is_paint else task_spec(self.env)
+        if self.is_paint:
+            return paint_spec(self.episode_steps)
+        return recsim_spec(self.recsim_params()) if self.is_recsim else task_spec(self.env)
 
 
 def make_vector(

@@ -14,6 +14,7 @@ from torch import nn
 
 from afterstate_rl.envs import TaskSpec, task_spec
 from afterstate_rl.learners.batch import Batch
+from afterstate_rl.learners.candidate_learner import CandidateLearner, CandidatePolicy, make_candidate_model, make_candidate_policy
 from afterstate_rl.learners.config import AlgoConfig
 from afterstate_rl.learners.model_learner import ModelLearner
 from afterstate_rl.learners.networks import ObsShape, obs_shape
@@ -26,6 +27,8 @@ def make_model(config: AlgoConfig, shape: ObsShape, act_dim: int, task: TaskSpec
     observations) or ground truth (the task's exact functions); None for plain baselines."""
     if not config.afterstate:
         return None
+    if config.discrete and config.models == "learned":
+        return make_candidate_model(config, shape, task)
     if config.models == "ground-truth":
         if task.gt_dynamics is None or task.gt_reward is None:
             raise ValueError(f"models='ground-truth' needs exact models; task {task.task_id} has none (only Pendulum-v1 and PaintGym do)")
@@ -33,8 +36,8 @@ def make_model(config: AlgoConfig, shape: ObsShape, act_dim: int, task: TaskSpec
     if len(shape) == 3:
         from afterstate_rl.learners.paint_model import PaintWorldModel
 
-        if config.critic_input == "state-latent":
-            raise ValueError("critic_input='state-latent' is not available for image observations: "
+        if config.critic_input in ("state-latent", "latent"):
+            raise ValueError(f"critic_input={config.critic_input!r} is not available for image observations: "
                              "the cVAE's latent is inferred from the next canvas, which imagination does not have")
         return PaintWorldModel(shape, act_dim, task.episode_steps, config.model_latent, transition_reward=task.gt_transition_reward,
                                maps_at=config.model_maps)
@@ -59,13 +62,25 @@ def make_model_learner(config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int
     return ModelLearner(model, config.model_lr, device)
 
 
+def make_policy(config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int, task: TaskSpec,
+                device: str | torch.device = "cpu") -> Policy | CandidatePolicy:
+    """An acting copy of the algorithm's policy (env workers, evaluation), which loads the policy
+    learner's published weights: the actor, or for the DQN family the candidate scorer."""
+    if config.discrete:
+        return make_candidate_policy(config, obs_shape(obs_dim), task, device)
+    return Policy(config, obs_dim, act_dim, device)
+
+
 def make_policy_learner(config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int, task: TaskSpec,
-                        device: str | torch.device = "cpu", model: nn.Module | None = None) -> PolicyLearner:
-    """The policy learner; `model` shares a model learner's module (one process), else it builds
-    its own copy, which a learned agent refreshes with `load_model`."""
+                        device: str | torch.device = "cpu", model: nn.Module | None = None) -> PolicyLearner | CandidateLearner:
+    """The policy learner (for the DQN family, the value learner); `model` shares a model
+    learner's module (one process), else it builds its own copy, which a learned agent
+    refreshes with `load_model`."""
     shape, device = obs_shape(obs_dim), torch.device(device)
     if model is None:
         model = _place(make_model(config, shape, act_dim, task), shape, device)
+    if config.discrete:
+        return CandidateLearner(config, shape, task, model, device)
     learner = PolicyLearner(config, shape, act_dim, task, model, device)
     if len(shape) == 3:
         for module in learner.modules().values():
@@ -74,11 +89,11 @@ def make_policy_learner(config: AlgoConfig, obs_dim: int | ObsShape, act_dim: in
 
 
 class Agent:
-    """The learners of one of sac, td3, ddpg, as-sac, as-td3, as-ddpg, in one process."""
+    """The learners of one algorithm (sac, td3, ddpg, dqn and their as- forms), in one process."""
 
-    def __init__(self, policy_learner: PolicyLearner, model_learner: ModelLearner | None = None) -> None:
+    def __init__(self, policy_learner: PolicyLearner | CandidateLearner, model_learner: ModelLearner | None = None) -> None:
         self.policy_learner, self.model_learner = policy_learner, model_learner
-        self.policy: Policy = policy_learner.policy
+        self.policy: Policy | CandidatePolicy = policy_learner.policy
 
     def update(self, batch: Batch) -> Metrics:
         """Algorithm 1's update step: the world model, then the critic (and actor) on one batch."""

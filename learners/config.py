@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-ALGOS = ("sac", "td3", "ddpg", "as-sac", "as-td3", "as-ddpg")
-CRITIC_INPUTS = ("state-afterstate", "afterstate", "state-latent")
+ALGOS = ("sac", "td3", "ddpg", "as-sac", "as-td3", "as-ddpg", "dqn", "as-dqn")
+DISCRETE_BASES = ("dqn",)  # act by scoring a task's candidate actions (RecSim), not with an actor network
+CRITIC_INPUTS = ("state-afterstate", "afterstate", "state-latent", "latent")
 MODELS = ("learned", "ground-truth")
 IMAGINED_TERMINATIONS = ("known", "value")
 ENCODERS = ("small", "resnet18")
@@ -27,7 +28,8 @@ class AlgoConfig:
 
     Afterstate variants (only meaningful for the `as-*` algorithms):
       critic_input: "state-afterstate" V(s, s₁) (default); "afterstate" V(s₁) (SingleInput);
-          "state-latent" V(s, z) with z = enc_trans(s, a), the dynamics encoder's 32-d latent (Latent).
+          "state-latent" V(s, z) with z = enc_trans(s, a), the dynamics encoder's 32-d latent (Latent);
+          "latent" V(z) alone (RecSim's AS-DQN-Latent, appendix C.2).
       reward_in_actor: the AR flag. On by default: the actor then ascends exactly the
           Q(s, a) = f_rew(s, a) + γ·V(s, f_trans(s, a)) that Eq. 3 writes and whose next-step value
           the critic target (Eq. 2) already contains; off gives the paper's base variant of Table 2.
@@ -61,6 +63,11 @@ class AlgoConfig:
     model_hidden: int = 256
     model_latent: int = 32
     encoder: str = "small"  # image observations only: "small" (CPU) or "resnet18" (the paper's)
+    # DQN family (dqn, as-dqn): ε-greedy over the candidates, ε decaying linearly with updates
+    epsilon_start: float = 1.0
+    epsilon_final: float = 0.05
+    epsilon_decay_updates: int = 5_000
+    double_q: bool = False  # Double DQN's bootstrap: argmax by the online network, value by the target
     model_maps: str = "full"  # PaintGym's cVAE: stroke opacity/colour maps decoded at "full" or "half" resolution (upsampled; ~1.8x faster)
 
     def __post_init__(self) -> None:
@@ -74,7 +81,7 @@ class AlgoConfig:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
         if not 0.0 < self.tau <= 1.0:
             raise ValueError(f"tau must be in (0, 1], got {self.tau}")
-        for name in ("batch_size", "policy_delay", "model_hidden", "model_latent"):
+        for name in ("batch_size", "policy_delay", "model_hidden", "model_latent", "epsilon_decay_updates"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("actor_lr", "critic_lr", "model_lr", "alpha_lr", "init_alpha"):
@@ -82,12 +89,15 @@ class AlgoConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise ValueError(f"hidden_sizes must be a non-empty list of positive ints, got {self.hidden_sizes}")
-        if self.action_penalty < 0 or (self.action_penalty > 0 and self.base == "sac"):
+        if self.action_penalty < 0 or (self.action_penalty > 0 and self.base not in ("td3", "ddpg")):
             raise ValueError(f"action_penalty={self.action_penalty} must be >= 0, and > 0 only for the deterministic "
                              f"actors of td3, ddpg, as-td3 and as-ddpg (SAC's entropy term keeps its actions off the bounds); "
                              f"algo is {self.algo!r}")
-        if self.models == "ground-truth" and self.critic_input == "state-latent":
-            raise ValueError("critic_input='state-latent' needs a learned dynamics encoder; it cannot be combined with models='ground-truth'")
+        for name in ("epsilon_start", "epsilon_final"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.models == "ground-truth" and self.critic_input in ("state-latent", "latent"):
+            raise ValueError(f"critic_input={self.critic_input!r} needs a learned dynamics encoder; it cannot be combined with models='ground-truth'")
 
     @property
     def afterstate(self) -> bool:
@@ -99,6 +109,11 @@ class AlgoConfig:
         return self.afterstate and self.models == "learned"
 
     @property
+    def discrete(self) -> bool:
+        """Acts by scoring the task's candidate actions (DQN family) instead of with an actor."""
+        return self.base in DISCRETE_BASES
+
+    @property
     def base(self) -> str:
-        """The underlying actor-critic: 'sac', 'td3' or 'ddpg'."""
+        """The underlying algorithm: 'sac', 'td3', 'ddpg' (actor-critics) or 'dqn'."""
         return self.algo.removeprefix("as-")

@@ -74,3 +74,11 @@ def action_penalty(pre_tanh: torch.Tensor, weight: float) -> torch.Tensor:
 def entropy_temperature_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
     """SAC's automatic temperature: minimise E[−log α · (log π(a|s) + H̄)]."""
     return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
+
+
+def greedy(target_values: torch.Tensor, online_values: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The bootstrap of a greedy policy over K discrete candidates: (value (B,), index (B,)) of
+    max_k Q′(s₁, k) (DQN, Mnih et al. 2015), or of Q′(s₁, argmax_k Q(s₁, k)) when the online
+    values are given (Double DQN, van Hasselt et al. 2016). target_values, online_values: (B, K)."""
+    index = (online_values if online_values is not None else target_values).argmax(1)
+    return target_values.gather(1, index[:, None]).squeeze(1), index

@@ -195,17 +195,19 @@ class AfterstateValue:
         inputs: dict[str, Callable[[torch.Tensor, torch.Tensor], CriticInput]] = {
             "afterstate": lambda obs, x: (x, None),
             "state-latent": lambda obs, z: (obs, z),
+            "latent": lambda obs, z: (z, None),
             "state-afterstate": lambda obs, x: (torch.cat([obs, x], 1), None),
         }
         self.critic_input = inputs[config.critic_input]
-        self.latent = config.critic_input == "state-latent"
+        self.latent = config.critic_input in ("state-latent", "latent")
         termination = task.termination_fn
         self.terminal: Callable[[torch.Tensor], Scalar] = (
             (lambda next_obs: termination(next_obs.detach()).float()) if config.imagined_termination == "known" else (lambda next_obs: 0.0))
 
     @staticmethod
     def layout(config: AlgoConfig, act_dim: int) -> tuple[int, int]:
-        return {"afterstate": (1, 0), "state-latent": (1, config.model_latent), "state-afterstate": (2, 0)}[config.critic_input]
+        return {"afterstate": (1, 0), "state-latent": (1, config.model_latent), "latent": (0, config.model_latent),
+                "state-afterstate": (2, 0)}[config.critic_input]
 
     def _afterstate(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
         return self.model.latent(obs, action) if self.latent else next_obs

@@ -8,11 +8,13 @@ import pytest
 
 from afterstate_rl.cli import main, run_folder_name
 from conftest import applicable, as_sets as sets
-from afterstate_rl.learners import ALGOS
+from afterstate_rl.learners import ALGOS, AlgoConfig
+
+ACTOR_CRITICS = [a for a in ALGOS if not AlgoConfig(algo=a).discrete]  # the DQN family runs on RecSim: test_recsim.py
 
 
 @pytest.mark.parametrize("env", ["Pendulum-v1", "HalfCheetah-v5"])
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", ACTOR_CRITICS)
 def test_every_algo_trains_end_to_end(algo, env, tiny, tmp_path):
     run = tmp_path / "run"
     assert main(["train", "--algo", algo, "--env", env, "--steps", "300", "--seed", "0", "--run-dir", str(run), *sets(applicable({**tiny, "algo": algo}))]) == 0
@@ -48,7 +50,7 @@ def test_preset_and_overrides(tmp_path, tiny):
         (["--steps", "-10"], "total_steps must be a positive integer, got -10"),
         (["--set", "batch_size=512", "--set", "buffer_size=256"], "batch_size=512 is larger than buffer_size=256"),
         (["--env", "HalfCheetah-v5", "--set", "models=ground-truth"], "needs exact models"),
-        (["--set", "critic_input=latent"], "critic_input='latent' is not one of"),
+        (["--set", "critic_input=latents"], "critic_input='latents' is not one of"),
         (["--config", "nowhere.yaml"], "nowhere.yaml: no such file"),
         (["--set", "device=tpu"], "device='tpu' is not one of cpu, cuda, cuda:N, auto"),
         (["--runtime", "ray", "--set", "device=cuda"], "each learner runs on the device Ray assigns it"),

@@ -50,7 +50,9 @@ def test_known_termination_matches_env(task_id):
 
 
 def test_make_vector_every_task_normalises_actions():
-    for task_id in TASKS:
+    for task_id, spec in TASKS.items():
+        if spec.candidates is not None:  # RecSim's actions are candidate indices: nothing to rescale
+            continue
         env = make_vector(task_id, 2, seed=0)
         assert env.num_envs == 2
         assert np.all(env.single_action_space.low == -1) and np.all(env.single_action_space.high == 1)

@@ -135,6 +135,12 @@ def test_labels_name_what_differs_from_the_papers_method():
     assert variant_label({**base, "imagined_termination": "value"}) == "AS-SAC-ValueTerm"
     assert variant_label({"algo": "sac", "reward_in_actor": True}) == "SAC"  # plain algorithms have no variants
     assert variant_label({"algo": "as-td3", "reward_in_actor": False}) == "AS-TD3"
+    assert variant_label({**base, "critic_input": "latent"}) == "AS-SAC-LatentOnly"
+    # the DQN family follows appendix C.2's names: AS-DQN is V(f_trans(s, a)); it has no actor, so no AR
+    assert variant_label({"algo": "as-dqn", "critic_input": "afterstate", "reward_in_actor": True}) == "AS-DQN"
+    assert variant_label({"algo": "as-dqn", "critic_input": "latent"}) == "AS-DQN-Latent"
+    assert variant_label({"algo": "as-dqn", "critic_input": "state-afterstate"}) == "AS-DQN-StateInput"
+    assert variant_label({"algo": "dqn"}) == "DQN"
     # a key an older config.yaml lacks takes the code's default
     assert variant_label({"algo": "as-sac"}) == ("AS-SAC-AR" if AlgoConfig().reward_in_actor else "AS-SAC")
 
