@@ -9,6 +9,7 @@ OUT/<variant>-s<seed>.json (resumable sweep); --report prints the table and draw
 
     python benchmarks/recsim.py --seeds 4 --jobs 2 --steps 200000
     python benchmarks/recsim.py --report
+    python benchmarks/recsim.py --diagnose            # the final agents' choices against the oracle's
     python benchmarks/recsim.py --throughput          # batched numpy users against SyncVectorEnv
 """
 
@@ -23,9 +24,11 @@ from sweep import missing_runs, run_all, sweep_parser
 
 PRESET = "configs/recsim.yaml"
 VARIANTS = {"dqn": {"algo": "dqn"}, "as-dqn": {"algo": "as-dqn", "critic_input": "afterstate"},
-            "as-dqn-latent": {"algo": "as-dqn", "critic_input": "latent"}}
-LABELS = {"dqn": "DQN", "as-dqn": "AS-DQN", "as-dqn-latent": "AS-DQN-Latent"}
+            "as-dqn-latent": {"algo": "as-dqn", "critic_input": "latent"},
+            "dqn-double": {"algo": "dqn", "double_q": True}}  # an ablation, not the paper's: is DQN's late drop overestimation?
+LABELS = {"dqn": "DQN", "as-dqn": "AS-DQN", "as-dqn-latent": "AS-DQN-Latent", "dqn-double": "Double DQN (ablation)"}
 CURVES = ("reward_loss", "dynamics_loss", "q_std", "critic_loss")
+COLORS = {"dqn": "tab:blue", "as-dqn": "tab:orange", "as-dqn-latent": "tab:green", "dqn-double": "tab:purple"}
 
 
 def run_config(variant: str, seed: int, steps: int):
@@ -129,14 +132,14 @@ def figure(out: Path) -> Path | None:
             continue
         drawn = True
         for ax, x_key, y_key in ((axes[0], "eval_steps", "eval_return"), (axes[1], "log_steps", "reward_loss"), (axes[2], "log_steps", "q_std")):
-            if y_key == "reward_loss" and variant == "dqn":
+            if y_key == "reward_loss" and not variant.startswith("as-"):
                 continue  # DQN has no reward model
             length = min(len(r[y_key]) for r in runs)
             y = np.array([[np.nan if v is None else v for v in r[y_key][:length]] for r in runs], float)
             x = np.array(runs[0][x_key][:length])
             mean, std = np.nanmean(y, 0), np.nanstd(y, 0)
-            ax.plot(x, mean, label=LABELS[variant])
-            ax.fill_between(x, mean - std, mean + std, alpha=0.25)
+            ax.plot(x, mean, label=LABELS[variant], color=COLORS[variant])
+            ax.fill_between(x, mean - std, mean + std, alpha=0.25, color=COLORS[variant])
     if not drawn:
         plt.close(fig)
         return None
@@ -152,6 +155,56 @@ def figure(out: Path) -> Path | None:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def diagnose(out: Path, episodes: int = 200) -> str:
+    """What the final agents' values say, from each run's final checkpoint, on `episodes` fresh
+    evaluation users acting greedily: how often the agent picks the greedy-affinity oracle's
+    item, the click probability it gives away per step (p of the oracle's item − p of its own),
+    and the scale of Q against its spread over the candidates (OUT/diagnosis.json)."""
+    import torch
+
+    from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state
+    from afterstate_rl.distributed.run_folder import checkpoint_meta, read_run_config
+    from afterstate_rl.envs import recsim, task_kind
+    from afterstate_rl.envs.kinds import greedy_affinity
+    from afterstate_rl.learners import build
+
+    found: dict[str, list[dict]] = {}
+    for run_dir in sorted((out / "runs").glob("*-s*")):
+        variant = run_dir.name.rsplit("-s", 1)[0]
+        config = read_run_config(run_dir)
+        kind = task_kind(config.task, config.runtime.seed)
+        agent = build(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
+        load_agent_state(agent, latest_checkpoint(run_dir, checkpoint_meta(config, kind), load_replay=None))
+        p = kind.params
+        oracle = greedy_affinity(p.candidates, p.categories)
+        env = kind.make_eval_env(episodes, 12345)
+        obs, _ = env.reset(seed=12345)
+        agree, regret, q_mean, q_std = [], [], [], []
+        for _ in range(recsim.EPISODE_STEPS):
+            user, items = recsim.split_observation(obs, p.candidates, p.categories)
+            click = 1.0 / (1.0 + np.exp(p.score_skip - np.einsum("nd,nkd->nk", user, items)))
+            with torch.no_grad():
+                q = agent.policy.actor.scores(torch.as_tensor(obs)).numpy()
+            mine, best = q.argmax(1), oracle(obs)
+            agree.append(mine == best)
+            regret.append(click[np.arange(len(obs)), best] - click[np.arange(len(obs)), mine])
+            q_mean.append(q.mean(1))
+            q_std.append(q.std(1))
+            obs = env.step(mine)[0]
+        found.setdefault(variant, []).append({"seed": config.runtime.seed, "agreement": float(np.mean(agree)),
+                                              "click_regret": float(np.mean(regret)), "q_mean": float(np.mean(q_mean)),
+                                              "q_std": float(np.mean(q_std))})
+    (out / "diagnosis.json").write_text(json.dumps(found, indent=1))
+    lines = ["| recommender | seeds | picks the oracle's item | click probability given away per step (points) | mean Q | std of Q over candidates |",
+             "|---|---|---|---|---|---|"]
+    for variant, runs in found.items():
+        cell = {k: _mean_std([r[k] for r in runs]) for k in ("click_regret", "q_mean", "q_std")}
+        agreement = np.array([r["agreement"] for r in runs]) * 100
+        lines.append(f"| {LABELS.get(variant, variant)} | {len(runs)} | {agreement.mean():.0f} ± {agreement.std():.0f} % | "
+                     f"{_mean_std([r['click_regret'] * 100 for r in runs])} | {cell['q_mean']} | {cell['q_std']} |")
+    return "\n".join(lines)
 
 
 def throughput(seconds: float = 3.0) -> dict:
@@ -180,9 +233,13 @@ def throughput(seconds: float = 3.0) -> dict:
 
 
 def main() -> None:
-    parser = sweep_parser(4, 200_000, list(VARIANTS), "benchmarks/results/recsim")
+    parser = sweep_parser(4, 200_000, ["dqn", "as-dqn", "as-dqn-latent"], "benchmarks/results/recsim")
     parser.add_argument("--throughput", action="store_true", help="measure the env's speed (writes OUT/throughput.json)")
+    parser.add_argument("--diagnose", action="store_true", help="the final agents' choices against the oracle's (OUT/diagnosis.json)")
     args = parser.parse_args()
+    if args.diagnose:
+        print(diagnose(args.out))
+        return
     if args.throughput:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "throughput.json").write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "results": throughput()}, indent=1))

@@ -11,7 +11,7 @@ Model (n item categories; defaults in `RecSimParams`):
   - catalogue: M items e_i ∈ R^n from a Gaussian mixture with one centre per category, the unit
     vector of the category, spread `item_spread` (no sub-categories); drawn once from the
     catalogue seed, so training and evaluation envs of one run share it;
-  - candidates: K distinct catalogue items drawn uniformly at every step;
+  - candidates: K distinct catalogue items drawn uniformly at every step (`_offer`);
   - click: score = ⟨e_u, e_i⟩, p_click = e^score / (e^score + e^score_skip);
   - on a click, with y = `interest_step` ∈ [0, 1] and c the item's category,
       Δ = (−y|e_u,c| + y)·(1 − e_u,c); e_u,c ← e_u,c + Δ with probability (e_uᵀe_i + 1)/2
@@ -131,9 +131,21 @@ class RecSimVectorEnv(gym.vector.VectorEnv):
         self.elapsed[lanes] = 0
 
     def _offer(self, lanes: np.ndarray) -> None:
-        """K distinct catalogue items per lane: the K smallest of M uniform keys (one argpartition)."""
-        keys = self.np_random.random((len(lanes), self.params.catalogue_size))
-        self.offered[lanes] = np.argpartition(keys, self.params.candidates - 1, axis=1)[:, : self.params.candidates]
+        """K distinct catalogue items per lane, uniformly: K draws with replacement, redrawn for the
+        lanes that drew an item twice (rare while K² ≪ M); for a dense K the K smallest of M
+        uniform keys instead."""
+        k, m, rng = self.params.candidates, self.params.catalogue_size, self.np_random
+        if k * k > m:
+            self.offered[lanes] = np.argpartition(rng.random((len(lanes), m)), k - 1, axis=1)[:, :k]
+            return
+        picks = rng.integers(m, size=(len(lanes), k))
+        while True:
+            ordered = np.sort(picks, 1)
+            repeated = (ordered[:, 1:] == ordered[:, :-1]).any(1)
+            if not repeated.any():
+                break
+            picks[repeated] = rng.integers(m, size=(int(repeated.sum()), k))
+        self.offered[lanes] = picks
 
     def observation(self) -> np.ndarray:
         """(N, n + K·n) float32: interest, then the candidates' representations."""

@@ -82,6 +82,18 @@ def test_interest_stays_clipped_and_skips_leave_it_unchanged():
         assert env.interest.min() >= -1.0 and env.interest.max() <= 1.0
 
 
+@pytest.mark.parametrize("candidates, catalogue", [(5, 100), (10, 40)])  # redrawn repeats, and the dense K smallest keys
+def test_candidates_are_k_distinct_items_drawn_uniformly(candidates, catalogue):
+    env = users(20_000, categories=3, candidates=candidates, catalogue_size=catalogue)
+    ordered = np.sort(env.offered, 1)
+    assert (ordered[:, 1:] != ordered[:, :-1]).all() and env.offered.min() >= 0 and env.offered.max() < catalogue
+    counts = np.bincount(env.offered.ravel(), minlength=catalogue)
+    expected = 20_000 * candidates / catalogue
+    assert np.abs(counts - expected).max() < 5 * np.sqrt(expected)
+    first = np.bincount(env.offered[:, 0], minlength=catalogue)  # each position is uniform too
+    assert np.abs(first - 20_000 / catalogue).max() < 5 * np.sqrt(20_000 / catalogue)
+
+
 def test_candidates_are_distinct_items_and_episodes_end_by_time_limit_after_20_steps():
     env = users(64, categories=4, candidates=8, catalogue_size=8)  # K = M: every item, once each
     assert (np.sort(env.offered, 1) == np.arange(8)).all()
