@@ -1,4 +1,4 @@
-"""`afterstate` command line: `train`, `eval` and `report`. Turns flags and YAML into a RunConfig, nothing more."""
+"""`afterstate` command line: `train`, `eval`, `sweep` and `report`. Turns flags and YAML into a RunConfig, nothing more."""
 
 from __future__ import annotations
 
@@ -13,11 +13,12 @@ import yaml
 
 from afterstate_rl.distributed import CheckpointError, ConfigError, LocalRuntime, NonFiniteEnvError, RunConfig, evaluate_run, read_run_config
 from afterstate_rl import __version__
-from afterstate_rl.distributed.config import RuntimeConfig, read_yaml_config
+from afterstate_rl.distributed.config import RuntimeConfig, compose_preset, read_yaml_config
 from afterstate_rl.distributed.interrupts import RunInterrupted
 from afterstate_rl.distributed.metrics import MetricsError
 from afterstate_rl.distributed.report import ReportError, write_report
 from afterstate_rl.distributed.resources import ResourceError
+from afterstate_rl.distributed.sweep import GRID_KEYS, VARIANTS, Grid, load_grid, parse_seeds, plan_sweep, run_sweep
 from afterstate_rl.envs import TASKS, TaskConfig
 from afterstate_rl.envs.paint import DatasetError
 from afterstate_rl.learners import ALGOS, AlgoConfig
@@ -64,6 +65,26 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--video", type=Path, nargs="?", const=DEFAULT_VIDEO, metavar="PATH",
                     help="PaintGym: write an MP4 of the first episode, stroke by stroke "
                          "(default path: RUN_DIR/eval/checkpoint_step_<N>.mp4)")
+    sw = sub.add_parser("sweep", help="algorithms x tasks x seeds, each an ordinary run folder; parallel, on Ray with --address; resumable",
+                        description="Run every trial of a grid (algorithms or named variants x tasks x seeds x --vary values) as "
+                                    "run folders OUT/<variant>-<env>-s<seed>. Run the same command again to continue an "
+                                    "interrupted sweep: finished runs are skipped, unfinished ones resume from their checkpoints.",
+                        epilog=f"variants: {', '.join(VARIANTS)}\ngrid file keys: {', '.join(GRID_KEYS)}",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sw.add_argument("grid", nargs="?", type=Path, help="YAML grid file (configs/sweeps/*.yaml); flags below replace its entries")
+    sw.add_argument("--algo", nargs="+", metavar="ALGO", help="algorithms or variant names, e.g. sac as-sac as-sac-ar (default as-sac)")
+    sw.add_argument("--env", nargs="+", metavar="ENV", help="task ids (default: the preset's)")
+    sw.add_argument("--seeds", help="a count (5: seeds 0-4), or seeds and ranges (0-2,7) (default 1)")
+    sw.add_argument("--steps", type=int, help="total env steps per run (default: the preset's)")
+    sw.add_argument("--config", type=Path, help="YAML preset every trial starts from")
+    sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="a config key for every trial; repeatable")
+    sw.add_argument("--vary", action="append", default=[], metavar="KEY=[V1,V2]",
+                    help="one trial per value of KEY (a YAML list); repeatable: the product of all")
+    sw.add_argument("--out", type=Path, default=Path("runs/sweep"), help="folder of the run folders (default runs/sweep); on a cluster, "
+                                                                         "an absolute path every node shares")
+    sw.add_argument("--jobs", type=int, help="this machine: CPUs to fill (default: all); with --address: trials at once (default: as the cluster holds)")
+    sw.add_argument("--address", help="run the trials as Ray tasks on this cluster (auto, ray://host:port or host:port)")
+    sw.add_argument("--dry-run", action="store_true", help="list the trials and their state, run nothing")
     rep = sub.add_parser("report", help="tables and figures of the paper from run folders (nothing is re-run)",
                          description="Final-return table (Markdown and CSV), learning curves, Fig. 4 (Q landscape), Fig. 6 "
                                      "(learned vs GT models) and Fig. 3 (paint grids) from run folders.")
@@ -90,10 +111,11 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
         if args.no_progress:
             config = config.replace(progress=False)
         return config, args.resume, True
+    preset: dict = {}
     if args.config is not None:
         if not args.config.is_file():
             raise ConfigError(f"--config {args.config}: no such file")
-        flat.update(read_yaml_config(args.config))
+        preset = read_yaml_config(args.config)
     for name, key in (("algo", "algo"), ("env", "env"), ("steps", "total_steps"), ("seed", "seed"), ("runtime", "runtime"),
                       ("address", "address"), ("num_workers", "num_workers"), ("envs_per_worker", "envs_per_worker"),
                       ("samples_per_insert", "samples_per_insert")):
@@ -109,12 +131,73 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
             raise ConfigError(f"--set {item!r}: the value is not valid YAML (lists are written [1, 2], strings may be quoted)") from None
     if args.no_progress:
         flat["progress"] = False
+    flat, dropped = compose_preset(preset, flat)
+    if dropped:
+        print(f"afterstate: note: left out {', '.join(dropped)} of {args.config}: {flat.get('algo')} on {flat.get('env', preset.get('env'))} "
+              "does not read them", file=sys.stderr)
     config = RunConfig.from_flat(flat)
     run_dir = args.run_dir or Path("runs") / run_folder_name(config.algo.algo, config.task.env, config.runtime.seed,
                                                              time.strftime("%Y%m%d-%H%M%S"))
     if (run_dir / "config.yaml").exists():
         raise ConfigError(f"run folder {run_dir} already holds a run; continue it with --resume {run_dir} or choose another --run-dir")
     return config, run_dir, False
+
+
+def _sweep_grid(args: argparse.Namespace) -> Grid:
+    """The grid file (if any) with the flags on top; ConfigError for a bad value."""
+    grid = load_grid(args.grid) if args.grid is not None else Grid()
+    if args.algo:
+        grid.algos = list(args.algo)
+    if args.env:
+        grid.envs = {e: None for e in args.env}
+    if args.seeds is not None:
+        grid.seeds = parse_seeds(args.seeds)
+    if args.steps is not None:
+        grid.steps = args.steps
+    if args.config is not None:
+        grid.config = args.config
+    for item in args.overrides:
+        key, value = _key_value("--set", item)
+        grid.sets[key] = value
+    for item in args.vary:
+        key, value = _key_value("--vary", item)
+        if not isinstance(value, list) or not value:
+            raise ConfigError(f"--vary {item!r}: expected KEY=[V1, V2, ...], a YAML list of the values to sweep")
+        grid.vary[key] = value
+    if args.jobs is not None and args.jobs < 1:
+        raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
+    return grid
+
+
+def _key_value(flag: str, item: str) -> tuple[str, object]:
+    key, sep, value = item.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE")
+    try:
+        return key.strip(), (yaml.safe_load(value) if value.strip() else value)
+    except yaml.YAMLError:
+        raise ConfigError(f"{flag} {item!r}: the value is not valid YAML (lists are written [1, 2], strings may be quoted)") from None
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    trials = plan_sweep(_sweep_grid(args), args.out)  # every trial validated before anything runs
+    states = {s: [t for t in trials if t.state == s] for s in ("done", "resume", "restart", "new")}
+    print(f"sweep {args.out}: {len(trials)} runs: {len(states['done'])} done (skipped), {len(states['resume'])} to resume, "
+          f"{len(states['new']) + len(states['restart'])} to start")
+    if args.dry_run:
+        for t in trials:
+            at = f" at step {t.step}" if t.state in ("resume", "done") else ""
+            print(f"  {t.name}: {t.state}{at} of {t.total_steps}")
+        return 0
+    result = run_sweep(trials, args.out, args.jobs, args.address)
+    for name, why in result.failed.items():
+        print(f"afterstate: error: run {args.out / name} failed: {why}", file=sys.stderr)
+    if result.interrupted:
+        print(f"afterstate: sweep interrupted; continue it with the same command (finished runs are skipped)", file=sys.stderr)
+        return 130
+    print(f"sweep {args.out}: {len(result.done)} run(s) finished now, {len(result.skipped)} were done; "
+          f"report with: afterstate report {args.out}")
+    return 1 if result.failed else 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -130,6 +213,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 runtime = LocalRuntime(config, run_dir, resume=resume)
             last = runtime.run()
             print(f"run folder: {run_dir}  env steps: {runtime.env_step}  last eval return: {last.get('eval_return')}")
+        elif args.command == "sweep":
+            return _sweep(args)
         elif args.command == "report":
             columns = [c.strip() for c in args.columns.split(",") if c.strip()] if args.columns else None
             report = write_report(args.runs, args.out, columns)

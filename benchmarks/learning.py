@@ -25,17 +25,21 @@ from pathlib import Path
 import numpy as np
 from sweep import missing_runs, run_all, sweep_parser
 
+# The as-* variants here keep reward_in_actor=True (the AR form, the code default) explicitly: the
+# results in BENCHMARKS.md were recorded with it, before configs/pendulum.yaml became the paper's
+# "Ours" (reward_in_actor: false). For the paper's names and new sweeps use `afterstate sweep`.
+AR = {"reward_in_actor": True}
 VARIANTS = {
     "sac": {"algo": "sac"},
-    "as-sac": {"algo": "as-sac"},
-    "as-sac-gt": {"algo": "as-sac", "models": "ground-truth"},
+    "as-sac": {"algo": "as-sac", **AR},
+    "as-sac-gt": {"algo": "as-sac", "models": "ground-truth", **AR},
     "td3": {"algo": "td3"},
-    "as-td3": {"algo": "as-td3"},
+    "as-td3": {"algo": "as-td3", **AR},
     "ddpg": {"algo": "ddpg"},
-    "as-ddpg": {"algo": "as-ddpg"},
+    "as-ddpg": {"algo": "as-ddpg", **AR},
     # Learning parity of the distributed runtime: AS-SAC through Ray actors (2 env workers, the
     # rate limiter at the same 1 update per env step), against "as-sac" on the local runtime.
-    "as-sac-ray": {"algo": "as-sac", "runtime": "ray"},
+    "as-sac-ray": {"algo": "as-sac", "runtime": "ray", **AR},
 }
 THRESHOLD = -200.0
 EVAL_EVERY = 1_000
@@ -47,12 +51,12 @@ def run_ours(variant: str, seed: int, out: Path, steps: int) -> dict:
     import yaml
 
     from afterstate_rl.distributed import LocalRuntime, RunConfig
-    from afterstate_rl.distributed.config import flatten_yaml
+    from afterstate_rl.distributed.config import compose_preset, flatten_yaml
 
     torch.set_num_threads(1)
-    flat = flatten_yaml(yaml.safe_load(Path(PRESET).read_text()), PRESET)
-    flat.update(VARIANTS[variant], seed=seed, total_steps=steps, eval_interval=EVAL_EVERY, progress=False,
-                checkpoint_interval=steps, keep_checkpoints=1)
+    preset = flatten_yaml(yaml.safe_load(Path(PRESET).read_text()), PRESET)
+    flat, _ = compose_preset(preset, {**VARIANTS[variant], "seed": seed, "total_steps": steps, "eval_interval": EVAL_EVERY,
+                                      "progress": False, "checkpoint_interval": steps, "keep_checkpoints": 1})
     run_dir = out / f"{variant}-s{seed}"
     config = RunConfig.from_flat(flat)
     start = time.perf_counter()

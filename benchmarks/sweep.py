@@ -1,4 +1,8 @@
-"""The seed sweep both learning benchmarks share: flags, and running each missing (variant, seed)
+"""For sweeps of algorithms x tasks x seeds use `afterstate sweep` (distributed/sweep.py): run folders
+that `afterstate report` reads, on this machine or a Ray cluster, resumable. This module only keeps
+the benchmarks' own JSON-per-run sweeps (their results in BENCHMARKS.md) reproducible.
+
+The seed sweep the learning benchmarks share: flags, and running each missing (variant, seed)
 run in its own spawned process, `jobs` at a time. A finished run leaves <out>/<variant>-s<seed>.json,
 so an interrupted sweep continues where it stopped."""
 

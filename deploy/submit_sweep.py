@@ -1,5 +1,9 @@
 #!/usr/bin/env python
-"""Submit one Ray job per seed: a seed sweep spread over a Ray cluster.
+"""Submit one Ray job per seed: one arbitrary command spread over a Ray cluster.
+
+For grids of algorithms x tasks x seeds use ``afterstate sweep --address ...`` instead (run
+folders that ``afterstate report`` reads, a placement group per trial, resumable); this helper
+stays for submitting any other command once per seed through the job API.
 
 Each seed becomes its own job, ``<command> --seed K --run-dir <run-root>/<name>/seed<K>``,
 submitted through the cluster's job API (the dashboard port, reached on 127.0.0.1 through

@@ -228,27 +228,12 @@ class RunConfig:
                 raise ConfigError(f"models='ground-truth' needs exact models, which env={self.task.env!r} lacks; tasks with them: {', '.join(with_gt)}")
 
     def _refuse_keys_that_do_not_apply(self) -> None:
-        algo, base = self.algo.algo, self.algo.base
-        groups = [(_AFTERSTATE_KEYS, self.algo, self.algo.afterstate, "the afterstate algorithms (as-sac, as-td3, as-ddpg, as-dqn)"),
-                  (_SAC_KEYS, self.algo, base == "sac", "sac and as-sac"),
-                  (_DETERMINISTIC_KEYS, self.algo, base in ("td3", "ddpg"), "td3, ddpg, as-td3 and as-ddpg"),
-                  (_TD3_KEYS, self.algo, base == "td3", "td3 and as-td3"),
-                  (_ACTOR_KEYS, self.algo, not self.algo.discrete, "the actor-critics (sac, td3, ddpg and their as- forms)"),
-                  (_DQN_KEYS, self.algo, self.algo.discrete, "dqn and as-dqn"),
-                  (_AFTERSTATE_ACTOR_KEYS, self.algo, self.algo.afterstate and not self.algo.discrete, "as-sac, as-td3 and as-ddpg"),
-                  (_PAINT_KEYS, self.task, self.task.is_paint, "env afterstate_rl/PaintGym-v0"),
-                  (_RECSIM_KEYS, self.task, self.task.is_recsim, "env afterstate_rl/RecSim-v0"),
-                  (("model_maps",), self.algo, self.task.is_paint and self.algo.learned_models,
-                   "the learned PaintGym world model (as-* algorithms, models=learned, on afterstate_rl/PaintGym-v0)")]
-        for keys, section, applies, readers in groups:
-            if applies:
-                continue
-            defaults = type(section)()
-            changed = [k for k in keys if getattr(section, k) != getattr(defaults, k)]
-            if changed:
-                what = ", ".join(f"{k}={getattr(section, k)!r}" for k in changed)
-                raise ConfigError(f"{what} would be ignored: {'it applies' if len(changed) == 1 else 'they apply'} to {readers} only, "
-                                  f"and this run is algo={algo!r} on env={self.task.env!r}; remove {'it' if len(changed) == 1 else 'them'}")
+        algo = self.algo.algo
+        for changed, readers in _unused_settings(self.task, self.algo):
+            what = ", ".join(f"{k}={v!r}" for k, v in changed.items())
+            one = len(changed) == 1
+            raise ConfigError(f"{what} would be ignored: {'it applies' if one else 'they apply'} to {readers} only, "
+                              f"and this run is algo={algo!r} on env={self.task.env!r}; remove {'it' if one else 'them'}")
 
     # ----- derived settings of the Ray runtime -------------------------------------------------
     def _reachable_model_lead(self) -> int:
@@ -316,6 +301,70 @@ class RunConfig:
 
     def replace(self, **changes: Any) -> "RunConfig":
         return RunConfig.from_flat({**self.to_flat(), **changes})
+
+
+def _unused_settings(task: TaskConfig, algo: AlgoConfig) -> list[tuple[dict[str, Any], str]]:
+    """Settings changed from their defaults that this algorithm and task would not read: one
+    (key -> value, who reads them) per group of keys."""
+    base = algo.base
+    groups = [(_AFTERSTATE_KEYS, algo, algo.afterstate, "the afterstate algorithms (as-sac, as-td3, as-ddpg, as-dqn)"),
+              (_SAC_KEYS, algo, base == "sac", "sac and as-sac"),
+              (_DETERMINISTIC_KEYS, algo, base in ("td3", "ddpg"), "td3, ddpg, as-td3 and as-ddpg"),
+              (_TD3_KEYS, algo, base == "td3", "td3 and as-td3"),
+              (_ACTOR_KEYS, algo, not algo.discrete, "the actor-critics (sac, td3, ddpg and their as- forms)"),
+              (_DQN_KEYS, algo, algo.discrete, "dqn and as-dqn"),
+              (_AFTERSTATE_ACTOR_KEYS, algo, algo.afterstate and not algo.discrete, "as-sac, as-td3 and as-ddpg"),
+              (_PAINT_KEYS, task, task.is_paint, "env afterstate_rl/PaintGym-v0"),
+              (_RECSIM_KEYS, task, task.is_recsim, "env afterstate_rl/RecSim-v0"),
+              (("model_maps",), algo, task.is_paint and algo.learned_models,
+               "the learned PaintGym world model (as-* algorithms, models=learned, on afterstate_rl/PaintGym-v0)")]
+    unused = []
+    for keys, section, applies, readers in groups:
+        if applies:
+            continue
+        defaults = type(section)()
+        changed = {k: getattr(section, k) for k in keys if getattr(section, k) != getattr(defaults, k)}
+        if changed:
+            unused.append((changed, readers))
+    return unused
+
+
+def keys_that_do_not_apply(values: dict[str, Any]) -> list[str]:
+    """The keys of flat `values` (task and algorithm keys, as `RunConfig.from_flat` takes them) that
+    the run they describe would not read, which `RunConfig` refuses: e.g. `reward_in_actor=False`
+    with `algo=sac`. Raises ConfigError for a value the task or algorithm section itself refuses."""
+    sections: dict[str, dict[str, Any]] = {"task": {}, "algo": {}}
+    for key, value in values.items():
+        section = KEY_SECTION.get(key)
+        if section in sections:
+            sections[section][key] = _coerce(key, value, typing.get_type_hints(SECTIONS[section])[key])
+    try:
+        task, algo = TaskConfig(**sections["task"]), AlgoConfig(**sections["algo"])
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+    return list(dict.fromkeys(k for changed, _ in _unused_settings(task, algo) for k in changed))
+
+
+def compose_preset(preset: dict[str, Any], overrides: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """Flat keys of a preset with `overrides` on top (later wins), and the preset keys left out.
+
+    A preset's algorithm or task settings belong to the algorithm and task it names: when
+    `overrides` choose another `algo` or `env` (e.g. `--algo sac` over a preset for AS-SAC that
+    sets `reward_in_actor: false`), the preset's keys the chosen run would not read are dropped
+    instead of refused; keys given in `overrides` are never dropped, so `--algo sac --set
+    critic_input=afterstate` is still refused by `RunConfig`.
+    """
+    flat = {**preset, **overrides}
+    moved = [k for k in ("algo", "env") if k in overrides and str(overrides[k]) != str(preset.get(k, getattr(
+        AlgoConfig() if k == "algo" else TaskConfig(), k)))]
+    if not moved:
+        return flat, []
+    dropped = [k for k in keys_that_do_not_apply(flat) if k in preset and k not in overrides]
+    for key in dropped:
+        del flat[key]
+    return flat, dropped
 
 
 def read_yaml_config(path: Path) -> dict[str, Any]:

@@ -28,7 +28,7 @@ from afterstate_rl.distributed.interrupts import RunInterrupted, StopRequests
 from afterstate_rl.distributed.local import NonFiniteEnvError
 from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, ReplayActor, WeightStore, learner_state_path
 from afterstate_rl.distributed.replay import load_replay
-from afterstate_rl.distributed.resources import ResourceError, check_resources
+from afterstate_rl.distributed.resources import ResourceError, actor_requests, check_resources, placement_bundles
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
@@ -38,7 +38,6 @@ from afterstate_rl.learners.agent import merge_states, split_state
 RESTART = {"max_restarts": -1, "max_task_retries": -1}
 POLL_S = 0.5
 CALL_TIMEOUT_S = 60.0
-WORKER_CPUS = REPLAY_CPUS = 0.25
 
 
 def _start_failure(name: str, exc: Exception) -> None:
@@ -112,29 +111,41 @@ class RayRuntime:
 
     # ----- actors --------------------------------------------------------------------------
     def resource_requests(self) -> dict[str, dict[str, float]]:
-        """Every actor's Ray resource request, by the name errors and events use."""
-        rt = self.config.runtime
-        worker = {"CPU": WORKER_CPUS, **({rt.worker_resource: 1.0} if rt.worker_resource else {})}
-        requests = {f"env worker {i}": worker for i in range(rt.num_workers)}
-        requests["replay"] = {"CPU": REPLAY_CPUS}
-        for role in self.roles:
-            requests[f"{role} learner"] = {"CPU": getattr(rt, f"{role}_learner_cpus"), "GPU": getattr(rt, f"{role}_learner_gpus")}
-        return requests
+        """Every actor's Ray resource request, by the name errors and events use (`resources.actor_requests`)."""
+        return actor_requests(self.config)
+
+    def _placement(self) -> Any:
+        """actor name -> its scheduling strategy inside the placement group this driver runs in
+        (`afterstate sweep` reserves one per run: `resources.placement_bundles`), or None outside one."""
+        from ray.util.placement_group import get_current_placement_group
+        from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
+
+        group = get_current_placement_group()
+        if group is None:
+            return None
+        _, index = placement_bundles(self.resource_requests(), {})
+        return lambda name: PlacementGroupSchedulingStrategy(group, placement_group_bundle_index=index.get(name, 0),
+                                                             placement_group_capture_child_tasks=False)
 
     def _start_actors(self) -> None:
         c, rt = self.config, self.config.runtime
         check_resources(self.resource_requests(), rt.resource_wait_s)
         flat = c.to_flat()
+        placed = self._placement()
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
-        self.store = WeightStore.options(**RESTART, scheduling_strategy=here).remote(str(self.run_dir))
-        # The replay lives on the driver's node: it restores from snapshots in the run folder.
-        self.replay = ReplayActor.options(**RESTART, scheduling_strategy=here).remote(flat, self.roles, str(self.run_dir))
+        # The replay lives on the driver's node: it restores from snapshots in the run folder. In a
+        # sweep's placement group, bundle 0 is the driver's, so the replay and the store share it.
+        self.store = WeightStore.options(**RESTART, scheduling_strategy=placed("weight store") if placed else here).remote(str(self.run_dir))
+        self.replay = ReplayActor.options(**RESTART, scheduling_strategy=placed("replay") if placed else here).remote(
+            flat, self.roles, str(self.run_dir))
         if self.initial_parts is not None:  # the store owns the resumed state: a learner restarted at any moment finds it
             ray.get([self.store.publish.remote(f"{role}_state", int(part["counters"][f"{role}_updates"]), part)
                      for role, part in self.initial_parts.items()], timeout=CALL_TIMEOUT_S)
         self.learners = {
             role: LearnerActor.options(**RESTART, num_cpus=getattr(rt, f"{role}_learner_cpus"),
-                                       num_gpus=getattr(rt, f"{role}_learner_gpus")).remote(role, flat, self.replay, self.store)
+                                       num_gpus=getattr(rt, f"{role}_learner_gpus"),
+                                       **({"scheduling_strategy": placed(f"{role} learner")} if placed else {})
+                                       ).remote(role, flat, self.replay, self.store)
             for role in self.roles}
         for name, actor in [("replay", self.replay), *((f"{r} learner", l) for r, l in self.learners.items())]:
             try:  # constructed, or the reason it could not be
@@ -149,7 +160,8 @@ class RayRuntime:
         worker_options: dict[str, Any] = {**RESTART, "scheduling_strategy": "SPREAD"}
         if rt.worker_resource:
             worker_options["resources"] = {rt.worker_resource: 1}
-        self.workers = [EnvWorker.options(**worker_options).remote(flat, i, self.replay, self.store) for i in range(rt.num_workers)]
+        self.workers = [EnvWorker.options(**{**worker_options, **({"scheduling_strategy": placed(f"env worker {i}")} if placed else {})}
+                                          ).remote(flat, i, self.replay, self.store) for i in range(rt.num_workers)]
         self.running = {w.run.remote(): f"worker {i}" for i, w in enumerate(self.workers)}
         self.running.update({learner.run.remote(): f"{role} learner" for role, learner in self.learners.items()})
         self.pids: dict[str, int] = {}
