@@ -10,6 +10,7 @@ not a transition; keeping it out of replay is the classic Gymnasium 1.x bug this
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 from typing import Callable
@@ -124,12 +125,13 @@ class TaskConfig:
     data_path: str | None = None
     dataset_limit: int | None = None
     reward: str = "l2"
-    categories: int = 10
-    candidates: int = 10
-    catalogue_size: int = 1000
-    score_skip: float = 0.0
-    interest_step: float = 0.1
-    item_spread: float = 0.1
+    # RecSim's keys, with envs.recsim.RecSimParams' defaults (one place for the values)
+    categories: int = recsim.RecSimParams.categories
+    candidates: int = recsim.RecSimParams.candidates
+    catalogue_size: int = recsim.RecSimParams.catalogue_size
+    score_skip: float = recsim.RecSimParams.score_skip
+    interest_step: float = recsim.RecSimParams.interest_step
+    item_spread: float = recsim.RecSimParams.item_spread
 
     def __post_init__(self) -> None:
         task_spec(self.env)
@@ -167,7 +169,7 @@ class TaskConfig:
         return self.env == recsim.ENV_ID
 
     def recsim_params(self) -> recsim.RecSimParams:
-        return recsim.RecSimParams(self.categories, self.candidates, self.catalogue_size, self.score_skip, self.interest_step, self.item_spread)
+        return recsim.RecSimParams(**{f.name: getattr(self, f.name) for f in dataclasses.fields(recsim.RecSimParams)})
 
     @property
     def episode_steps(self) -> int:
