@@ -23,7 +23,11 @@ from afterstate_rl.learners import ALGOS, AlgoConfig
 RUNTIMES = ("local", "ray")
 # Keys that only some algorithms or tasks read: set to anything but their default elsewhere, they
 # would be silently ignored, so RunConfig refuses them (key -> (who reads it, does this run?)).
-_AFTERSTATE_KEYS = ("critic_input", "reward_in_actor", "models", "imagined_termination", "model_hidden", "model_latent", "model_lr")
+_AFTERSTATE_KEYS = ("critic_input", "reward_in_actor", "imagined_termination")  # every afterstate critic, mbpo-as's too
+_AFTERSTATE_MODEL_KEYS = ("models", "model_hidden", "model_latent")  # the as- algorithms' MLP world model (MBPO has its ensemble)
+_MODEL_LR_KEYS = ("model_lr",)  # any learned model: the as- algorithms' and MBPO's ensemble
+_MBPO_KEYS = ("ensemble_size", "elites", "ensemble_hidden", "model_train_every", "model_max_epochs", "rollout_batch_size",
+              "rollout_schedule", "epoch_length", "model_retain_epochs", "real_ratio")
 _SAC_KEYS = ("init_alpha", "alpha_lr", "target_entropy")
 _DETERMINISTIC_KEYS = ("exploration_noise",)
 _TD3_KEYS = ("target_noise", "target_noise_clip", "policy_delay")
@@ -199,6 +203,11 @@ class RunConfig:
                                   f"items to choose from: use one of {', '.join(discrete)}")
             raise ConfigError(f"algo={self.algo.algo!r} chooses among candidate items; env={self.task.env!r} has continuous "
                               f"actions: use one of {', '.join(a for a in ALGOS if a not in discrete)}")
+        if self.algo.mbpo and self.runtime.runtime == "ray":
+            raise ConfigError(f"algo={self.algo.algo!r} runs on runtime='local' only: on Ray the model learner would make the branched "
+                              "rollouts into a model buffer the policy learner samples, which is not built yet (issue 14)")
+        if self.algo.mbpo and (self.task.is_paint or task_spec(self.task.env).kind != "vector"):
+            raise ConfigError(f"algo={self.algo.algo!r} needs a state-vector task (Pendulum-v1 or a MuJoCo task), not env={self.task.env!r}")
         if self.runtime.runtime == "ray" and self.rate_limiter() is not None:
             spi, tolerance = self.rate_limiter()
             try:
@@ -307,13 +316,17 @@ def _unused_settings(task: TaskConfig, algo: AlgoConfig) -> list[tuple[dict[str,
     """Settings changed from their defaults that this algorithm and task would not read: one
     (key -> value, who reads them) per group of keys."""
     base = algo.base
-    groups = [(_AFTERSTATE_KEYS, algo, algo.afterstate, "the afterstate algorithms (as-sac, as-td3, as-ddpg, as-dqn)"),
-              (_SAC_KEYS, algo, base == "sac", "sac and as-sac"),
+    groups = [(_AFTERSTATE_KEYS, algo, algo.afterstate, "the afterstate algorithms (as-sac, as-td3, as-ddpg, as-dqn, mbpo-as)"),
+              (_AFTERSTATE_MODEL_KEYS, algo, algo.afterstate and not algo.mbpo,
+               "the afterstate algorithms (as-sac, as-td3, as-ddpg, as-dqn; mbpo-as imagines with MBPO's ensemble)"),
+              (_MODEL_LR_KEYS, algo, algo.afterstate or algo.mbpo, "the algorithms with learned models (as-*, mbpo, mbpo-as)"),
+              (_MBPO_KEYS, algo, algo.mbpo, "mbpo and mbpo-as"),
+              (_SAC_KEYS, algo, base == "sac", "sac, as-sac, mbpo and mbpo-as"),
               (_DETERMINISTIC_KEYS, algo, base in ("td3", "ddpg"), "td3, ddpg, as-td3 and as-ddpg"),
               (_TD3_KEYS, algo, base == "td3", "td3 and as-td3"),
-              (_ACTOR_KEYS, algo, not algo.discrete, "the actor-critics (sac, td3, ddpg and their as- forms)"),
+              (_ACTOR_KEYS, algo, not algo.discrete, "the actor-critics (sac, td3, ddpg, their as- forms, mbpo, mbpo-as)"),
               (_DQN_KEYS, algo, algo.discrete, "dqn and as-dqn"),
-              (_AFTERSTATE_ACTOR_KEYS, algo, algo.afterstate and not algo.discrete, "as-sac, as-td3 and as-ddpg"),
+              (_AFTERSTATE_ACTOR_KEYS, algo, algo.afterstate and not algo.discrete, "as-sac, as-td3, as-ddpg and mbpo-as"),
               (_PAINT_KEYS, task, task.is_paint, "env afterstate_rl/PaintGym-v0"),
               (_RECSIM_KEYS, task, task.is_recsim, "env afterstate_rl/RecSim-v0"),
               (("model_maps",), algo, task.is_paint and algo.learned_models,

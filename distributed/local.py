@@ -8,6 +8,7 @@ Schedule says when to evaluate, log a metrics row and checkpoint.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ from afterstate_rl.distributed.replay import load_replay, make_replay
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
-from afterstate_rl.learners import Agent, build, configure_torch
+from afterstate_rl.learners import Agent, MBPOAgent, build, configure_torch
 
 
 class NonFiniteEnvError(RuntimeError):
@@ -53,6 +54,7 @@ class _Window:
     losses: dict[str, torch.Tensor]
     loss_count: int
     episode_returns: list[float]
+    latest: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)  # the agent's after-collect metrics, newest wins
 
 
 class LocalRuntime:
@@ -68,7 +70,7 @@ class LocalRuntime:
         self.kind = task_kind(task, rt.seed, self.device)
         self.env = self.kind.make_vector(task.num_envs, rt.seed)
         self.eval_env = self.kind.make_eval_env(rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
-        self.agent: Agent = build(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec, self.device)
+        self.agent: Agent | MBPOAgent = build(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec, self.device)
         self.learned_reward = self.kind.learned_reward()  # a reward the task trains alongside the agent, or None
         self.storage = self.kind.storage(task.num_envs)
         self.replay = make_replay(self.storage, rt.buffer_size)
@@ -175,6 +177,7 @@ class LocalRuntime:
             "eval_return": self.last_eval if evaluated else None,
         }
         row.update({k: float(v) / window.loss_count for k, v in window.losses.items()})
+        row.update({k: float(v) for k, v in window.latest.items()})
         self.metrics.append(row)
         self.metrics.flush()
         return _Window(now, self.env_step, self.updates, {}, 0, [])
@@ -196,6 +199,8 @@ class LocalRuntime:
                     bar.update(self.env_step - phase_start)
                     # Updates are owed for env steps taken after warm-up: C = ratio · (T·N) per phase.
                     self.update_credit += rt.updates_per_step * max(0, self.env_step - max(phase_start, rt.warmup_steps))
+                    if self.env_step > rt.warmup_steps:  # MBPO fits its model and rolls out here; the replay is only read
+                        window.latest.update(self.agent.after_collect(self.replay, self.env_step))
                     if len(self.replay) >= algo.batch_size:
                         for _ in range(int(self.update_credit)):
                             self._update(window)

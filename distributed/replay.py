@@ -75,6 +75,11 @@ class ReplayBuffer:
         self.size = min(self.size + n, self.capacity)
         self.inserted += n
 
+    def contents(self) -> dict[str, np.ndarray]:
+        """The filled rows of every field, (size, ...) views in storage order (not copies: read only).
+        MBPO fits its model on all of them."""
+        return {name: array[: self.size] for name, array in self._data.items()}
+
     def sample_rows(self, batch_size: int, rng: np.random.Generator, num_batches: int | None = None) -> dict[str, np.ndarray]:
         """`batch_size` rows drawn uniformly with replacement, shaped (B, ...); with
         `num_batches` = k, k independent batches at once, shaped (k, B, ...)."""

@@ -16,6 +16,7 @@ from afterstate_rl.envs import TaskSpec, task_spec
 from afterstate_rl.learners.batch import Batch
 from afterstate_rl.learners.candidate_learner import CandidateLearner, CandidatePolicy, make_candidate_model, make_candidate_policy
 from afterstate_rl.learners.config import AlgoConfig
+from afterstate_rl.learners.mbpo import MBPOAgent
 from afterstate_rl.learners.model_learner import ModelLearner
 from afterstate_rl.learners.networks import ObsShape, obs_shape
 from afterstate_rl.learners.policy_learner import Metrics, Policy, PolicyLearner
@@ -95,6 +96,11 @@ class Agent:
         self.policy_learner, self.model_learner = policy_learner, model_learner
         self.policy: Policy | CandidatePolicy = policy_learner.policy
 
+    def after_collect(self, replay: object, env_step: int) -> Metrics:
+        """The runtime's hook after each collect past the warm-up: nothing for these agents (MBPO
+        fits its model and rolls out here, learners.mbpo)."""
+        return {}
+
     def update(self, batch: Batch) -> Metrics:
         """Algorithm 1's update step: the world model, then the critic (and actor) on one batch."""
         metrics = self.model_learner.update(batch) if self.model_learner is not None else {}
@@ -147,11 +153,16 @@ def split_state(state: dict) -> tuple[dict, dict | None]:
     return policy, {"model": state["model"], "model_opt": state["model_opt"], "counters": {"model_updates": counters["model_updates"]}}
 
 
-def build(config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int, task: TaskSpec | str, device: str | torch.device = "cpu") -> Agent:
+def build(config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int, task: TaskSpec | str,
+          device: str | torch.device = "cpu") -> Agent | MBPOAgent:
     """The agent `config` describes for a task (its TaskSpec, e.g. a TaskKind's `spec`, or a task
     id) with this observation size (or (C, H, W) image shape) and action size, on `device`."""
     task = task if isinstance(task, TaskSpec) else task_spec(task)
     shape, device = obs_shape(obs_dim), torch.device(device)
+    if config.mbpo:
+        if len(shape) != 1:
+            raise ValueError(f"algo={config.algo!r} needs vector observations, not shape {shape}")
+        return MBPOAgent(config, shape[0], act_dim, task, device)
     model = _place(make_model(config, shape, act_dim, task), shape, device)
     model_learner = make_model_learner(config, shape, act_dim, task, device, model) if config.learned_models else None
     return Agent(make_policy_learner(config, shape, act_dim, task, device, model), model_learner)

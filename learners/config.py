@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-ALGOS = ("sac", "td3", "ddpg", "as-sac", "as-td3", "as-ddpg", "dqn", "as-dqn")
+ALGOS = ("sac", "td3", "ddpg", "as-sac", "as-td3", "as-ddpg", "dqn", "as-dqn", "mbpo", "mbpo-as")
+MBPO_ALGOS = ("mbpo", "mbpo-as")  # SAC on a mix of real and imagined (branched-rollout) transitions (Janner et al. 2019)
 DISCRETE_BASES = ("dqn",)  # act by scoring a task's candidate actions (RecSim), not with an actor network
 CRITIC_INPUTS = ("state-afterstate", "afterstate", "state-latent", "latent")
 MODELS = ("learned", "ground-truth")
@@ -68,6 +69,17 @@ class AlgoConfig:
     epsilon_final: float = 0.05
     epsilon_decay_updates: int = 5_000
     double_q: bool = False  # Double DQN's bootstrap: argmax by the online network, value by the target
+    # MBPO (mbpo, mbpo-as; Janner et al. 2019, the defaults of its PyTorch port Xingyu-Lin/mbpo_pytorch)
+    ensemble_size: int = 7  # Gaussian dynamics-and-reward networks
+    elites: int = 5  # members with the lowest held-out MSE, the ones rollouts sample from
+    ensemble_hidden: int = 200  # width of each member's 4 hidden layers
+    model_train_every: int = 250  # env steps between two model fits (each followed by a rollout)
+    model_max_epochs: int | None = None  # cap on epochs per fit (None: early stopping alone, as the original)
+    rollout_batch_size: int = 100_000  # real start states per rollout
+    rollout_schedule: tuple[int, ...] | None = None  # (min_epoch, max_epoch, min_length, max_length); None: the task's (learners.mbpo)
+    epoch_length: int = 1_000  # env steps per MBPO epoch (the schedule's unit)
+    model_retain_epochs: int = 1  # the model buffer holds this many epochs of rollouts
+    real_ratio: float = 0.05  # share of real transitions in each policy batch
     model_maps: str = "full"  # PaintGym's cVAE: stroke opacity/colour maps decoded at "full" or "half" resolution (upsampled; ~1.8x faster)
 
     def __post_init__(self) -> None:
@@ -96,17 +108,42 @@ class AlgoConfig:
         for name in ("epsilon_start", "epsilon_final"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("ensemble_size", "elites", "ensemble_hidden", "model_train_every", "rollout_batch_size", "epoch_length",
+                     "model_retain_epochs"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.elites > self.ensemble_size:
+            raise ValueError(f"elites={self.elites} must be <= ensemble_size={self.ensemble_size}")
+        if self.model_max_epochs is not None and self.model_max_epochs < 1:
+            raise ValueError(f"model_max_epochs must be >= 1 or null, got {self.model_max_epochs}")
+        if not 0.0 <= self.real_ratio <= 1.0:
+            raise ValueError(f"real_ratio must be in [0, 1], got {self.real_ratio}")
+        if self.rollout_schedule is not None:
+            schedule = self.rollout_schedule
+            if len(schedule) != 4 or schedule[0] < 0 or schedule[1] < schedule[0] or schedule[2] < 1 or schedule[3] < 1:
+                raise ValueError(f"rollout_schedule={list(schedule)} must be [min_epoch, max_epoch, min_length, max_length] with "
+                                 "0 <= min_epoch <= max_epoch and lengths >= 1, e.g. Hopper's [20, 100, 1, 15]")
+        if self.algo == "mbpo-as" and self.critic_input in ("state-latent", "latent"):
+            raise ValueError(f"critic_input={self.critic_input!r} needs a dynamics encoder's latent, which MBPO's Gaussian ensemble "
+                             "does not have; mbpo-as takes state-afterstate or afterstate")
         if self.models == "ground-truth" and self.critic_input in ("state-latent", "latent"):
             raise ValueError(f"critic_input={self.critic_input!r} needs a learned dynamics encoder; it cannot be combined with models='ground-truth'")
 
     @property
     def afterstate(self) -> bool:
-        return self.algo.startswith("as-")
+        """An afterstate critic V(s, f_trans(s, a)): the as- algorithms and mbpo-as."""
+        return self.algo.startswith("as-") or self.algo == "mbpo-as"
+
+    @property
+    def mbpo(self) -> bool:
+        """MBPO or MBPO + AS: a Gaussian ensemble, branched rollouts, a model buffer (learners.mbpo)."""
+        return self.algo in MBPO_ALGOS
 
     @property
     def learned_models(self) -> bool:
-        """An afterstate agent whose models are trained on replay (it has a model learner)."""
-        return self.afterstate and self.models == "learned"
+        """An afterstate agent whose models a ModelLearner trains on replay batches (MBPO's
+        ensemble is fitted by its own agent instead, so mbpo-as is not one)."""
+        return self.afterstate and self.models == "learned" and not self.mbpo
 
     @property
     def discrete(self) -> bool:
@@ -115,5 +152,5 @@ class AlgoConfig:
 
     @property
     def base(self) -> str:
-        """The underlying algorithm: 'sac', 'td3', 'ddpg' (actor-critics) or 'dqn'."""
-        return self.algo.removeprefix("as-")
+        """The underlying algorithm: 'sac', 'td3', 'ddpg' (actor-critics; MBPO's is SAC) or 'dqn'."""
+        return "sac" if self.mbpo else self.algo.removeprefix("as-")

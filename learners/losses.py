@@ -82,3 +82,28 @@ def greedy(target_values: torch.Tensor, online_values: torch.Tensor | None = Non
     values are given (Double DQN, van Hasselt et al. 2016). target_values, online_values: (B, K)."""
     index = (online_values if online_values is not None else target_values).argmax(1)
     return target_values.gather(1, index[:, None]).squeeze(1), index
+
+
+# ----- MBPO's probabilistic ensemble (Janner et al. 2019, after PETS: Chua et al. 2018) -----------
+def gaussian_ensemble_nll(
+    mean: torch.Tensor,  # (n, B, D) each member's predicted mean of [Δs, r]
+    log_var: torch.Tensor,  # (n, B, D) its log-variance, already soft-bounded
+    target: torch.Tensor,  # (n, B, D) or (B, D): the members' own targets
+) -> torch.Tensor:
+    """Σ_members mean_{B,D}[(μ − y)² · e^(−log σ²) + log σ²]: the Gaussian negative log-likelihood
+    of PETS (Chua et al. 2018, Eq. 1) up to constants and a factor ½, as the MBPO port
+    (Xingyu-Lin/mbpo_pytorch `EnsembleModel.loss`) sums it over members."""
+    return (((mean - target).pow(2) * torch.exp(-log_var)).mean((1, 2)) + log_var.mean((1, 2))).sum()
+
+
+def log_var_bound_penalty(max_log_var: torch.Tensor, min_log_var: torch.Tensor, weight: float = 0.01) -> torch.Tensor:
+    """weight·(Σ max log σ² − Σ min log σ²): keeps the learned soft bounds of the log-variance
+    tight (PETS appendix A.1; 0.01 in MBPO). Without it the bounds only ever widen."""
+    return weight * (max_log_var.sum() - min_log_var.sum())
+
+
+def soft_bound_log_var(log_var: torch.Tensor, max_log_var: torch.Tensor, min_log_var: torch.Tensor) -> torch.Tensor:
+    """log σ² softly clamped into [min, max] (PETS appendix A.1):
+    l ← max − softplus(max − l), then l ← min + softplus(l − min); smooth, so the bounds learn."""
+    log_var = max_log_var - F.softplus(max_log_var - log_var)
+    return min_log_var + F.softplus(log_var - min_log_var)

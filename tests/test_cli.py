@@ -10,7 +10,9 @@ from afterstate_rl.cli import main, run_folder_name
 from conftest import applicable, as_sets as sets
 from afterstate_rl.learners import ALGOS, AlgoConfig
 
-ACTOR_CRITICS = [a for a in ALGOS if not AlgoConfig(algo=a).discrete]  # the DQN family runs on RecSim: test_recsim.py
+# The DQN family runs on RecSim: test_recsim.py. MBPO's defaults are not tiny (a 7x200 ensemble, rollouts of 100K rows):
+# tests/test_mbpo.py trains mbpo and mbpo-as end to end on a cut of them.
+ACTOR_CRITICS = [a for a in ALGOS if not AlgoConfig(algo=a).discrete and not AlgoConfig(algo=a).mbpo]
 
 
 @pytest.mark.parametrize("env", ["Pendulum-v1", "HalfCheetah-v5"])
@@ -57,7 +59,7 @@ def test_preset_and_overrides(tmp_path, tiny):
         (["--seed", "-1"], "seed must be an integer in [0, 2**32), got -1"),
         (["--algo", "sac", "--set", "critic_input=afterstate"], "critic_input='afterstate' would be ignored: it applies to the afterstate"),
         (["--set", "canvas_size=32"], "canvas_size=32 would be ignored: it applies to env afterstate_rl/PaintGym-v0 only"),
-        (["--algo", "td3", "--set", "init_alpha=0.5"], "init_alpha=0.5 would be ignored: it applies to sac and as-sac only"),
+        (["--algo", "td3", "--set", "init_alpha=0.5"], "init_alpha=0.5 would be ignored: it applies to sac, as-sac, mbpo and mbpo-as only"),
         (["--steps", "1000"], "warmup_steps=1000 must be < total_steps=1000"),
         (["--set", "hidden_sizes=[64,"], "the value is not valid YAML"),
     ],

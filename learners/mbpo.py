@@ -1,0 +1,243 @@
+"""MBPO (Janner et al. 2019) and MBPO + AS on the project's SAC: the agent, its rollout-length
+schedule and its model buffer.
+
+Every `model_train_every` env steps (250) the agent fits its Gaussian ensemble
+(`mbpo_model`) on every real transition, then makes branched rollouts: `rollout_batch_size`
+start states drawn uniformly from the real replay, each rolled `k` steps with the current policy
+π(·|s) through the ensemble (one elite per row, TS1), where k follows the task's rollout-length
+schedule. Imagined next states are judged by the task's known termination function; a row that
+terminates is stored (with d₁ = 1) and not rolled further. Imagined transitions go to the model
+buffer only, a ring sized to hold `model_retain_epochs` epochs of rollouts; the real replay is
+only ever read. Each policy update (the runtime's `updates_per_step` per env step, 20 in the
+original) trains SAC on a batch of which `real_ratio` (5%) is real and the rest imagined.
+
+MBPO + AS (`mbpo-as`) is the same with AS-SAC's afterstate critic, imagining its Eq. 2 target and
+Eq. 3 actor objective with the ensemble's elite mean (`GaussianEnsemble.step`).
+
+The runtime seam: the local runtime calls `after_collect(replay, env_step)` after each collect
+past the warm-up (the only place the agent sees the real replay and the env step), and
+`update(batch)` per update with a real replay batch, as for every agent.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from afterstate_rl.envs import TaskSpec
+from afterstate_rl.learners.batch import FIELDS, Batch
+from afterstate_rl.learners.config import AlgoConfig
+from afterstate_rl.learners.mbpo_model import EnsembleLearner, GaussianEnsemble
+from afterstate_rl.learners.policy_learner import Metrics, Policy, PolicyLearner
+
+# (min_epoch, max_epoch, min_length, max_length) per task: the original MBPO configs
+# (mbpo/examples/config/*.py; the port's defaults for tasks it has no config for).
+ROLLOUT_SCHEDULES: dict[str, tuple[int, int, int, int]] = {
+    "Hopper-v5": (20, 100, 1, 15),
+    "Walker2d-v5": (20, 150, 1, 1),
+    "HalfCheetah-v5": (20, 150, 1, 1),
+    "Ant-v5": (20, 100, 1, 25),
+    "Humanoid-v5": (20, 300, 1, 25),
+}
+DEFAULT_ROLLOUT_SCHEDULE = (20, 100, 1, 1)  # tasks the original did not run: one-step rollouts
+
+
+def rollout_schedule(config: AlgoConfig, task_id: str) -> tuple[int, int, int, int]:
+    """The configured schedule, else the task's from the original MBPO, else 1-step rollouts."""
+    if config.rollout_schedule is not None:
+        return tuple(int(v) for v in config.rollout_schedule)  # type: ignore[return-value]
+    return ROLLOUT_SCHEDULES.get(task_id, DEFAULT_ROLLOUT_SCHEDULE)
+
+
+def rollout_length(epoch: int, schedule: tuple[int, ...]) -> int:
+    """k at MBPO epoch `epoch`: min_length until min_epoch, rising linearly to max_length at
+    max_epoch, then held (the original's `set_rollout_length`, int() of the interpolation)."""
+    min_epoch, max_epoch, min_length, max_length = schedule
+    fraction = 1.0 if max_epoch == min_epoch else (epoch - min_epoch) / (max_epoch - min_epoch)
+    fraction = min(max(fraction, 0.0), 1.0)
+    return int(fraction * (max_length - min_length) + min_length)
+
+
+def model_buffer_capacity(config: AlgoConfig, length: int) -> int:
+    """Rows of `model_retain_epochs` epochs of k-step rollouts: retain · k · rollout_batch_size ·
+    epoch_length / model_train_every (the original's `resize_model_pool`)."""
+    rollouts_per_epoch = config.rollout_batch_size * config.epoch_length / config.model_train_every
+    return max(1, int(config.model_retain_epochs * length * rollouts_per_epoch))
+
+
+class ModelBuffer:
+    """A ring of imagined transitions as tensors on the agent's device: obs, next_obs (C, obs_dim),
+    action (C, act_dim), reward, terminated (C,). The oldest rows go first; `resize` keeps the newest."""
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, device: torch.device) -> None:
+        self.obs_dim, self.act_dim, self.device = obs_dim, act_dim, device
+        self.capacity, self.size, self._next = 0, 0, 0
+        self.data: dict[str, torch.Tensor] = {}
+        self.resize(capacity)
+
+    def _empty(self, capacity: int) -> dict[str, torch.Tensor]:
+        shapes = {"obs": (self.obs_dim,), "action": (self.act_dim,), "reward": (), "next_obs": (self.obs_dim,), "terminated": ()}
+        return {f: torch.zeros((capacity, *shapes[f]), device=self.device) for f in FIELDS}
+
+    def __len__(self) -> int:
+        return self.size
+
+    def rows(self) -> dict[str, torch.Tensor]:
+        """The stored rows oldest first, (size, ...) per field."""
+        order = (torch.arange(self.size, device=self.device) + (self._next - self.size)) % max(self.capacity, 1)
+        return {f: t[order] for f, t in self.data.items()}
+
+    def resize(self, capacity: int) -> None:
+        """A new capacity, keeping the newest min(size, capacity) rows."""
+        if capacity == self.capacity:
+            return
+        kept = {f: t[-capacity:] for f, t in self.rows().items()} if self.size else {}
+        self.data, self.capacity = self._empty(capacity), capacity
+        self.size = self._next = 0
+        if kept:
+            self.add(**kept)
+
+    def add(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor) -> None:
+        """Insert n rows (n ≤ capacity kept: the newest)."""
+        values = {"obs": obs, "action": action, "reward": reward, "next_obs": next_obs, "terminated": terminated.float()}
+        n = obs.shape[0]
+        if n > self.capacity:
+            values, n = {f: v[-self.capacity:] for f, v in values.items()}, self.capacity
+        idx = (torch.arange(n, device=self.device) + self._next) % self.capacity
+        for f, v in values.items():
+            self.data[f][idx] = v.to(self.device, torch.float32)
+        self._next = (self._next + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, batch_size: int) -> Batch:
+        """`batch_size` rows uniformly with replacement (torch's RNG), as a Batch of tensors."""
+        idx = torch.randint(self.size, (batch_size,), device=self.device)
+        return Batch(*(self.data[f][idx] for f in FIELDS))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"capacity": self.capacity, "rows": {f: t.cpu() for f, t in self.rows().items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.data, self.capacity, self.size, self._next = self._empty(int(state["capacity"])), int(state["capacity"]), 0, 0
+        rows = state["rows"]
+        if len(rows["reward"]):
+            self.add(**{f: rows[f].to(self.device) for f in FIELDS})
+
+
+class RealReplay(Protocol):
+    """What MBPO reads of the real replay (distributed.replay.ReplayBuffer): never writes."""
+
+    def __len__(self) -> int: ...
+
+    def contents(self) -> dict[str, np.ndarray]: ...
+
+
+class MBPOAgent:
+    """MBPO (algo 'mbpo') or MBPO + AS ('mbpo-as'): SAC (or AS-SAC) on real and imagined data,
+    with the same interface as `Agent` (policy, update, state_dict) plus `after_collect`."""
+
+    def __init__(self, config: AlgoConfig, obs_dim: int, act_dim: int, task: TaskSpec, device: str | torch.device = "cpu") -> None:
+        if not config.mbpo:
+            raise ValueError(f"MBPOAgent runs algo mbpo or mbpo-as, not {config.algo!r}")
+        self.config, self.task, self.device = config, task, torch.device(device)
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.ensemble = GaussianEnsemble(obs_dim, act_dim, config.ensemble_size, config.elites, config.ensemble_hidden).to(self.device)
+        self.model_learner = EnsembleLearner(self.ensemble, config.model_lr, max_epochs=config.model_max_epochs)
+        self.policy_learner = PolicyLearner(config, (obs_dim,), act_dim, task, self.ensemble if config.afterstate else None, self.device)
+        self.policy: Policy = self.policy_learner.policy
+        self.schedule = rollout_schedule(config, task.task_id)
+        self.length = rollout_length(0, self.schedule)
+        self.model_buffer = ModelBuffer(model_buffer_capacity(config, self.length), obs_dim, act_dim, self.device)
+        self.trained_at = -1  # env step of the last model fit; -1: never
+        self.real_rows = int(config.batch_size * config.real_ratio)  # the original's int(256 · 0.05) = 12
+
+    # ----- the runtime's calls ---------------------------------------------------------------
+    def after_collect(self, replay: RealReplay, env_step: int) -> Metrics:
+        """Every `model_train_every` env steps (and the first time it is called): fit the ensemble
+        on all of `replay`, set k for this epoch, resize the model buffer, roll out. The replay is
+        only read. Returns the fit's and the rollout's metrics ({} when nothing was due)."""
+        if self.trained_at >= 0 and env_step - self.trained_at < self.config.model_train_every:
+            return {}
+        data = {f: torch.as_tensor(v, device=self.device) for f, v in replay.contents().items() if f in FIELDS}
+        metrics = self.model_learner.fit(data["obs"], data["action"], data["reward"], data["next_obs"])
+        self.trained_at = env_step
+        self.length = rollout_length(env_step // self.config.epoch_length, self.schedule)
+        self.model_buffer.resize(model_buffer_capacity(self.config, self.length))
+        start = data["obs"][torch.randint(len(data["obs"]), (self.config.rollout_batch_size,), device=self.device)]
+        metrics.update(self.rollout(start, self.length))
+        metrics.update({"rollout_length": float(self.length), "model_buffer_size": float(len(self.model_buffer))})
+        return {k: torch.tensor(v) for k, v in metrics.items()}
+
+    @torch.no_grad()
+    def rollout(self, obs: torch.Tensor, length: int) -> dict[str, float]:
+        """Branched rollouts of `length` steps from start states obs (R, obs_dim) into the model
+        buffer: a ~ π(·|s) (the current policy, sampling as in training), (s₁, r) from one elite per
+        row (TS1), d₁ by the task's termination function; terminated rows stop. Returns
+        rollout_transitions (rows stored) and rollout_terminated (rows that terminated)."""
+        stored, terminated_rows = 0, 0
+        for _ in range(length):
+            if obs.shape[0] == 0:
+                break
+            action = self.policy.actor.sample(obs)[0]
+            next_obs, reward = self.ensemble.sample(obs, action)
+            terminated = self.task.termination_fn(next_obs)
+            self.model_buffer.add(obs, action, reward, next_obs, terminated)
+            stored += obs.shape[0]
+            terminated_rows += int(terminated.sum())
+            obs = next_obs[~terminated]
+        return {"rollout_transitions": float(stored), "rollout_terminated": float(terminated_rows)}
+
+    def mixed_batch(self, real: Batch) -> Batch:
+        """The policy batch: the first int(B · real_ratio) rows of the real batch, then B − that
+        many rows of the model buffer (all real while the model buffer is empty)."""
+        real = real.to(self.device)
+        size = len(real)
+        if len(self.model_buffer) == 0:
+            return real
+        n_real = min(self.real_rows, size)
+        imagined = self.model_buffer.sample(size - n_real)
+        return Batch(*(torch.cat([getattr(real, f)[:n_real], getattr(imagined, f)]) for f in FIELDS))
+
+    def update(self, batch: Batch) -> Metrics:
+        """One SAC (AS-SAC) update on the mix of `batch` (a real replay batch) and model data."""
+        return self.policy_learner.update(self.mixed_batch(batch))
+
+    @property
+    def policy_updates(self) -> int:
+        return self.policy_learner.updates
+
+    @property
+    def model_updates(self) -> int:
+        return self.model_learner.updates
+
+    # ----- state -------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Policy learner, ensemble (weights, scaler, elites, optimiser), model buffer and
+        counters: tensors and plain containers only. The model buffer is saved whole, so a
+        resumed run draws from the same imagined data (at the original's Hopper settings, up to
+        6M rows, ~0.7 GB)."""
+        policy = self.policy_learner.state_dict()
+        state = {k: v for k, v in policy.items() if k != "counters"}
+        state.update(self.model_learner.state_dict())
+        state["model_buffer"] = self.model_buffer.state_dict()
+        state["mbpo"] = {"trained_at": self.trained_at, "rollout_length": self.length}
+        state["counters"] = {"policy_updates": self.policy_learner.updates, "model_updates": self.model_learner.updates}
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        expected = set(self.state_dict())
+        if set(state) != expected:
+            raise ValueError(f"agent state has parts {sorted(state)}, this agent expects {sorted(expected)}")
+        counters = state["counters"]
+        policy = {k: v for k, v in state.items() if k not in ("model_buffer", "mbpo", "ensemble", "ensemble_opt", "ensemble_counters", "counters")}
+        policy["counters"] = {"policy_updates": counters["policy_updates"]}
+        self.policy_learner.load_state_dict(policy)
+        self.model_learner.load_state_dict(state)
+        self.model_buffer.load_state_dict(state["model_buffer"])
+        self.trained_at, self.length = int(state["mbpo"]["trained_at"]), int(state["mbpo"]["rollout_length"])
+
+
+__all__ = ["DEFAULT_ROLLOUT_SCHEDULE", "MBPOAgent", "ModelBuffer", "ROLLOUT_SCHEDULES", "model_buffer_capacity",
+           "rollout_length", "rollout_schedule"]

@@ -1,0 +1,240 @@
+"""MBPO and MBPO + AS (issue 14): the ensemble, its elites and variance bounds, the rollout-length
+schedule, branched rollouts and their termination, the real/model mix, and tiny runs end to end."""
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from afterstate_rl.cli import main
+from afterstate_rl.distributed.checkpoint import latest_checkpoint, list_checkpoints
+from afterstate_rl.distributed.config import ConfigError, RunConfig
+from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
+from afterstate_rl.envs import Chunk, task_spec
+from afterstate_rl.learners import AlgoConfig, Batch, MBPOAgent, build
+from afterstate_rl.learners.mbpo import ROLLOUT_SCHEDULES, model_buffer_capacity, rollout_length, rollout_schedule
+from afterstate_rl.learners.mbpo_model import EnsembleLearner, GaussianEnsemble
+from conftest import applicable, as_sets as sets
+
+HOPPER_OBS, HOPPER_ACT = 11, 3
+# MBPO cut to a few hundred steps: small ensemble and rollouts, a fit every 100 steps, k 1 -> 3 over 300 steps.
+TINY_MBPO = {"ensemble_hidden": 32, "rollout_batch_size": 100, "model_train_every": 100, "model_max_epochs": 5,
+             "epoch_length": 100, "rollout_schedule": [0, 2, 1, 3]}
+
+
+def toy_data(n: int, obs_dim: int = 3, act_dim: int = 1, seed: int = 0):
+    """Linear dynamics s₁ = s + 0.1·A[s, a] and a linear reward: something an MLP learns in a few epochs."""
+    g = torch.Generator().manual_seed(seed)
+    obs, action = torch.randn(n, obs_dim, generator=g), torch.rand(n, act_dim, generator=g) * 2 - 1
+    mix = torch.randn(obs_dim + act_dim, obs_dim, generator=g)
+    next_obs = obs + 0.1 * torch.cat([obs, action], 1) @ mix
+    return obs, action, 0.5 * obs.sum(1) - action[:, 0], next_obs
+
+
+def test_fit_picks_the_members_with_the_lowest_holdout_error():
+    torch.manual_seed(0)
+    model = GaussianEnsemble(3, 1, members=7, elites=5, hidden=32)
+    untrained = torch.tensor([2, 5])
+    mask = torch.ones(7, 1, 1)
+    mask[untrained] = 0.0
+    for layer in model.layers():  # members 2 and 5 never learn: they must not become elites
+        layer.weight.register_hook(lambda g: g * mask)
+        layer.bias.register_hook(lambda g: g * mask)
+    learner = EnsembleLearner(model, lr=3e-3, max_epochs=30)
+    metrics = learner.fit(*toy_data(1000))
+    elites = set(model.elite_idx.tolist())
+    assert len(elites) == 5 and not elites & set(untrained.tolist())
+    assert set(torch.argsort(model.holdout_mse)[:5].tolist()) == elites
+    assert model.holdout_mse[untrained].min() > model.holdout_mse[sorted(elites)].max()
+    assert metrics["model_train_rows"] == 800 and 1 <= metrics["model_epochs"] <= 30  # 20% held out
+    # select_elites on its own: the lowest-error members, whatever their order
+    assert model.select_elites(torch.tensor([5.0, 0.1, 3.0, 0.2, 9.0, 0.3, 0.4])).tolist() == [1, 3, 5, 6, 2]
+
+
+def test_fit_stops_early_when_no_member_improves():
+    torch.manual_seed(0)
+    model = GaussianEnsemble(3, 1, members=3, elites=2, hidden=16)
+    learner = EnsembleLearner(model, lr=1e-3, patience=5)
+    obs, action, reward, next_obs = toy_data(200)
+    noise = torch.randn_like(next_obs)  # targets of pure noise: held-out MSE stops improving by 1% quickly
+    metrics = learner.fit(obs, action, torch.randn_like(reward), obs + noise)
+    assert metrics["model_epochs"] < 200
+
+
+def test_log_variance_stays_within_its_learned_bounds():
+    torch.manual_seed(0)
+    model = GaussianEnsemble(3, 1, members=4, elites=2, hidden=16)
+    with torch.no_grad():
+        model.max_log_var.fill_(0.3)
+        model.min_log_var.fill_(-4.0)
+    x = torch.randn(64, 4) * 1e3  # extreme inputs push the raw log-variance far out
+    with torch.no_grad():
+        _, log_var = model(x)
+    # The clamp is soft: above, it can pass max by at most softplus's excess log(1 + e^−(max − min)); below, never.
+    overshoot = float(np.log1p(np.exp(-(0.3 + 4.0))))
+    assert float(log_var.max()) <= 0.3 + overshoot + 1e-6 and float(log_var.min()) >= -4.0  # float32: softplus(−large) rounds to 0
+    assert float(log_var.max()) > 0.25 and float(log_var.min()) < -3.5  # extreme inputs do reach both bounds
+    learner = EnsembleLearner(model)
+    loss, _ = learner.loss(x.expand(4, *x.shape).contiguous() * 1e-3, torch.zeros(4, 64, 4))
+    loss.backward()
+    assert model.max_log_var.grad is not None and model.min_log_var.grad is not None  # the bounds are learned
+
+
+def test_ensemble_layers_are_one_batched_matmul_over_members():
+    model = GaussianEnsemble(HOPPER_OBS, HOPPER_ACT, members=7, elites=5, hidden=200)
+    assert len(model.layers()) == 5 and all(layer.weight.shape[0] == 7 for layer in model.layers())
+    assert [layer.weight.shape[2] for layer in model.hidden_layers] == [200] * 4
+    obs, action = torch.randn(10, HOPPER_OBS), torch.rand(10, HOPPER_ACT)
+    mean, log_var = model(model.inputs(obs, action))
+    assert mean.shape == log_var.shape == (7, 10, HOPPER_OBS + 1)
+    next_obs, reward = model.step(obs, action)  # the elites' mean
+    elite_mean = mean[model.elite_idx].mean(0)
+    assert torch.allclose(next_obs, obs + elite_mean[:, :HOPPER_OBS], atol=1e-5) and torch.allclose(reward, elite_mean[:, -1], atol=1e-5)
+    sampled, _ = model.sample(obs, action)
+    assert sampled.shape == (10, HOPPER_OBS) and not torch.allclose(sampled, next_obs)
+
+
+@pytest.mark.parametrize("task, epoch, length", [
+    ("Hopper-v5", 0, 1), ("Hopper-v5", 20, 1), ("Hopper-v5", 60, 8), ("Hopper-v5", 100, 15), ("Hopper-v5", 500, 15),
+    ("Ant-v5", 60, 13), ("Ant-v5", 100, 25), ("HalfCheetah-v5", 120, 1), ("Walker2d-v5", 300, 1), ("Pendulum-v1", 99, 1),
+])
+def test_rollout_length_schedule(task, epoch, length):
+    assert rollout_length(epoch, rollout_schedule(AlgoConfig(algo="mbpo"), task)) == length
+
+
+def test_configured_schedule_and_model_buffer_size():
+    config = AlgoConfig(algo="mbpo", rollout_schedule=(5, 10, 2, 7))
+    assert rollout_schedule(config, "Hopper-v5") == (5, 10, 2, 7)
+    assert [rollout_length(e, config.rollout_schedule) for e in (0, 5, 8, 10, 11)] == [2, 2, 5, 7, 7]
+    # the original's Hopper at k = 15: 1 epoch of 4 rollouts of 100K rows, 15 steps each
+    assert model_buffer_capacity(AlgoConfig(algo="mbpo"), 15) == 6_000_000
+    assert ROLLOUT_SCHEDULES["Hopper-v5"] == (20, 100, 1, 15)
+
+
+def tiny_agent(algo: str = "mbpo", **changes) -> MBPOAgent:
+    config = AlgoConfig(algo=algo, batch_size=200, hidden_sizes=(32, 32), ensemble_hidden=32, rollout_batch_size=50,
+                        model_train_every=100, model_max_epochs=3, **changes)
+    agent = build(config, HOPPER_OBS, HOPPER_ACT, "Hopper-v5")
+    assert isinstance(agent, MBPOAgent)
+    return agent
+
+
+def rows(n: int, reward: float, healthy: bool = True) -> dict:
+    obs = np.zeros((n, HOPPER_OBS), np.float32)
+    obs[:, 0] = 1.25 if healthy else 0.5  # Hopper's z: healthy above 0.7
+    return {"obs": obs, "action": np.zeros((n, HOPPER_ACT), np.float32), "reward": np.full(n, reward, np.float32),
+            "next_obs": obs.copy(), "terminated": np.zeros(n, np.float32)}
+
+
+def test_policy_batches_mix_real_and_model_rows_at_real_ratio():
+    torch.manual_seed(0)
+    agent = tiny_agent(real_ratio=0.05)
+    model = rows(500, reward=-1.0)
+    agent.model_buffer.add(**{k: torch.as_tensor(v) for k, v in model.items()})
+    real = Batch.from_mapping(rows(200, reward=1.0))
+    mixed = agent.mixed_batch(real)
+    assert len(mixed) == 200
+    assert int((mixed.reward == 1.0).sum()) == 10 and int((mixed.reward == -1.0).sum()) == 190  # int(200 · 0.05) real
+    seen = []
+    agent.policy_learner.update = lambda batch: seen.append(batch) or {}
+    agent.update(real)
+    assert int((seen[0].reward == 1.0).sum()) == 10
+    all_real = tiny_agent(real_ratio=1.0)
+    all_real.model_buffer.add(**{k: torch.as_tensor(v) for k, v in model.items()})
+    assert bool((all_real.mixed_batch(real).reward == 1.0).all())
+
+
+def test_imagined_rollouts_stop_at_terminated_rows():
+    torch.manual_seed(0)
+    agent = tiny_agent()
+    hopper_terminated = task_spec("Hopper-v5").termination_fn
+
+    def falls_if_marked(obs, action):  # a stand-in model: rows marked in feature 5 fall (z = 0.3), the rest stay healthy
+        next_obs = obs.clone()
+        next_obs[:, 0] = torch.where(obs[:, 5] > 0, 0.3, 1.25)
+        return next_obs, torch.ones(obs.shape[0])
+
+    agent.ensemble.sample = falls_if_marked
+    start = torch.zeros(10, HOPPER_OBS)
+    start[:, 0] = 1.25
+    start[:4, 5] = 1.0  # 4 of 10 rows fall at the first imagined step
+    agent.model_buffer.resize(1000)
+    metrics = agent.rollout(start, length=5)
+    stored = agent.model_buffer.rows()
+    assert metrics == {"rollout_transitions": 10 + 4 * 6, "rollout_terminated": 4}
+    assert len(agent.model_buffer) == 34 and int(stored["terminated"].sum()) == 4
+    assert bool((stored["terminated"].bool() == hopper_terminated(stored["next_obs"])).all())  # d₁ from the known fn
+    assert not bool(hopper_terminated(stored["obs"]).any())  # no rollout continues from a terminal state
+
+
+def test_imagined_transitions_never_enter_the_real_replay():
+    torch.manual_seed(0)
+    agent = tiny_agent()
+    replay = ReplayBuffer(1000, transition_fields(HOPPER_OBS, HOPPER_ACT))
+    rng = np.random.default_rng(0)
+    fake = {k: v + rng.normal(0, 0.01, v.shape).astype(np.float32) for k, v in rows(300, reward=0.5).items()}
+    fake["terminated"] = np.zeros(300, np.float32)
+    replay.add(Chunk(fake, lanes=1))
+    before = {k: v.copy() for k, v in replay.contents().items()}
+    metrics = agent.after_collect(replay, env_step=300)
+    assert metrics["rollout_transitions"] > 0 and len(agent.model_buffer) == int(metrics["rollout_transitions"])
+    assert len(replay) == 300 and replay.inserted == 300
+    assert all(np.array_equal(replay.contents()[k], before[k]) for k in before)
+    assert agent.after_collect(replay, env_step=350) == {}  # the next fit is due 100 env steps later
+    assert agent.after_collect(replay, env_step=400)["rollout_transitions"] > 0 and len(replay) == 300
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"runtime": "ray"}, "runs on runtime='local' only"),
+    ({"elites": 8}, "elites=8 must be <= ensemble_size=7"),
+    ({"rollout_schedule": [20, 10, 1, 15]}, "rollout_schedule=[20, 10, 1, 15] must be [min_epoch, max_epoch, min_length, max_length]"),
+    ({"real_ratio": 1.5}, "real_ratio must be in [0, 1], got 1.5"),
+    ({"model_hidden": 64}, "model_hidden=64 would be ignored"),
+    ({"algo": "mbpo-as", "critic_input": "latent"}, "critic_input='latent' needs a dynamics encoder's latent"),
+    ({"algo": "mbpo", "critic_input": "afterstate"}, "critic_input='afterstate' would be ignored"),
+    ({"algo": "sac", "real_ratio": 0.1}, "real_ratio=0.1 would be ignored: it applies to mbpo and mbpo-as only"),
+    ({"env": "afterstate_rl/PaintGym-v0"}, "needs a state-vector task"),
+])
+def test_bad_mbpo_settings_are_refused(changes, message):
+    with pytest.raises(ConfigError, match=None) as info:
+        RunConfig.from_flat({"algo": "mbpo", "env": "Hopper-v5", **changes})
+    assert message in str(info.value)
+
+
+def test_mbpo_as_imagines_with_the_elite_mean():
+    agent = tiny_agent("mbpo-as")
+    assert agent.policy_learner.model is agent.ensemble
+    assert tiny_agent("mbpo").policy_learner.model is None
+
+
+def train(algo: str, run, tiny, steps: int) -> int:
+    return main(["train", "--algo", algo, "--env", "Hopper-v5", "--steps", str(steps), "--run-dir", str(run),
+                 *sets(applicable({**tiny, "algo": algo, **TINY_MBPO}))])
+
+
+@pytest.mark.parametrize("algo", ["mbpo", "mbpo-as"])
+def test_tiny_run_writes_metrics_and_checkpoints_and_resumes_exactly(algo, tiny, tmp_path):
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    assert train(algo, straight, tiny, 400) == 0
+    assert train(algo, split, tiny, 300) == 0
+    table = pq.read_table(split / "metrics.parquet").to_pylist()
+    assert table[-1]["env_step"] == 300 and table[-1]["updates"] == 200 and table[-1]["critic_loss"] is not None
+    fitted = [r for r in table if r.get("model_holdout_mse") is not None]
+    assert fitted and all(r["rollout_transitions"] > 0 for r in fitted) and fitted[-1]["rollout_length"] == 3
+    assert [p.name for p in list_checkpoints(split)] == ["step_000000000200", "step_000000000300"]
+    assert main(["train", "--resume", str(split), "--steps", "400"]) == 0
+    meta = {"algo": algo, "env": "Hopper-v5", "obs_dim": HOPPER_OBS, "act_dim": HOPPER_ACT}
+    a, b = latest_checkpoint(straight, meta, None), latest_checkpoint(split, meta, None)
+    assert a.runtime["env_step"] == b.runtime["env_step"] == 400
+    for part in ("actor", "critic", "ensemble", "model_buffer"):  # same data, same updates, same imagined rows
+        flat_a, flat_b = _tensors(a.agent[part]), _tensors(b.agent[part])
+        assert flat_a.keys() == flat_b.keys() and all(torch.equal(flat_a[k], flat_b[k]) for k in flat_a), part
+    assert main(["eval", str(split), "--episodes", "1"]) == 0
+
+
+def _tensors(state, prefix: str = "") -> dict:
+    if isinstance(state, torch.Tensor):
+        return {prefix: state}
+    if isinstance(state, dict):
+        return {k: v for key, value in state.items() for k, v in _tensors(value, f"{prefix}.{key}").items()}
+    return {}
