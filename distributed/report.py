@@ -70,7 +70,7 @@ def variant_label(flat: dict[str, Any]) -> str:
     "AS-SAC-GT", "AS-SAC-SingleInput", "AS-SAC-Latent-AR", ... (see the module docstring)."""
     algo = str(flat["algo"])
     label = algo.upper()
-    if not algo.startswith("as-"):
+    if not (algo.startswith("as-") or algo == "mbpo-as"):  # MBPO + AS carries AS-SAC's variant suffixes
         return label
     suffixes = []
     critic_input = _algo_setting(flat, "critic_input")
@@ -89,8 +89,9 @@ def variant_label(flat: dict[str, Any]) -> str:
 
 
 def algo_family(algo: str) -> str:
-    """The algorithm class a run is compared within: its actor-critic (sac for sac and as-sac)."""
-    return algo.removeprefix("as-")
+    """The algorithm class a run is compared within: its actor-critic (sac for sac and as-sac),
+    mbpo for mbpo and mbpo-as."""
+    return algo.removesuffix("-as") if algo.startswith("mbpo") else algo.removeprefix("as-")
 
 
 def _label_order(label: str, family: str) -> tuple:

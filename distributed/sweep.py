@@ -60,6 +60,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
         f"{a}-latent": {"algo": a, "reward_in_actor": False, "critic_input": "state-latent"},
         f"{a}-gt": {"algo": a, "reward_in_actor": False, "models": "ground-truth"},
     }.items()},
+    "mbpo": {"algo": "mbpo"},
+    "mbpo-as": {"algo": "mbpo-as", "reward_in_actor": False},  # as as-sac: the paper's base form, without the AR term
+    "mbpo-as-ar": {"algo": "mbpo-as", "reward_in_actor": True},
     "as-dqn": {"algo": "as-dqn", "critic_input": "afterstate"},
     "as-dqn-latent": {"algo": "as-dqn", "critic_input": "latent"},
 }

@@ -238,3 +238,31 @@ def _tensors(state, prefix: str = "") -> dict:
     if isinstance(state, dict):
         return {k: v for key, value in state.items() for k, v in _tensors(value, f"{prefix}.{key}").items()}
     return {}
+
+
+@pytest.mark.parametrize("preset, updates", [("configs/mbpo-hopper.yaml", 20.0), ("configs/mbpo-hopper-cpu.yaml", 2.0)])
+def test_presets_hold_the_original_settings_or_say_they_cut_them(preset, updates):
+    from pathlib import Path
+
+    from afterstate_rl.distributed.config import read_yaml_config
+
+    path = Path(__file__).resolve().parents[1] / preset
+    config = RunConfig.from_flat(read_yaml_config(path))
+    algo = config.algo
+    assert (algo.algo, algo.ensemble_size, algo.elites, algo.ensemble_hidden, algo.real_ratio) == ("mbpo", 7, 5, 200, 0.05)
+    assert tuple(algo.rollout_schedule) == ROLLOUT_SCHEDULES["Hopper-v5"] and config.task.num_envs == 1
+    assert config.runtime.updates_per_step == updates
+    text = path.read_text()
+    assert ("GPU" in text) if updates == 20.0 else ("CPU CUT" in text and "Cut (labelled)" in text)
+    assert RunConfig.from_flat({**read_yaml_config(path), "algo": "mbpo-as", "reward_in_actor": False}).algo.afterstate
+
+
+def test_report_labels_and_sweep_variants():
+    from afterstate_rl.distributed.report import algo_family, variant_label
+    from afterstate_rl.distributed.sweep import VARIANTS
+
+    assert variant_label({"algo": "mbpo"}) == "MBPO"
+    assert variant_label({"algo": "mbpo-as", "reward_in_actor": False}) == "MBPO-AS"
+    assert variant_label({"algo": "mbpo-as", "reward_in_actor": True}) == "MBPO-AS-AR"
+    assert algo_family("mbpo-as") == algo_family("mbpo") == "mbpo" and algo_family("as-sac") == "sac"
+    assert VARIANTS["mbpo-as"] == {"algo": "mbpo-as", "reward_in_actor": False} and VARIANTS["mbpo"] == {"algo": "mbpo"}

@@ -1,0 +1,121 @@
+"""MBPO's throughput on Hopper-v5: the batched ensemble's model-rollout transitions/s, one model-fit
+epoch, and policy updates/s of SAC (mbpo) and AS-SAC (mbpo-as) on the mixed batches.
+
+In one process and one run, on replay filled with random-policy Hopper transitions:
+  - rollout: `MBPOAgent.rollout` of R start states for k steps (policy sample + all 7 members
+    in one batched forward per chunk + TS1 draw + termination fn + model-buffer insert), as
+    transitions stored per second; beside it the ensemble's forward alone (transitions/s);
+  - fit: seconds per epoch of `EnsembleLearner.fit` over N real rows (capped at `--fit-epochs`);
+  - updates: policy updates/s (mixed 5% real / 95% model batch of 256, one update each).
+Defaults are the original's sizes (7 members x 4 x 200, batch 256, [256, 256] SAC); the
+measurement itself is short (seconds). Nothing here is a learning result.
+
+    python benchmarks/mbpo.py [--rows 20000] [--rollout 20000] [--k 5] [--updates 200] [--threads 1] [--device cpu] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+import torch
+
+from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
+from afterstate_rl.envs import Chunk, make_vector, real_next_obs
+from afterstate_rl.learners import AlgoConfig, Batch, MBPOAgent, build, configure_torch
+
+TASK = "Hopper-v5"
+
+
+def random_transitions(n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """n transitions of a uniform random policy on 8 Hopper envs (same-step autoreset)."""
+    env = make_vector(TASK, 8, seed)
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    out: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
+    while sum(len(o) for o in out["obs"]) < n:
+        action = rng.uniform(-1, 1, (8, env.single_action_space.shape[0])).astype(np.float32)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        for k, v in (("obs", obs), ("action", action), ("reward", reward), ("terminated", terminated),
+                     ("next_obs", real_next_obs(next_obs, terminated, truncated, info))):
+            out[k].append(np.asarray(v, np.float32))
+        obs = next_obs
+    env.close()
+    return {k: np.concatenate(v)[:n] for k, v in out.items()}
+
+
+def timed(fn, repeats: int = 1) -> float:
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - start) / repeats
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--rows", type=int, default=20_000, help="real transitions in replay (the fit's data)")
+    parser.add_argument("--rollout", type=int, default=20_000, help="start states per rollout (the original: 100000)")
+    parser.add_argument("--k", type=int, default=5, help="rollout length")
+    parser.add_argument("--fit-epochs", type=int, default=2)
+    parser.add_argument("--updates", type=int, default=200)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--json", type=str, default=None)
+    args = parser.parse_args()
+    configure_torch(args.threads)
+    torch.manual_seed(0)
+    device = torch.device(args.device)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    data = random_transitions(args.rows)
+    obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
+    replay = ReplayBuffer(args.rows, transition_fields(obs_dim, act_dim))
+    replay.add(Chunk(data, lanes=1))
+    result: dict = {"task": TASK, "device": str(device), "threads": args.threads, "machine": platform.processor() or platform.machine(),
+                    "rows": args.rows, "rollout_batch": args.rollout, "k": args.k}
+    for algo in ("mbpo", "mbpo-as"):
+        config = AlgoConfig(algo=algo, rollout_batch_size=args.rollout, model_max_epochs=args.fit_epochs, rollout_schedule=(0, 1, args.k, args.k))
+        agent = build(config, obs_dim, act_dim, TASK, device)
+        assert isinstance(agent, MBPOAgent)
+        start = time.perf_counter()
+        fit = agent.after_collect(replay, env_step=args.rows)  # fit (capped) + one rollout of k steps
+        sync()
+        fit_and_roll = time.perf_counter() - start
+        row: dict = {"fit_epochs": float(fit["model_epochs"]), "fit_plus_rollout_s": fit_and_roll}
+        starts = torch.as_tensor(data["obs"][np.random.default_rng(1).integers(0, args.rows, args.rollout)], device=device)
+        agent.model_buffer.resize(args.rollout * args.k)
+
+        def roll() -> None:
+            agent.rollout(starts, args.k)
+            sync()
+
+        seconds = timed(roll)
+        stored = agent.model_buffer.size
+        row["rollout_transitions_per_s"] = stored / seconds
+        with torch.no_grad():
+            actions = torch.rand(args.rollout, act_dim, device=device) * 2 - 1
+            forward = timed(lambda: (agent.ensemble.sample(starts, actions), sync()), 3)
+        row["ensemble_sample_transitions_per_s"] = args.rollout / forward
+        real = Batch.from_mapping(replay.sample_rows(config.batch_size, np.random.default_rng(2)))
+        agent.update(real)  # warm-up
+        sync()
+        seconds = timed(lambda: (agent.update(real), sync()), args.updates)
+        row["policy_updates_per_s"] = 1.0 / seconds
+        fit_start = time.perf_counter()
+        fitted = agent.model_learner.fit(*(torch.as_tensor(data[k], device=device) for k in ("obs", "action", "reward", "next_obs")))
+        sync()
+        row["fit_s_per_epoch"] = (time.perf_counter() - fit_start) / fitted["model_epochs"]
+        row["fit_train_rows"] = fitted["model_train_rows"]
+        result[algo] = row
+        print(f"{algo}: rollout {row['rollout_transitions_per_s']:.0f} transitions/s (ensemble sample alone "
+              f"{row['ensemble_sample_transitions_per_s']:.0f}/s), policy {row['policy_updates_per_s']:.1f} updates/s, "
+              f"fit {row['fit_s_per_epoch']:.2f} s/epoch on {int(row['fit_train_rows'])} rows")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
