@@ -39,6 +39,16 @@ class AlgoConfig:
       imagined_termination: "known" masks V' at imagined next states that the task's known
           termination function calls terminal; "value" trusts V, whose (1 − d₁) targets teach it
           that terminal afterstates are worth zero.
+
+    MBPO (mbpo; mbpo-as adds AS-SAC's afterstate critic and reads critic_input, reward_in_actor and
+    imagined_termination; learners.mbpo): ensemble_size Gaussian networks of 4 × ensemble_hidden,
+    refitted every model_train_every env steps (at most model_max_epochs epochs, None: early
+    stopping only), the `elites` best on held-out MSE rolling out rollout_batch_size real start
+    states for k steps, k by rollout_schedule (min_epoch, max_epoch, min_k, max_k; None: the task's
+    from the original MBPO) over epochs of epoch_length env steps; the model buffer keeps
+    model_retain_epochs epochs of rollouts; policy batches are real_ratio real. Their SAC is
+    sac's (init_alpha, alpha_lr, target_entropy, hidden_sizes, actor_lr, critic_lr); model_lr is
+    the ensemble's.
     """
 
     algo: str = "as-sac"

@@ -40,13 +40,13 @@ def test_fit_picks_the_members_with_the_lowest_holdout_error():
     for layer in model.layers():  # members 2 and 5 never learn: they must not become elites
         layer.weight.register_hook(lambda g: g * mask)
         layer.bias.register_hook(lambda g: g * mask)
-    learner = EnsembleLearner(model, lr=3e-3, max_epochs=30)
+    learner = EnsembleLearner(model, lr=3e-3, max_epochs=12)
     metrics = learner.fit(*toy_data(1000))
     elites = set(model.elite_idx.tolist())
     assert len(elites) == 5 and not elites & set(untrained.tolist())
     assert set(torch.argsort(model.holdout_mse)[:5].tolist()) == elites
     assert model.holdout_mse[untrained].min() > model.holdout_mse[sorted(elites)].max()
-    assert metrics["model_train_rows"] == 800 and 1 <= metrics["model_epochs"] <= 30  # 20% held out
+    assert metrics["model_train_rows"] == 800 and 1 <= metrics["model_epochs"] <= 12  # 20% held out
     # select_elites on its own: the lowest-error members, whatever their order
     assert model.select_elites(torch.tensor([5.0, 0.1, 3.0, 0.2, 9.0, 0.3, 0.4])).tolist() == [1, 3, 5, 6, 2]
 
@@ -54,11 +54,11 @@ def test_fit_picks_the_members_with_the_lowest_holdout_error():
 def test_fit_stops_early_when_no_member_improves():
     torch.manual_seed(0)
     model = GaussianEnsemble(3, 1, members=3, elites=2, hidden=16)
-    learner = EnsembleLearner(model, lr=1e-3, patience=5)
+    learner = EnsembleLearner(model, lr=1e-3, patience=5, max_epochs=200)  # the cap only keeps a broken stop from hanging
     obs, action, reward, next_obs = toy_data(200)
     noise = torch.randn_like(next_obs)  # targets of pure noise: held-out MSE stops improving by 1% quickly
     metrics = learner.fit(obs, action, torch.randn_like(reward), obs + noise)
-    assert metrics["model_epochs"] < 200
+    assert 7 <= metrics["model_epochs"] < 100  # epoch 1 improves on nothing; then 6 epochs (> patience) without a 1% gain
 
 
 def test_log_variance_stays_within_its_learned_bounds():
