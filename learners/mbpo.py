@@ -151,24 +151,36 @@ class MBPOAgent:
         self.length = rollout_length(0, self.schedule)
         self.model_buffer = ModelBuffer(model_buffer_capacity(config, self.length), obs_dim, act_dim, self.device)
         self.trained_at = -1  # env step of the last model fit; -1: never
+        self.started_at = -1  # env step of the first fit: MBPO's epochs count from there (the original's exclude its warm-up)
         self.real_rows = int(config.batch_size * config.real_ratio)  # the original's int(256 · 0.05) = 12
 
     # ----- the runtime's calls ---------------------------------------------------------------
     def after_collect(self, replay: RealReplay, env_step: int) -> Metrics:
         """Every `model_train_every` env steps (and the first time it is called): fit the ensemble
         on all of `replay`, set k for this epoch, resize the model buffer, roll out. The replay is
-        only read. Returns the fit's and the rollout's metrics ({} when nothing was due)."""
+        only read. Returns the fit's and the rollout's metrics ({} when nothing was due).
+
+        The epoch of the schedule is (env_step − the first fit's env step) // epoch_length: as in
+        the original, epochs count from the end of the random warm-up. Unlike the port, which
+        first fits 250 steps after it (training SAC on real data only until then), the first
+        fit is at the first call, so no policy update runs without imagined data."""
         if self.trained_at >= 0 and env_step - self.trained_at < self.config.model_train_every:
             return {}
+        if self.started_at < 0:
+            self.started_at = env_step
         data = {f: torch.as_tensor(v, device=self.device) for f, v in replay.contents().items() if f in FIELDS}
         metrics = self.model_learner.fit(data["obs"], data["action"], data["reward"], data["next_obs"])
         self.trained_at = env_step
-        self.length = rollout_length(env_step // self.config.epoch_length, self.schedule)
+        self.length = rollout_length(self.epoch(env_step), self.schedule)
         self.model_buffer.resize(model_buffer_capacity(self.config, self.length))
         start = data["obs"][torch.randint(len(data["obs"]), (self.config.rollout_batch_size,), device=self.device)]
         metrics.update(self.rollout(start, self.length))
         metrics.update({"rollout_length": float(self.length), "model_buffer_size": float(len(self.model_buffer))})
         return {k: torch.tensor(v) for k, v in metrics.items()}
+
+    def epoch(self, env_step: int) -> int:
+        """MBPO's epoch at this env step: epochs of epoch_length since the first model fit."""
+        return max(0, env_step - self.started_at) // self.config.epoch_length if self.started_at >= 0 else 0
 
     @torch.no_grad()
     def rollout(self, obs: torch.Tensor, length: int) -> dict[str, float]:
@@ -222,7 +234,7 @@ class MBPOAgent:
         state = {k: v for k, v in policy.items() if k != "counters"}
         state.update(self.model_learner.state_dict())
         state["model_buffer"] = self.model_buffer.state_dict()
-        state["mbpo"] = {"trained_at": self.trained_at, "rollout_length": self.length}
+        state["mbpo"] = {"trained_at": self.trained_at, "started_at": self.started_at, "rollout_length": self.length}
         state["counters"] = {"policy_updates": self.policy_learner.updates, "model_updates": self.model_learner.updates}
         return state
 
@@ -236,7 +248,8 @@ class MBPOAgent:
         self.policy_learner.load_state_dict(policy)
         self.model_learner.load_state_dict(state)
         self.model_buffer.load_state_dict(state["model_buffer"])
-        self.trained_at, self.length = int(state["mbpo"]["trained_at"]), int(state["mbpo"]["rollout_length"])
+        mbpo = state["mbpo"]
+        self.trained_at, self.started_at, self.length = int(mbpo["trained_at"]), int(mbpo["started_at"]), int(mbpo["rollout_length"])
 
 
 __all__ = ["DEFAULT_ROLLOUT_SCHEDULE", "MBPOAgent", "ModelBuffer", "ROLLOUT_SCHEDULES", "model_buffer_capacity",

@@ -17,7 +17,7 @@ from afterstate_rl.learners.mbpo_model import EnsembleLearner, GaussianEnsemble
 from conftest import applicable, as_sets as sets
 
 HOPPER_OBS, HOPPER_ACT = 11, 3
-# MBPO cut to a few hundred steps: small ensemble and rollouts, a fit every 100 steps, k 1 -> 3 over 300 steps.
+# MBPO cut to a few hundred steps: small ensemble and rollouts, a fit every 100 steps, k 1 -> 3 over epochs 0 -> 2 of 100 steps.
 TINY_MBPO = {"ensemble_hidden": 32, "rollout_batch_size": 100, "model_train_every": 100, "model_max_epochs": 5,
              "epoch_length": 100, "rollout_schedule": [0, 2, 1, 3]}
 
@@ -220,7 +220,8 @@ def test_tiny_run_writes_metrics_and_checkpoints_and_resumes_exactly(algo, tiny,
     table = pq.read_table(split / "metrics.parquet").to_pylist()
     assert table[-1]["env_step"] == 300 and table[-1]["updates"] == 200 and table[-1]["critic_loss"] is not None
     fitted = [r for r in table if r.get("model_holdout_mse") is not None]
-    assert fitted and all(r["rollout_transitions"] > 0 for r in fitted) and fitted[-1]["rollout_length"] == 3
+    # fits at env steps 102 (the first past the 100 warm-up steps of 2 envs; epoch 0, k = 1) and 202 (epoch 1, k = 2)
+    assert [r["rollout_length"] for r in fitted] == [1.0, 2.0] and all(r["rollout_transitions"] > 0 for r in fitted)
     assert [p.name for p in list_checkpoints(split)] == ["step_000000000200", "step_000000000300"]
     assert main(["train", "--resume", str(split), "--steps", "400"]) == 0
     meta = {"algo": algo, "env": "Hopper-v5", "obs_dim": HOPPER_OBS, "act_dim": HOPPER_ACT}
@@ -266,3 +267,23 @@ def test_report_labels_and_sweep_variants():
     assert variant_label({"algo": "mbpo-as", "reward_in_actor": True}) == "MBPO-AS-AR"
     assert algo_family("mbpo-as") == algo_family("mbpo") == "mbpo" and algo_family("as-sac") == "sac"
     assert VARIANTS["mbpo-as"] == {"algo": "mbpo-as", "reward_in_actor": False} and VARIANTS["mbpo"] == {"algo": "mbpo"}
+
+
+def test_epochs_count_from_the_first_fit_and_the_buffer_keeps_the_newest_rows():
+    torch.manual_seed(0)
+    agent = tiny_agent(epoch_length=100, rollout_schedule=(1, 3, 1, 5), model_retain_epochs=2)
+    replay = ReplayBuffer(1000, transition_fields(HOPPER_OBS, HOPPER_ACT))
+    replay.add(Chunk(rows(300, reward=0.5), lanes=1))
+    agent.after_collect(replay, env_step=5000)  # the first fit, after a 5000-step warm-up: epoch 0
+    assert agent.epoch(5000) == 0 and agent.epoch(5099) == 0 and agent.epoch(5250) == 2 and agent.length == 1
+    # capacity = retain 2 epochs x k x 50 start states x (100 / 100) fits per epoch
+    assert agent.model_buffer.capacity == model_buffer_capacity(agent.config, 1) == 100
+    agent.after_collect(replay, env_step=5200)
+    assert agent.length == 3 and agent.model_buffer.capacity == 300
+    buffer = agent.model_buffer
+    buffer.resize(10)
+    marks = torch.arange(25, dtype=torch.float32)
+    buffer.add(torch.zeros(25, HOPPER_OBS), torch.zeros(25, HOPPER_ACT), marks, torch.zeros(25, HOPPER_OBS), torch.zeros(25))
+    assert buffer.rows()["reward"].tolist() == list(range(15, 25))  # a ring: the newest 10
+    buffer.resize(4)
+    assert buffer.rows()["reward"].tolist() == [21.0, 22.0, 23.0, 24.0]
