@@ -6,8 +6,9 @@
 #   afterstate train --config configs/mbpo-hopper-cpu.yaml [--algo mbpo-as --set reward_in_actor=false]
 #
 # Kept: one env, 1000-step episodes, 5000 random-action warm-up steps, the 7 x 4 x 200 ensemble
-# with 5 elites and its held-out early stopping, the Hopper rollout schedule (k = 1 until epoch 20,
-# so k <= 2 in this cut), 1 epoch of rollouts retained, 5% real data, SAC's settings.
+# with 5 elites and its held-out early stopping, the Hopper rollout schedule (k = 1 until epoch 20
+# after the warm-up, i.e. env step 25K; int(1.9) = 1 at 30K, so k stays 1 in this cut: a one-step
+# MBPO), 1 epoch of rollouts retained, 5% real data, SAC's settings.
 # Cut (labelled): 30K env steps instead of 125K; 2 policy updates per env step instead of 20;
 # the model refit every 1000 env steps instead of 250, and at most 5 epochs per fit; 10K rollout
 # start states instead of 100K. Expect it to be less sample-efficient than the original MBPO.
