@@ -239,7 +239,9 @@ class MBPOAgent:
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        expected = set(self.state_dict())
+        # The parts' names without building a state (which would copy the whole model buffer).
+        expected = {k for k in self.policy_learner.state_dict() if k != "counters"} | set(self.model_learner.state_dict()) | {
+            "model_buffer", "mbpo", "counters"}
         if set(state) != expected:
             raise ValueError(f"agent state has parts {sorted(state)}, this agent expects {sorted(expected)}")
         counters = state["counters"]
