@@ -24,27 +24,12 @@ import numpy as np
 import torch
 
 from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
-from afterstate_rl.envs import Chunk, make_vector, real_next_obs
+from afterstate_rl.envs import Chunk
 from afterstate_rl.learners import AlgoConfig, Batch, MBPOAgent, build, configure_torch
+from throughput import random_transitions
 
 TASK = "Hopper-v5"
-
-
-def random_transitions(n: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """n transitions of a uniform random policy on 8 Hopper envs (same-step autoreset)."""
-    env = make_vector(TASK, 8, seed)
-    obs, _ = env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
-    out: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
-    while sum(len(o) for o in out["obs"]) < n:
-        action = rng.uniform(-1, 1, (8, env.single_action_space.shape[0])).astype(np.float32)
-        next_obs, reward, terminated, truncated, info = env.step(action)
-        for k, v in (("obs", obs), ("action", action), ("reward", reward), ("terminated", terminated),
-                     ("next_obs", real_next_obs(next_obs, terminated, truncated, info))):
-            out[k].append(np.asarray(v, np.float32))
-        obs = next_obs
-    env.close()
-    return {k: np.concatenate(v)[:n] for k, v in out.items()}
+ENVS = 8
 
 
 def timed(fn, repeats: int = 1) -> float:
@@ -69,7 +54,7 @@ def main() -> None:
     torch.manual_seed(0)
     device = torch.device(args.device)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
-    data = random_transitions(args.rows)
+    data = random_transitions(args.rows, task=TASK, envs=ENVS)
     obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
     replay = ReplayBuffer(args.rows, transition_fields(obs_dim, act_dim))
     replay.add(Chunk(data, lanes=1))

@@ -30,18 +30,20 @@ BATCH = 256
 HIDDEN = (256, 256)
 
 
-def random_transitions(n: int, seed: int = 0) -> dict[str, np.ndarray]:
-    env = make_vector(TASK, 16, seed)
+def random_transitions(n: int, seed: int = 0, task: str = TASK, envs: int = 16) -> dict[str, np.ndarray]:
+    """n transitions of a uniform random policy on `envs` envs of `task` (same-step autoreset)."""
+    env = make_vector(task, envs, seed)
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     out: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
     while sum(len(o) for o in out["obs"]) < n:
-        action = rng.uniform(-1, 1, (16, env.single_action_space.shape[0])).astype(np.float32)
+        action = rng.uniform(-1, 1, (envs, env.single_action_space.shape[0])).astype(np.float32)
         next_obs, reward, terminated, truncated, info = env.step(action)
         for k, v in (("obs", obs), ("action", action), ("reward", reward),
                      ("next_obs", real_next_obs(next_obs, terminated, truncated, info)), ("terminated", terminated)):
             out[k].append(np.asarray(v, dtype=np.float32))
         obs = next_obs
+    env.close()
     return {k: np.concatenate(v)[:n] for k, v in out.items()}
 
 
