@@ -9,6 +9,9 @@ What a report folder holds (`write_report`):
   - fig4_q_landscape.png: Q(s₀, a) on Pendulum-v1 for 200 torques evenly spaced in [−2, 2] at the
     initial state of the run's evaluation, AS-SAC beside SAC, from their final checkpoints;
   - fig6_learned_vs_gt.png: AS-SAC against AS-SAC-GT learning curves on Pendulum-v1;
+  - fig7.png: on RecSim, the paper's Fig. 7: evaluation return, reward-model loss and the std of
+    Q over the candidates (metrics.parquet's reward_loss and q_std) against env steps, mean ± std
+    over seeds, every label of the DQN family (a label without the column is left out of its panel);
   - fig3/: the newest figure (eval/step_<N>.png) of every run whose task draws one (PaintGym's
     target / final canvas grids, the paper's Fig. 3);
   - report.md: all of the above on one page, with every note about skipped input.
@@ -51,6 +54,9 @@ from afterstate_rl.learners import AlgoConfig, build
 FAMILIES = ("sac", "td3", "ddpg", "dqn")  # table column order; other families follow, alphabetically
 OURS = "AS-SAC"  # the paper's method: as-sac, state-afterstate input, learned models, no reward in the actor
 FIG4_TASK, FIG4_ACTIONS, FIG4_TORQUE = "Pendulum-v1", 200, (-2.0, 2.0)
+FIG7_TASK = "afterstate_rl/RecSim-v0"
+FIG7_PANELS = (("eval_return", "episode return (clicks / 20 steps)"), ("reward_loss", "reward-model loss (normalised MSE)"),
+               ("q_std", "std of Q over the candidates"))
 _EVAL_JSON = re.compile(r"^step_(\d+)\.json$")
 _EVAL_PNG = re.compile(r"^step_(\d+)\.png$")
 _NOT_TASK_SETTINGS = ("env", "num_envs")  # how many envs collect does not change the task
@@ -70,13 +76,14 @@ def variant_label(flat: dict[str, Any]) -> str:
     "AS-SAC-GT", "AS-SAC-SingleInput", "AS-SAC-Latent-AR", ... (see the module docstring)."""
     algo = str(flat["algo"])
     label = algo.upper()
+    critic_input = _algo_setting(flat, "critic_input")
+    if algo_family(algo) == "dqn":  # appendix C.2 names V(f_trans(s, a)) AS-DQN and V(z) AS-DQN-Latent; no actor, so no AR
+        suffix = None if algo == "dqn" else {"afterstate": None, "latent": "Latent", "state-afterstate": "StateInput",
+                                             "state-latent": "StateLatent"}[critic_input]
+        return "-".join([label, *([suffix] if suffix else []), *(["Double"] if _algo_setting(flat, "double_q") else [])])
     if not (algo.startswith("as-") or algo == "mbpo-as"):  # MBPO + AS carries AS-SAC's variant suffixes
         return label
     suffixes = []
-    critic_input = _algo_setting(flat, "critic_input")
-    if algo_family(algo) == "dqn":  # appendix C.2 names V(f_trans(s, a)) AS-DQN and V(z) AS-DQN-Latent; no actor, so no AR
-        suffix = {"afterstate": None, "latent": "Latent", "state-afterstate": "StateInput", "state-latent": "StateLatent"}[critic_input]
-        return "-".join([label, *([suffix] if suffix else [])])
     if critic_input != "state-afterstate":
         suffixes.append({"afterstate": "SingleInput", "state-latent": "Latent", "latent": "LatentOnly"}.get(critic_input, str(critic_input)))
     if _algo_setting(flat, "reward_in_actor"):
@@ -347,11 +354,35 @@ class Curve:
     n: int
 
 
+def mean_band(series: Sequence[tuple[np.ndarray, np.ndarray]]) -> Curve:
+    """The Curve of seeds' (steps (E,), values (E,)) series, each increasing in steps."""
+    end = min(steps[-1] for steps, _ in series)
+    grid = np.unique(np.concatenate([steps[steps <= end] for steps, _ in series]))
+    values = np.stack([np.interp(grid, steps, v) for steps, v in series])
+    return Curve(grid, values.mean(0), values.std(0), len(series))
+
+
 def learning_curve(runs: Sequence[Run]) -> Curve:
-    end = min(r.final_step for r in runs)
-    steps = np.unique(np.concatenate([r.steps[r.steps <= end] for r in runs]))
-    values = np.stack([np.interp(steps, r.steps, r.returns) for r in runs])
-    return Curve(steps, values.mean(0), values.std(0), len(runs))
+    return mean_band([(r.steps, r.returns) for r in runs])
+
+
+def metric_curve(runs: Sequence[Run], column: str) -> Curve | None:
+    """A metrics.parquet column against env_step, over seeds; None if a run lacks it (or the file)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    series = []
+    for run in runs:
+        try:
+            rows = pq.read_table(run.path / "metrics.parquet", columns=["env_step", column]).to_pylist()
+        except (OSError, pa.ArrowException, KeyError):
+            return None
+        points = [(r["env_step"], r[column]) for r in rows if r[column] is not None]
+        if not points:
+            return None
+        steps, values = np.array(points, float).T
+        series.append((steps, values))
+    return mean_band(series)
 
 
 def _figure(width: float = 6.4, height: float = 4.2, panels: int = 1):
@@ -382,6 +413,22 @@ def plot_curves(groups: dict[str, Sequence[Run]], path: Path, title: str, colors
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=120)
     return curves
+
+
+def plot_fig7(groups: dict[str, Sequence[Run]], path: Path, colors: dict[str, str]) -> None:
+    """The paper's Fig. 7: return, reward-model loss and Q's spread over the candidates."""
+    figure, axes = _figure(panels=len(FIG7_PANELS))
+    for ax, (column, title) in zip(axes, FIG7_PANELS):
+        for label, runs in groups.items():
+            curve = learning_curve(runs) if column == "eval_return" else metric_curve(runs, column)
+            if curve is None:
+                continue  # DQN has no reward model
+            (line,) = ax.plot(curve.steps, curve.mean, label=f"{label} (n={curve.n})", color=colors.get(label))
+            ax.fill_between(curve.steps, curve.mean - curve.std, curve.mean + curve.std, color=line.get_color(), alpha=0.2, linewidth=0)
+        ax.set(title=title, xlabel="env steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="small")
+    figure.savefig(path, dpi=120)
 
 
 def _groups(runs: Sequence[Run], task: str, labels: Sequence[str]) -> dict[str, list[Run]]:
@@ -521,6 +568,13 @@ def write_report(paths: Iterable[str | Path], out: str | Path, columns: Sequence
         plot_curves(_groups(runs, FIG4_TASK, pair), out / "fig6_learned_vs_gt.png", f"{FIG4_TASK}: {pair[0]} vs {pair[1]}", colors)
         written.append(out / "fig6_learned_vs_gt.png")
         page += ["![Fig. 6](fig6_learned_vs_gt.png)", ""]
+
+    recsim = _groups(runs, FIG7_TASK, table.labels)
+    if recsim:
+        page += ["## Fig. 7: the DQN family on RecSim", ""]
+        plot_fig7(recsim, out / "fig7.png", colors)
+        written.append(out / "fig7.png")
+        page += ["![Fig. 7](fig7.png)", ""]
 
     figures = []
     for run in sorted(runs, key=lambda r: (r.task, _label_order(r.label, r.family), r.seed)):

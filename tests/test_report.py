@@ -141,6 +141,8 @@ def test_labels_name_what_differs_from_the_papers_method():
     assert variant_label({"algo": "as-dqn", "critic_input": "latent"}) == "AS-DQN-Latent"
     assert variant_label({"algo": "as-dqn", "critic_input": "state-afterstate"}) == "AS-DQN-StateInput"
     assert variant_label({"algo": "dqn"}) == "DQN"
+    assert variant_label({"algo": "dqn", "double_q": True}) == "DQN-Double"
+    assert variant_label({"algo": "as-dqn", "critic_input": "latent", "double_q": True}) == "AS-DQN-Latent-Double"
     # a key an older config.yaml lacks takes the code's default
     assert variant_label({"algo": "as-sac"}) == ("AS-SAC-AR" if AlgoConfig().reward_in_actor else "AS-SAC")
 
@@ -234,3 +236,26 @@ def test_fig4_refuses_a_checkpoint_of_another_algorithm(tiny_pendulum_runs, tmp_
     (note,) = [n for n in report.notes if n.startswith("Fig. 4:")]
     assert str(runs / "as-sac") in note and "was written for algo='sac', this run has algo='as-sac'" in note
     assert (tmp_path / "report" / "fig4_q_landscape.png").exists()  # SAC's panel is still drawn
+
+
+def test_fig7_draws_the_dqn_family_on_recsim_from_metrics(tmp_path):
+    """Fig. 7's reward-loss panel averages metrics.parquet's reward_loss over seeds; DQN, which
+    has no reward model, is left out of that panel only."""
+    from afterstate_rl.distributed.report import metric_curve
+
+    root = tmp_path / "recsim"
+    losses = {0: (0.95, 0.90, 0.88), 1: (0.93, 0.89, 0.86)}
+    for algo, extra in (("dqn", {}), ("as-dqn", {"critic_input": "afterstate"})):
+        for seed in (0, 1):
+            run = write_run(root / f"{algo}-s{seed}", "afterstate_rl/RecSim-v0", algo, seed, (10.0 + seed, 12.0, 13.0 + seed), **extra)
+            rows = [{"env_step": s, "updates": s, "eval_return": None, "q_std": 0.1 * (i + 1),
+                     "reward_loss": losses[seed][i] if algo == "as-dqn" else None} for i, s in enumerate(STEPS)]
+            pq.write_table(pa.Table.from_pylist(rows), run / "metrics.parquet")
+    report = write_report([root], tmp_path / "out")
+    assert (tmp_path / "out" / "fig7.png").read_bytes().startswith(PNG)
+    assert "| afterstate_rl/RecSim-v0 | 13.5 ± 0.5 | 13.5 ± 0.5 |" in (tmp_path / "out" / "table.md").read_text().replace("**", "")
+    runs = [r for r in collect_runs([root], []) if r.label == "AS-DQN"]
+    curve = metric_curve(runs, "reward_loss")
+    assert np.allclose(curve.mean, [0.94, 0.895, 0.87]) and np.allclose(curve.std, [0.01, 0.005, 0.01])
+    assert metric_curve([r for r in collect_runs([root], []) if r.label == "DQN"], "reward_loss") is None
+    assert any(p.name == "fig7.png" for p in report.written)
