@@ -75,6 +75,9 @@ class CandidateWorldModel(nn.Module):
     def latent(self, user: torch.Tensor, item: torch.Tensor) -> torch.Tensor:
         return self.core.latent(user, item)
 
+    def latent_step(self, user: torch.Tensor, item: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.core.latent_step(user, item)
+
     def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, Metrics]:
         return self.core.loss(split(obs, self.candidates)[0], action, reward, split(next_obs, self.candidates)[0])
 
@@ -117,8 +120,10 @@ class AfterstateScorer(nn.Module):
 
     def imagine(self, user: torch.Tensor, item: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(V's input at the afterstate of (u, e), f_rew(u, e) (N,), d̂ (N,)) for (N, U) users, (N, d) items."""
-        next_user, reward = self.model.step(user, item)
-        latent = self.model.latent(user, item) if self.critic_input in ("state-latent", "latent") else None
+        if self.critic_input in ("state-latent", "latent"):
+            next_user, reward, latent = self.model.latent_step(user, item)
+        else:
+            (next_user, reward), latent = self.model.step(user, item), None
         return self.value_input(user, next_user, latent), reward, self.termination(next_user).float()
 
     def pair_values(self, user: torch.Tensor, item: torch.Tensor) -> torch.Tensor:

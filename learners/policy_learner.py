@@ -209,9 +209,6 @@ class AfterstateValue:
         return {"afterstate": (1, 0), "state-latent": (1, config.model_latent), "latent": (0, config.model_latent),
                 "state-afterstate": (2, 0)}[config.critic_input]
 
-    def _afterstate(self, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
-        return self.model.latent(obs, action) if self.latent else next_obs
-
     def real_input(self, batch: Batch) -> CriticInput:
         """V's input for a replayed transition: the real s₁ (or the latent of (s, a))."""
         if self.latent:
@@ -221,8 +218,11 @@ class AfterstateValue:
 
     def imagine(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[CriticInput, torch.Tensor, Scalar]:
         """One imagined step: (critic input of x̂ = f_trans(s, a) or z, f_rew(s, a), d̂ of x̂)."""
+        if self.latent:
+            next_obs, reward, z = self.model.latent_step(obs, action)
+            return self.critic_input(obs, z), reward, self.terminal(next_obs)
         next_obs, reward = self.model.step(obs, action)
-        return self.critic_input(obs, self._afterstate(obs, action, next_obs)), reward, self.terminal(next_obs)
+        return self.critic_input(obs, next_obs), reward, self.terminal(next_obs)
 
     def target(self, batch: Batch, next_action: torch.Tensor, next_log_prob: Scalar, target_critic: nn.Module, alpha: Scalar) -> torch.Tensor:
         x2, next_reward, terminal2 = self.imagine(batch.next_obs, next_action)

@@ -82,9 +82,15 @@ class WorldModel(nn.Module):
 
     def step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(f_trans(s, a), f_rew(s, a)), sharing the normalised input."""
+        next_obs, reward, _ = self.latent_step(obs, action)
+        return next_obs, reward
+
+    def latent_step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(f_trans(s, a), f_rew(s, a), z = enc_trans(s, a)): one encoder pass for the Latent critics."""
         x = self._inputs(obs, action)
-        next_obs = obs + self.delta_norm.denormalize(self.dynamics(x))
-        return next_obs, self.reward_norm.denormalize(self.reward_model(x)).squeeze(-1)
+        z = self.dynamics.encoder(x)
+        next_obs = obs + self.delta_norm.denormalize(self.dynamics.decoder(z))
+        return next_obs, self.reward_norm.denormalize(self.reward_model(x)).squeeze(-1), z
 
     def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """MSE of both models in normalised units; updates the running statistics first."""
