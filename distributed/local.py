@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from afterstate_rl.distributed.canvas_replay import CanvasReplay
 from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, load_agent_state, save_checkpoint
 from afterstate_rl.distributed.config import ConfigError, RunConfig
 from afterstate_rl.distributed.interrupts import RunInterrupted, StopRequests
@@ -26,6 +27,7 @@ from afterstate_rl.distributed.replay import load_replay, make_replay
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
+from afterstate_rl.envs.kinds import available_memory
 from afterstate_rl.learners import Agent, MBPOAgent, build, configure_torch
 
 
@@ -42,6 +44,36 @@ def resolve_device(device: str) -> str:
         if not torch.cuda.is_available() or index >= torch.cuda.device_count():
             raise ConfigError(f"device={device!r} but this machine has {torch.cuda.device_count()} visible CUDA GPU(s); use device=cpu or auto")
     return device
+
+
+def _size(n: int) -> str:
+    for unit, scale in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= scale:
+            return f"{n / scale:.2f} {unit}"
+    return f"{n} B"
+
+
+def check_memory(kind: Any, buffer_size: int, max_lanes: int, dataset_copies: int = 1) -> dict | None:
+    """For a kind that estimates its memory (PaintGym: `memory_estimate`), print one line of what
+    the replay and the data set take in RAM and raise ConfigError if their sum exceeds the memory
+    available now (envs.kinds.available_memory); None for other kinds."""
+    estimate = getattr(kind, "memory_estimate", None)
+    if estimate is None:
+        return None
+    e, available = estimate(buffer_size, max_lanes, dataset_copies), available_memory()
+    data = (f"data set {_size(e['dataset_bytes'])} memory-mapped from the image cache (page cache, counted as 0 B of RAM)"
+            if e["dataset_mapped"] else f"data set {_size(e['dataset_ram_bytes'])} in RAM")
+    print(f"afterstate: memory: replay {_size(e['replay_bytes'])} (buffer_size={buffer_size}) + {data} = "
+          f"{_size(e['ram_bytes'])} of {'an unknown amount' if available is None else _size(available)} available")
+    if available is not None and e["ram_bytes"] > available:
+        spec = kind.storage(max_lanes)
+        fits = CanvasReplay.capacity_for_bytes(max(available - e["dataset_ram_bytes"], 0), spec.canvas_shape, spec.act_dim,
+                                               spec.episode_steps, max_lanes)
+        raise ConfigError(f"the run needs {_size(e['ram_bytes'])} ({e['ram_bytes']} B) of RAM: the replay {_size(e['replay_bytes'])} "
+                          f"for buffer_size={buffer_size} + the data set {_size(e['dataset_ram_bytes'])} in RAM, but "
+                          f"{_size(available)} ({available} B) is available; lower buffer_size (at most {fits} fit"
+                          + (")" if e["dataset_mapped"] else " with this data set) or dataset_limit (fewer images in RAM)"))
+    return e
 
 
 @dataclass
@@ -68,6 +100,7 @@ class LocalRuntime:
         self.rng = np.random.default_rng(rt.seed)  # replay sampling
         self.device = resolve_device(rt.device)
         self.kind = task_kind(task, rt.seed, self.device)
+        check_memory(self.kind, rt.buffer_size, task.num_envs)  # before any env, replay or run folder
         self.env = self.kind.make_vector(task.num_envs, rt.seed)
         self.eval_env = self.kind.make_eval_env(rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
         self.agent: Agent | MBPOAgent = build(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec, self.device)

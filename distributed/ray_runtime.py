@@ -25,7 +25,7 @@ from tqdm import tqdm
 from afterstate_rl.distributed.checkpoint import latest_checkpoint, list_checkpoints, load_agent_state, save_checkpoint
 from afterstate_rl.distributed.config import RunConfig
 from afterstate_rl.distributed.interrupts import RunInterrupted, StopRequests
-from afterstate_rl.distributed.local import NonFiniteEnvError
+from afterstate_rl.distributed.local import NonFiniteEnvError, check_memory
 from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, ReplayActor, WeightStore, learner_state_path
 from afterstate_rl.distributed.replay import load_replay
 from afterstate_rl.distributed.resources import ResourceError, actor_requests, check_resources, placement_bundles
@@ -57,6 +57,7 @@ class RayRuntime:
         rt = config.runtime
         configure_torch(rt.torch_threads)
         self.kind = task_kind(config.task, rt.seed)
+        check_memory(self.kind, rt.buffer_size, config.envs_per_worker, dataset_copies=2)  # the driver's and the replay actor's, one node
         self.eval_env = self.kind.make_eval_env(rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
         self.roles = ("model", "policy") if config.algo.learned_models else ("policy",)
         self.initial_parts: dict[str, dict] | None = None  # a resumed run's learner states, by role

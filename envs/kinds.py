@@ -20,6 +20,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
+import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol
@@ -429,6 +432,58 @@ class VectorTask:
         return None
 
 
+def paint_memory_estimate(task: TaskConfig, buffer_size: int, images: paint.ImageSet, max_lanes: int | None = None,
+                          dataset_copies: int = 1) -> dict[str, int | bool]:
+    """Bytes a PaintGym run keeps in RAM for its replay and its target images.
+
+    The replay (distributed/canvas_replay.py's layout, computed the same way): a ring of
+    F = buffer_size + ceil(buffer_size / episode_steps) + 5·max_lanes + 1 uint8 canvases, and per
+    transition four int64 (canvas id, next id, target index, step) and the float32 action, reward
+    and terminated. The images count `dataset_copies` times (one per process that loads them), and
+    at 0 when memory-mapped from the image cache (page cache: shared, and the kernel evicts it).
+    Networks, batches and the renderer's buffers are not counted. Keys: replay_bytes,
+    dataset_bytes (the images' size, however held), dataset_mapped, dataset_ram_bytes and
+    ram_bytes (replay + dataset_ram_bytes, what a run is checked against)."""
+    lanes = task.num_envs if max_lanes is None else max_lanes
+    frame = task.canvas_size * task.canvas_size * 3
+    act_dim = paint.STROKE_DIM * task.strokes_per_step
+    frames = buffer_size + math.ceil(buffer_size / task.episode_steps) + 5 * lanes + 1
+    replay = frames * frame + buffer_size * (4 * 8 + 4 * act_dim + 4 + 4)
+    mapped = images.mapped
+    in_ram = 0 if mapped else images.nbytes * dataset_copies
+    return {"replay_bytes": replay, "dataset_bytes": images.nbytes, "dataset_mapped": mapped,
+            "dataset_ram_bytes": in_ram, "ram_bytes": replay + in_ram}
+
+
+def available_memory() -> int | None:
+    """Bytes a new allocation can still get now: Linux's MemAvailable (/proc/meminfo: free memory
+    plus the page cache and whatever else the kernel can reclaim), else free pages only
+    (SC_AVPHYS_PAGES · SC_PAGE_SIZE, which errs low: the page cache is left out), capped by the
+    process's cgroup v2 limit (a container's: memory.max − memory.current + its inactive page
+    cache, which the kernel reclaims first); None if none is known."""
+    available = None
+    try:
+        with open("/proc/meminfo") as f:
+            available = next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration, ValueError, IndexError):
+        try:
+            available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+        except (ValueError, OSError, AttributeError):
+            pass
+    try:
+        group = next(line.strip()[3:] for line in Path("/proc/self/cgroup").read_text().splitlines() if line.startswith("0::"))
+        folder = Path("/sys/fs/cgroup") / group.lstrip("/")
+        limit = (folder / "memory.max").read_text().strip()
+        if limit != "max":
+            stat = dict(line.split() for line in (folder / "memory.stat").read_text().splitlines() if line.count(" ") == 1)
+            used = int((folder / "memory.current").read_text()) - int(stat.get("inactive_file", 0))
+            left = max(int(limit) - used, 0)
+            available = left if available is None else min(available, left)
+    except (OSError, StopIteration, ValueError):
+        pass
+    return available
+
+
 class CanvasTask:
     """PaintGym: the native batched env over the run's target images (train split for training,
     held-out test split for evaluation), canvases in replay stored once."""
@@ -450,17 +505,25 @@ class CanvasTask:
     @functools.cached_property
     def images(self) -> paint.ImageSet:
         """The run's target images, loaded on first use: learners, which need only the shapes and
-        the spec, never read the data set."""
+        the spec, never read the data set. mnist, cub and folder are read-only memmaps of the
+        image cache (envs.paint.datasets), so consumers index them and read only what they use."""
         c = self.config
         return paint.load_images(c.dataset, c.data_path, c.canvas_size, seed=self.seed, limit=c.dataset_limit)
+
+    def memory_estimate(self, buffer_size: int, max_lanes: int, dataset_copies: int = 1) -> dict[str, int | bool]:
+        """`paint_memory_estimate` of this task's replay and images (loads the images: a cached
+        data set is only mapped, so this costs about one image of RAM)."""
+        return paint_memory_estimate(self.config, buffer_size, self.images, max_lanes, dataset_copies)
 
     def _wgan_planes_reward(self, obs: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
         return self.wgan.reward(obs[:, :3], next_obs[:, :3], obs[:, 3:6])
 
     def _env(self, num_envs: int, images: np.ndarray) -> gym.vector.VectorEnv:
         c = self.config
-        env = paint.PaintVectorEnv(num_envs, episode_steps=self.episode_steps, strokes_per_step=c.strokes_per_step, images=images,
-                                   device=self.device, reward=c.reward, wgan=self.wgan)
+        with warnings.catch_warnings():  # a cached data set is a read-only memmap, which torch never writes
+            warnings.filterwarnings("ignore", "The given NumPy array is not writable", UserWarning)
+            env = paint.PaintVectorEnv(num_envs, episode_steps=self.episode_steps, strokes_per_step=c.strokes_per_step, images=images,
+                                       device=self.device, reward=c.reward, wgan=self.wgan)
         return gym.wrappers.vector.RescaleAction(env, np.float32(-1.0), np.float32(1.0))
 
     def make_vector(self, num_envs: int, seed: int) -> gym.vector.VectorEnv:

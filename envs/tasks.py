@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import gymnasium as gym
@@ -152,6 +153,10 @@ class TaskConfig:
                 raise ValueError(f"dataset={self.dataset!r} is not one of {', '.join(paint.DATASETS)}")
             if self.dataset in ("mnist", "cub", "folder") and not self.data_path:
                 raise ValueError(f"dataset={self.dataset!r} needs data_path (the folder that holds it)")
+            if self.dataset in ("mnist", "cub", "folder") and not Path(self.data_path).is_dir():
+                # here, not at the first env: a run with a mistyped path fails before any work
+                what = "is not a directory" if Path(self.data_path).exists() else "does not exist"
+                raise ValueError(f"dataset={self.dataset!r}: data_path {self.data_path} {what}; it must be the folder that holds the data set")
             if self.eval_max_episode_steps is not None and self.eval_max_episode_steps != self.max_episode_steps:
                 raise ValueError("PaintGym evaluates with the training episode length; leave eval_max_episode_steps unset")
         if self.is_recsim:
