@@ -30,7 +30,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--updates", type=int, default=600)
     parser.add_argument("--steps", type=int, default=250, help="vector steps of random strokes to collect (16 envs each)")
-    parser.add_argument("--variants", nargs="+", default=["full", "half"], choices=["full", "half"])
+    parser.add_argument("--variants", nargs="+", default=["full", "stroke"], choices=["full", "stroke"])
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     configure_torch(1)
@@ -67,7 +67,7 @@ def main() -> None:
             imagine = (time.perf_counter() - start) / 20
         row = {"update_s": per_update, "imagine_s": imagine, "held_out_canvas_mse": mse, "mse_of_predicting_no_change": unchanged}
         results["variants"][maps_at] = row
-        print(f"maps at {maps_at} resolution: {per_update:.3f} s/update, {imagine:.4f} s/imagination (batch 32), "
+        print(f"decoder {maps_at}: {per_update:.3f} s/update, {imagine:.4f} s/imagination (batch 32), "
               f"held-out next-canvas MSE {mse:.5f} (predicting no change: {unchanged:.5f})", flush=True)
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))

@@ -10,8 +10,8 @@ DISCRETE_BASES = ("dqn",)  # act by scoring a task's candidate actions (RecSim),
 CRITIC_INPUTS = ("state-afterstate", "afterstate", "state-latent", "latent")
 MODELS = ("learned", "ground-truth")
 IMAGINED_TERMINATIONS = ("known", "value")
-ENCODERS = ("small", "resnet18")
-MODEL_MAPS = ("full", "half")  # PaintWorldModel decoder resolution of its stroke maps  # conv encoders for image observations (conv_networks)
+ENCODERS = ("small", "resnet18")  # conv encoders for image observations (conv_networks)
+MODEL_MAPS = ("stroke", "full")  # PaintWorldModel decoders (learners/paint_model.py)
 
 
 def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -90,7 +90,7 @@ class AlgoConfig:
     epoch_length: int = 1_000  # env steps per MBPO epoch (the schedule's unit)
     model_retain_epochs: int = 1  # the model buffer holds this many epochs of rollouts
     real_ratio: float = 0.05  # share of real transitions in each policy batch
-    model_maps: str = "full"  # PaintGym's cVAE: stroke opacity/colour maps decoded at "full" or "half" resolution (upsampled; ~1.8x faster)
+    model_maps: str = "stroke"  # PaintGym's cVAE decoder: "stroke" (opacity by pixel shuffle, one colour) or the first, "full"
 
     def __post_init__(self) -> None:
         _check_choice("algo", self.algo, ALGOS)

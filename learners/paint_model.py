@@ -4,10 +4,17 @@ State planes (B, 7, H, W): canvas C, target I, step plane (envs.paint.observatio
 
 - Posterior q(z | C, C₁, a): conv encoder over the two canvases, joined with the stroke
   parameters a, to the mean and log-variance of z (`latent` dims).
-- Decoder p(C₁ | z, a, C): a Linear from (z, a) to an 8×-downsampled map, a convolution and
-  three upsampling convolutions (64, 32, 16, 8 channels), then a 3×3 convolution that also sees C, to a stroke opacity map A and a colour
-  map K (both sigmoids). The predicted canvas is C·(1 − A) + A·K: the compositing rule of the
-  renderer is built in, what the stroke covers and with which colour is learned.
+- Decoder p(C₁ | z, a, C). What a stroke covers and its colour do not depend on the canvas it
+  lands on, so the decoder sees only (z, a) and composites onto C with the renderer's own rule,
+  Ĉ₁ = C·(1 − A) + A·k. Two decoders (`maps`):
+  "stroke" (default): an MLP from (z, a) to an 8×-downsampled feature map and to the stroke's
+    colour k (3 sigmoids); three 3×3 convolutions, each followed by a 2× pixel shuffle, grow
+    the map to the opacity A (one sigmoid channel) at full resolution. No convolution runs at
+    full resolution and nothing of the canvas passes through a layer.
+  "full" (the first decoder, kept as the reference for benchmarks/paint_model.py): a Linear
+    from (z, a) to the 8×-downsampled map, a convolution and three nearest-upsampling
+    convolutions (64, 32, 16, 8 channels), then a 3×3 convolution that also sees C, to an
+    opacity map A and a per-pixel colour map k.
 - Loss: BCE(Ĉ₁, C₁) (canvas values in [0, 1]) + β·KL(q ‖ N(0, I)), summed over pixels and
   averaged over the batch, as a VAE's ELBO.
 - Prediction (imagination) decodes the prior mean z = 0, so f_trans is deterministic and
@@ -22,12 +29,15 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from afterstate_rl.envs.paint import next_step_plane, planes_transition_reward
+from afterstate_rl.envs.paint import next_planes, planes_transition_reward
+
+
+MAPS = ("stroke", "full")  # the decoders (module docstring)
 
 
 class PaintWorldModel(nn.Module):
     def __init__(self, obs_shape: tuple[int, ...], act_dim: int, episode_steps: int | None, latent: int = 32,
-                 width: int = 32, kl_weight: float = 1.0, transition_reward=None, maps_at: str = "full") -> None:
+                 width: int = 32, kl_weight: float = 1.0, transition_reward=None, maps_at: str = "stroke") -> None:
         super().__init__()
         channels, size, _ = obs_shape
         if channels != 7 or size % 8:
@@ -42,33 +52,44 @@ class PaintWorldModel(nn.Module):
             nn.Conv2d(6, width, 4, 2, 1), nn.ReLU(), nn.Conv2d(width, 2 * width, 4, 2, 1), nn.ReLU(),
             nn.Conv2d(2 * width, 2 * width, 4, 2, 1), nn.ReLU(), nn.Flatten())
         self.posterior_head = nn.Linear(2 * width * self.cells**2 + act_dim, 2 * latent)
-        # Channels halve as the resolution doubles: full-resolution convolutions dominate the cost.
-        if maps_at not in ("full", "half"):
-            raise ValueError(f"maps_at must be 'full' or 'half', got {maps_at!r}")
+        if maps_at not in MAPS:
+            raise ValueError(f"maps_at must be one of {', '.join(MAPS)}, got {maps_at!r}")
         self.maps_at = maps_at
-        self.decoder_in = nn.Linear(latent + act_dim, 2 * width * self.cells**2)
-        layers: list[nn.Module] = [
+        cells_features = 2 * width * self.cells**2
+        if maps_at == "stroke":
+            self.stroke_in = nn.Sequential(nn.Linear(latent + act_dim, 512), nn.ReLU())
+            self.stroke_colour = nn.Linear(512, 3)
+            self.decoder_in = nn.Linear(512, cells_features)
+            # Each 3×3 convolution makes 4× the channels a 2× pixel shuffle folds into space.
+            self.decoder = nn.Sequential(
+                nn.ReLU(), nn.Conv2d(2 * width, 4 * width, 3, 1, 1), nn.PixelShuffle(2), nn.ReLU(),   # width @ S/4
+                nn.Conv2d(width, 2 * width, 3, 1, 1), nn.PixelShuffle(2), nn.ReLU(),                 # width/2 @ S/2
+                nn.Conv2d(width // 2, 4, 3, 1, 1), nn.PixelShuffle(2))                                # 1 @ S: A's logit
+            return
+        # "full": channels halve as the resolution doubles.
+        self.decoder_in = nn.Linear(latent + act_dim, cells_features)
+        self.decoder = nn.Sequential(
             nn.ReLU(), nn.Conv2d(2 * width, 2 * width, 3, 1, 1), nn.ReLU(),
             nn.Upsample(scale_factor=2), nn.Conv2d(2 * width, width, 3, 1, 1), nn.ReLU(),
-            nn.Upsample(scale_factor=2), nn.Conv2d(width, width // 2, 3, 1, 1), nn.ReLU()]
-        if maps_at == "full":
-            layers += [nn.Upsample(scale_factor=2), nn.Conv2d(width // 2, width // 4, 3, 1, 1), nn.ReLU()]
-            self.output = nn.Conv2d(width // 4 + 3, 4, 3, 1, 1)  # opacity logit and colour logits, also seeing C
-        else:  # the maps at half resolution, upsampled bilinearly: no convolution at full resolution
-            self.output = nn.Conv2d(width // 2, 4, 3, 1, 1)
-        self.decoder = nn.Sequential(*layers)
+            nn.Upsample(scale_factor=2), nn.Conv2d(width, width // 2, 3, 1, 1), nn.ReLU(),
+            nn.Upsample(scale_factor=2), nn.Conv2d(width // 2, width // 4, 3, 1, 1), nn.ReLU())
+        self.output = nn.Conv2d(width // 4 + 3, 4, 3, 1, 1)  # opacity logit and colour logits, also seeing C
 
     def _decode(self, z: torch.Tensor, canvas: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        hidden = self.decoder_in(torch.cat([z, action], -1)).view(z.shape[0], -1, self.cells, self.cells)
-        if self.maps_at == "full":
-            maps = self.output(torch.cat([self.decoder(hidden), canvas], 1))
-        else:
-            maps = F.interpolate(self.output(self.decoder(hidden)), scale_factor=2, mode="bilinear", align_corners=False)
+        """Ĉ₁ = C·(1 − A) + A·k (B, 3, S, S) from z (B, latent), C (B, 3, S, S) and a (B, act_dim)."""
+        batch = z.shape[0]
+        if self.maps_at == "stroke":
+            hidden = self.stroke_in(torch.cat([z, action], -1))
+            opacity = torch.sigmoid(self.decoder(self.decoder_in(hidden).view(batch, -1, self.cells, self.cells)))
+            colour = torch.sigmoid(self.stroke_colour(hidden))[:, :, None, None]
+            return torch.lerp(canvas, colour.to(canvas.dtype), opacity.to(canvas.dtype))
+        hidden = self.decoder_in(torch.cat([z, action], -1)).view(batch, -1, self.cells, self.cells)
+        maps = self.output(torch.cat([self.decoder(hidden), canvas], 1))
         opacity, colour = torch.sigmoid(maps[:, :1]), torch.sigmoid(maps[:, 1:])
         return canvas * (1 - opacity) + opacity * colour
 
     def _next_planes(self, obs: torch.Tensor, canvas: torch.Tensor) -> torch.Tensor:
-        return torch.cat([canvas, obs[:, 3:6], next_step_plane(obs[:, 6:7], self.episode_steps)], 1)
+        return next_planes(obs, canvas, self.episode_steps)
 
     def next_obs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         z = obs.new_zeros(obs.shape[0], self.latent_dim)

@@ -247,16 +247,57 @@ def test_every_agent_learns_the_current_wgan_reward(algo, tmp_path):
     assert not torch.allclose(runtime.learned_reward.relabel(stored).reward, stored.reward, atol=1e-4)
 
 
-def test_half_resolution_maps_decode_the_same_shapes_and_learn():
+def test_the_first_full_decoder_is_still_built_on_request():
     from afterstate_rl.envs import task_kind
     from afterstate_rl.learners import build
 
-    config = _config(algo="as-ddpg", model_maps="half")
+    config = _config(algo="as-ddpg", model_maps="full")
     kind = task_kind(config.task)
     agent = build(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
-    assert agent.model_learner.model.maps_at == "half"
+    assert agent.model_learner.model.maps_at == "full"
     planes = torch.rand(4, *kind.obs_shape)
     nxt = agent.model_learner.model.next_obs(planes, torch.zeros(4, kind.act_dim))
     assert nxt.shape == planes.shape
-    with pytest.raises(Exception, match="model_maps='half' would be ignored"):
-        RunConfig.from_flat({"env": "Pendulum-v1", "model_maps": "half"})
+    with pytest.raises(Exception, match="model_maps='full' would be ignored"):
+        RunConfig.from_flat({"env": "Pendulum-v1", "model_maps": "full"})
+
+
+def test_coordconv_is_a_convolution_over_the_input_with_coordinate_planes_appended():
+    from torch.nn import functional as F
+
+    from afterstate_rl.learners.conv_networks import CoordConv2d
+
+    torch.manual_seed(0)
+    conv = CoordConv2d(5 + 2, 8, 3, 2, 1)  # in_channels counts the two coordinate planes, as the weight does
+    x = torch.rand(4, 5, 16, 16).contiguous(memory_format=torch.channels_last).requires_grad_(True)
+    ys = torch.linspace(-1, 1, 16).view(1, 1, 16, 1).expand(4, 1, 16, 16)
+    xs = torch.linspace(-1, 1, 16).view(1, 1, 1, 16).expand(4, 1, 16, 16)
+    reference = F.conv2d(torch.cat([x, xs, ys], 1), conv.weight, conv.bias, 2, 1)
+    out = conv(x)
+    assert torch.allclose(out, reference, atol=1e-5)
+    upstream = torch.randn_like(out)
+    grads = torch.autograd.grad((out * upstream).sum(), [x, conv.weight, conv.bias])
+    expected = torch.autograd.grad((reference * upstream).sum(), [x, conv.weight, conv.bias])
+    for got, want in zip(grads, expected):
+        assert torch.allclose(got, want, atol=1e-4)
+
+
+def test_stroke_decoder_paints_one_colour_through_its_opacity_onto_the_canvas():
+    from afterstate_rl.learners.paint_model import PaintWorldModel
+
+    torch.manual_seed(0)
+    model = PaintWorldModel((7, 16, 16), 13, episode_steps=10)
+    planes = torch.rand(3, 7, 16, 16).contiguous(memory_format=torch.channels_last)
+    planes[:, 6] = 0.3
+    action = torch.rand(3, 13) * 2 - 1
+    nxt = model.next_obs(planes, action)
+    assert nxt.is_contiguous(memory_format=torch.channels_last)  # what the convolutions compute in
+    assert torch.equal(nxt[:, 3:6], planes[:, 3:6]) and torch.allclose(nxt[:, 6], torch.full_like(nxt[:, 6], 0.4))
+    # C₁ = C + A·(k − C): where the opacity is A, one colour k per stroke, whatever the canvas.
+    hidden = model.stroke_in(torch.cat([torch.zeros(3, model.latent_dim), action], -1))
+    colour = torch.sigmoid(model.stroke_colour(hidden))[:, :, None, None]
+    opacity = (nxt[:, :3] - planes[:, :3]) / (colour - planes[:, :3])
+    assert torch.allclose(opacity, opacity[:, :1].expand_as(opacity), atol=1e-3)
+    blank = planes.clone()
+    blank[:, :3] = 0.0
+    assert torch.allclose(model.next_obs(blank, action)[:, :3], opacity[:, :1] * colour, atol=1e-4)

@@ -17,6 +17,7 @@ from afterstate_rl.envs.paint.env import (
     l2_reward,
     observation_planes,
     planes_dynamics,
+    next_planes,
     next_step_plane,
     planes_terminated,
     quantise,
@@ -32,5 +33,5 @@ if ENV_ID not in gym.registry:
 
 __all__ = [
     "DATASETS", "DatasetError", "ENV_ID", "REWARDS", "ImageSet", "PaintEnv", "PaintVectorEnv", "STROKE_DIM", "l2_distance",
-    "l2_reward", "load_images", "observation_planes", "planes_dynamics", "planes_reward", "planes_terminated", "quantise", "next_step_plane", "planes_transition_reward", "render", "render_reference", "save_grid", "WGANReward",
+    "l2_reward", "load_images", "next_planes", "observation_planes", "planes_dynamics", "planes_reward", "planes_terminated", "quantise", "next_step_plane", "planes_transition_reward", "render", "render_reference", "save_grid", "WGANReward",
 ]

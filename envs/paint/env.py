@@ -44,7 +44,8 @@ def observation_planes(canvas: torch.Tensor, target: torch.Tensor, step: torch.T
     a constant plane t / episode_steps. canvas, target: (B, H, W, 3) uint8; step: (B,) int; on
     any device (the planes are made there)."""
     batch, height, width, _ = canvas.shape
-    planes = torch.empty(batch, 7, height, width, device=canvas.device)
+    # Channels-last, the layout of the uint8 images and the one the conv networks compute in.
+    planes = torch.empty(batch, 7, height, width, device=canvas.device, memory_format=torch.channels_last)
     planes[:, :3] = canvas.permute(0, 3, 1, 2)
     planes[:, 3:6] = target.permute(0, 3, 1, 2)
     planes[:, :6] /= 255.0
@@ -79,7 +80,18 @@ def planes_dynamics(planes: torch.Tensor, action: torch.Tensor, episode_steps: i
     strokes = (action + 1.0) / 2.0
     for k in range(strokes.shape[1] // STROKE_DIM):
         canvas = render(canvas, strokes[:, k * STROKE_DIM : (k + 1) * STROKE_DIM])
-    return torch.cat([quantise(canvas), planes[:, 3:6], next_step_plane(planes[:, 6:7], episode_steps)], 1)
+    return next_planes(planes, quantise(canvas), episode_steps)
+
+
+def next_planes(planes: torch.Tensor, next_canvas: torch.Tensor, episode_steps: int) -> torch.Tensor:
+    """The next state's planes: `next_canvas` (B, 3, H, W), the same target, the step plane one
+    step on; in the memory layout of `planes` (a cat would turn channels-last into contiguous,
+    which every convolution then copies back)."""
+    out = torch.empty_like(planes)
+    out[:, :3] = next_canvas
+    out[:, 3:6] = planes[:, 3:6]
+    out[:, 6:7] = next_step_plane(planes[:, 6:7], episode_steps)
+    return out
 
 
 def next_step_plane(step_plane: torch.Tensor, episode_steps: int) -> torch.Tensor:
