@@ -8,7 +8,7 @@ better; 1 = no better than a blank canvas), mean ± std over seeds of the last e
 last Fig. 3 grid of each run is copied next to its result.
 
     python benchmarks/paint_learning.py --seeds 3 --jobs 2 --steps 16000
-    python benchmarks/paint_learning.py --report
+    python benchmarks/paint_learning.py --report      # the table, and OUT/curves.png (mean ± std band over seeds)
     python benchmarks/paint_learning.py --small --seeds 3 --steps 4000 --variants as-ddpg ddpg as-ddpg-gt \
         --out benchmarks/results/paint_learning_small
     python benchmarks/paint_learning.py --small --seeds 1 --variants as-ddpg-gt --set gamma=0.9 --out /tmp/probe
@@ -86,8 +86,43 @@ def report(out: Path) -> str:
     return "\n".join(lines)
 
 
+def plot_curves(out: Path) -> Path | None:
+    """OUT/curves.png: L_T/L_0 at each evaluation, mean and a ±1 std band over seeds, one line per
+    variant (seeds are averaged where they share evaluation steps)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    drawn = False
+    for variant in VARIANTS:
+        runs = [json.loads(p.read_text()) for p in sorted(out.glob(f"{variant}-s*.json"))]
+        if not runs:
+            continue
+        length = min(len(r["relative_l2"]) for r in runs)
+        steps = np.array(runs[0]["steps"][:length])
+        curves = np.array([r["relative_l2"][:length] for r in runs])
+        mean, std = curves.mean(0), curves.std(0)
+        ax.plot(steps, mean, marker="o", label=f"{variant} ({len(runs)} seeds)")
+        ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return None
+    ax.axhline(1.0, color="grey", linestyle=":", linewidth=1)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("L_T / L_0 (held-out targets)")
+    ax.legend()
+    fig.tight_layout()
+    path = out / "curves.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def main() -> None:
-    parser = sweep_parser(3, 16_000, ["as-ddpg", "ddpg"], "benchmarks/results/paint_learning_gamma0")
+    parser = sweep_parser(3, 16_000, ["as-ddpg", "ddpg", "as-ddpg-gt"], "benchmarks/results/paint_learning_gamma099")
     parser.add_argument("--small", action="store_true", help="the SMALL cut of the preset (32x32, 10-step episodes)")
     parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
                         help="preset keys to change for every run, after --small's (e.g. gamma=0.9 action_penalty=0)")
@@ -106,6 +141,9 @@ def main() -> None:
     if not args.report:
         run_all(_job, missing_runs(args), args.jobs)
     print(report(args.out))
+    curves = plot_curves(args.out)
+    if curves:
+        print(f"learning curves: {curves}")
 
 
 if __name__ == "__main__":

@@ -329,7 +329,7 @@ def _unused_settings(task: TaskConfig, algo: AlgoConfig) -> list[tuple[dict[str,
               (_AFTERSTATE_ACTOR_KEYS, algo, algo.afterstate and not algo.discrete, "as-sac, as-td3, as-ddpg and mbpo-as"),
               (_PAINT_KEYS, task, task.is_paint, "env afterstate_rl/PaintGym-v0"),
               (_RECSIM_KEYS, task, task.is_recsim, "env afterstate_rl/RecSim-v0"),
-              (("model_maps",), algo, task.is_paint and algo.learned_models,
+              (("model_maps", "reward_model"), algo, task.is_paint and algo.learned_models,
                "the learned PaintGym world model (as-* algorithms, models=learned, on afterstate_rl/PaintGym-v0)")]
     unused = []
     for keys, section, applies, readers in groups:

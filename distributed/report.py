@@ -90,6 +90,8 @@ def variant_label(flat: dict[str, Any]) -> str:
         suffixes.append("AR")
     if _algo_setting(flat, "models") == "ground-truth":
         suffixes.append("GT")
+    elif _algo_setting(flat, "reward_model") == "learned":  # PaintGym's learned f_rew (D.3); exact, from the predicted canvas, by default
+        suffixes.append("RewardNet")
     if _algo_setting(flat, "imagined_termination") == "value":
         suffixes.append("ValueTerm")
     return "-".join([label, *suffixes])

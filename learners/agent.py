@@ -40,8 +40,13 @@ def make_model(config: AlgoConfig, shape: ObsShape, act_dim: int, task: TaskSpec
         if config.critic_input in ("state-latent", "latent"):
             raise ValueError(f"critic_input={config.critic_input!r} is not available for image observations: "
                              "the cVAE's latent is inferred from the next canvas, which imagination does not have")
+        reward_net = None
+        if config.reward_model == "learned":
+            from afterstate_rl.learners.conv_networks import ConvEnsembleCritic
+
+            reward_net = ConvEnsembleCritic(1, shape[0], shape[1], act_dim, config.hidden_sizes, config.encoder)
         return PaintWorldModel(shape, act_dim, task.episode_steps, config.model_latent, transition_reward=task.gt_transition_reward,
-                               maps_at=config.model_maps)
+                               maps_at=config.model_maps, reward_net=reward_net)
     return WorldModel(shape[0], act_dim, config.model_hidden, config.model_latent)
 
 

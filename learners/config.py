@@ -12,6 +12,7 @@ MODELS = ("learned", "ground-truth")
 IMAGINED_TERMINATIONS = ("known", "value")
 ENCODERS = ("small", "resnet18")  # conv encoders for image observations (conv_networks)
 MODEL_MAPS = ("stroke", "full")  # PaintWorldModel decoders (learners/paint_model.py)
+REWARD_MODELS = ("exact", "learned")  # PaintWorldModel f_rew: the task's reward of the predicted canvas, or a learned net
 
 
 def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -91,6 +92,7 @@ class AlgoConfig:
     model_retain_epochs: int = 1  # the model buffer holds this many epochs of rollouts
     real_ratio: float = 0.05  # share of real transitions in each policy batch
     model_maps: str = "stroke"  # PaintGym's cVAE decoder: "stroke" (opacity by pixel shuffle, one colour) or the first, "full"
+    reward_model: str = "exact"  # PaintGym's f_rew: "exact" (the task's reward of the predicted canvas) or "learned" (D.3)
 
     def __post_init__(self) -> None:
         _check_choice("algo", self.algo, ALGOS)
@@ -99,6 +101,7 @@ class AlgoConfig:
         _check_choice("imagined_termination", self.imagined_termination, IMAGINED_TERMINATIONS)
         _check_choice("encoder", self.encoder, ENCODERS)
         _check_choice("model_maps", self.model_maps, MODEL_MAPS)
+        _check_choice("reward_model", self.reward_model, REWARD_MODELS)
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
         if not 0.0 < self.tau <= 1.0:

@@ -19,8 +19,14 @@ State planes (B, 7, H, W): canvas C, target I, step plane (envs.paint.observatio
   averaged over the batch, as a VAE's ELBO.
 - Prediction (imagination) decodes the prior mean z = 0, so f_trans is deterministic and
   differentiable in a. The target plane is copied, the step plane advances one step.
-- f_rew is the task's reward of the predicted canvas (exact L2, or the current WGAN
-  discriminator's): the reward is a known function of (C, C₁, I), so only the dynamics are learned.
+- f_rew (`reward_model`):
+  "exact" (default): the task's reward of the predicted canvas (exact L2, or the current WGAN
+    discriminator's). The reward is a known function of (C, C₁, I), so only the dynamics are
+    learned, and f_rew is wrong exactly where f_trans is.
+  "learned" (the paper's, appendix D.3): a network with the critic's architecture (Learning to
+    Paint's; the conv encoder `encoder` over the state planes, the stroke appended after it)
+    regresses the replayed reward, MSE, in the same step as the ELBO. Its parameters are its own,
+    so under Adam the two terms' scales do not trade off.
 """
 
 from __future__ import annotations
@@ -37,7 +43,8 @@ MAPS = ("stroke", "full")  # the decoders (module docstring)
 
 class PaintWorldModel(nn.Module):
     def __init__(self, obs_shape: tuple[int, ...], act_dim: int, episode_steps: int | None, latent: int = 32,
-                 width: int = 32, kl_weight: float = 1.0, transition_reward=None, maps_at: str = "stroke") -> None:
+                 width: int = 32, kl_weight: float = 1.0, transition_reward=None, maps_at: str = "stroke",
+                 reward_net: nn.Module | None = None) -> None:
         super().__init__()
         channels, size, _ = obs_shape
         if channels != 7 or size % 8:
@@ -47,6 +54,8 @@ class PaintWorldModel(nn.Module):
         self.episode_steps = episode_steps
         # (obs, next obs) -> reward: the exact L2 reward, or the task's learned one (PaintGym's WGAN)
         self.transition_reward = transition_reward or planes_transition_reward
+        # (obs, action) -> (1, B): the learned f_rew of reward_model="learned", else None
+        self.reward_net = reward_net
         self.latent_dim, self.kl_weight, self.cells = latent, kl_weight, size // 8
         self.posterior = nn.Sequential(
             nn.Conv2d(6, width, 4, 2, 1), nn.ReLU(), nn.Conv2d(width, 2 * width, 4, 2, 1), nn.ReLU(),
@@ -97,6 +106,8 @@ class PaintWorldModel(nn.Module):
 
     def step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         next_obs = self.next_obs(obs, action)
+        if self.reward_net is not None:
+            return next_obs, self.reward_net(obs, action)[0]
         return next_obs, self.transition_reward(obs, next_obs)
 
     def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -111,4 +122,10 @@ class PaintWorldModel(nn.Module):
         kl = 0.5 * (mean.pow(2) + log_var.exp() - 1.0 - log_var).sum() / batch
         with torch.no_grad():
             mse = (self.next_obs(obs, action)[:, :3] - next_canvas).pow(2).mean()
-        return reconstruction + self.kl_weight * kl, {"dynamics_loss": reconstruction.detach(), "kl": kl.detach(), "canvas_mse": mse}
+        metrics = {"dynamics_loss": reconstruction.detach(), "kl": kl.detach(), "canvas_mse": mse}
+        loss = reconstruction + self.kl_weight * kl
+        if self.reward_net is not None:
+            reward_loss = F.mse_loss(self.reward_net(obs, action)[0], reward)
+            metrics["reward_loss"] = reward_loss.detach()
+            loss = loss + reward_loss
+        return loss, metrics

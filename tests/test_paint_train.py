@@ -301,3 +301,28 @@ def test_stroke_decoder_paints_one_colour_through_its_opacity_onto_the_canvas():
     blank = planes.clone()
     blank[:, :3] = 0.0
     assert torch.allclose(model.next_obs(blank, action)[:, :3], opacity[:, :1] * colour, atol=1e-4)
+
+
+def test_learned_reward_model_regresses_the_replayed_reward_and_is_what_imagination_returns(tmp_path):
+    from afterstate_rl.distributed.report import variant_label
+    from afterstate_rl.learners.model_learner import ModelLearner
+
+    config = _config(algo="as-ddpg", reward_model="learned", total_steps=80, eval_interval=80, checkpoint_interval=80)
+    runtime = LocalRuntime(config, tmp_path)
+    runtime.run()
+    model = runtime.agent.model_learner.model
+    assert model.reward_net is not None
+    batch = runtime.replay.sample(16, np.random.default_rng(0)).to("cpu")
+    with torch.no_grad():
+        next_obs, imagined = model.step(batch.obs, batch.action)
+        assert torch.allclose(imagined, model.reward_net(batch.obs, batch.action)[0])
+        assert not torch.allclose(imagined, model.transition_reward(batch.obs, next_obs), atol=1e-4)
+    # The reward head learns: repeated steps on one batch drive its MSE down.
+    learner = ModelLearner(model, 1e-3, "cpu")
+    first = float(learner.update(batch)["reward_loss"])
+    for _ in range(30):
+        last = float(learner.update(batch)["reward_loss"])
+    assert last < 0.5 * first
+    assert variant_label({"algo": "as-ddpg", "reward_model": "learned"}) == "AS-DDPG-AR-RewardNet"
+    with pytest.raises(Exception, match="reward_model='learned' would be ignored"):
+        RunConfig.from_flat({**PAINT, "algo": "ddpg", "reward_model": "learned"})

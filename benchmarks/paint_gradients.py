@@ -1,0 +1,86 @@
+"""Where an afterstate actor's gradient comes from on PaintGym: the reward term against the value term.
+
+AS-DDPG's actor ascends Q(s, a) = f_rew(s, a) + γ·V(s, f_trans(s, a)) (AR on, the paint presets).
+With the L2 reward (L_t − L_{t+1}) / L_0, rewards telescope: an ideal V(s, s₁) is
+(L(s₁) − E[L_T | s₁]) / L_0, so its gradient through the canvas cancels all but (1 − γ) of the
+reward's and the actor learns only from how a stroke changes the final canvas. This script trains one
+run (the preset, or --small's cut, through LocalRuntime) and, every --every updates, measures on the
+update's batch, per sample, the gradients with respect to the action of the reward term g_r = ∂f_rew/∂a
+and of the value term g_v = ∂γV/∂a: their norms, cos(g_r, g_v), and cos(g_r, g_r + g_v) (does the
+actor still follow the reward?). One JSON per run, with the run's evaluations.
+
+    python benchmarks/paint_gradients.py --small --variant as-ddpg-gt --steps 4000 --out benchmarks/results/paint_gradients
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from paint_learning import SMALL, run_config
+
+
+def gradient_stats(learner, obs: torch.Tensor) -> dict[str, float]:
+    """Per-sample gradient statistics of the actor objective's two terms at a = μ(s)."""
+    from afterstate_rl.learners.optim import evaluating, frozen
+
+    with frozen(learner.critic, learner.model), evaluating(learner.critic, learner.model, learner.actor):
+        action = learner.actor(obs).detach().requires_grad_(True)
+        x1, reward, _ = learner.value.imagine(obs, action)
+        value = learner.config.gamma * learner.rule.ascended(learner.critic(*x1))
+        g_r, = torch.autograd.grad(reward.sum(), action, retain_graph=True)
+        g_v, = torch.autograd.grad(value.sum(), action)
+    cos = torch.nn.functional.cosine_similarity
+    return {"reward_grad_norm": float(g_r.norm(dim=1).mean()), "value_grad_norm": float(g_v.norm(dim=1).mean()),
+            "cos_reward_value": float(cos(g_r, g_v, dim=1).mean()), "cos_reward_total": float(cos(g_r, g_r + g_v, dim=1).mean()),
+            "reward": float(reward.detach().mean()), "value": float(value.detach().mean())}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--variant", default="as-ddpg-gt", choices=["as-ddpg", "as-ddpg-gt"])
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--every", type=int, default=50, help="updates between measurements")
+    parser.add_argument("--small", action="store_true")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/paint_gradients"))
+    args = parser.parse_args()
+    overrides = dict(SMALL) if args.small else {}
+    overrides.update(item.split("=", 1) for item in args.set)
+    from afterstate_rl.distributed import LocalRuntime
+
+    torch.set_num_threads(1)
+    name = "-".join([args.variant, *(s.replace("=", "") for s in args.set), f"s{args.seed}"]) + ("-small" if args.small else "")
+    run_dir = args.out / "runs" / name
+    config = run_config(args.variant, args.seed, str(args.out), args.steps, overrides)
+    runtime = LocalRuntime(config, run_dir)
+    learner, update, rows = runtime.agent.policy_learner, runtime.agent.update, []
+
+    def measured_update(batch):
+        metrics = update(batch)
+        if learner.updates % args.every == 0:
+            rows.append({"update": learner.updates, **gradient_stats(learner, batch.to(learner.device).obs)})
+        return metrics
+
+    runtime.agent.update = measured_update
+    start = time.perf_counter()
+    runtime.run()
+    evals = [json.loads(p.read_text()) for p in sorted((run_dir / "eval").glob("step_*.json"))]
+    result = {"variant": args.variant, "seed": args.seed, "overrides": overrides, "wall_s": time.perf_counter() - start,
+              "evals": [(e["env_step"], e["relative_l2"]) for e in evals], "gradients": rows}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / f"{name}.json").write_text(json.dumps(result, indent=1))
+    print(f"{name}: L_T/L_0 at evaluations {[round(e[1], 3) for e in result['evals']]}")
+    print("update | |g_r| | |g_v| | cos(g_r, g_v) | cos(g_r, g_r+g_v)")
+    for row in rows[:: max(1, len(rows) // 12)]:
+        print(f"{row['update']:6d} | {row['reward_grad_norm']:.2e} | {row['value_grad_norm']:.2e} | "
+              f"{row['cos_reward_value']:+.2f} | {row['cos_reward_total']:+.2f}")
+
+
+if __name__ == "__main__":
+    main()
