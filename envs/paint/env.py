@@ -144,8 +144,7 @@ class PaintVectorEnv(gym.vector.VectorEnv):
             images = image_set.train if split == "train" else image_set.test
         if images.dtype != np.uint8 or images.ndim != 4 or images.shape[3] != 3 or images.shape[1] != images.shape[2] or len(images) == 0:
             raise ValueError(f"images must be a non-empty (N, S, S, 3) uint8 array, got {images.dtype} {images.shape}")
-        self.images = images
-        self.targets = torch.from_numpy(images).to(device)  # (N, S, S, 3) uint8
+        self.images = images  # (N, S, S, 3) uint8, possibly a memory-mapped file larger than RAM or the device
         self.num_envs, self.episode_steps, self.strokes_per_step = int(num_envs), int(episode_steps), int(strokes_per_step)
         self.size, self.device = images.shape[1], torch.device(device)
         image = spaces.Box(0, 255, (self.size, self.size, 3), np.uint8)
@@ -160,7 +159,8 @@ class PaintVectorEnv(gym.vector.VectorEnv):
 
     # ----- helpers -------------------------------------------------------------------------
     def _targets_float(self, index: np.ndarray) -> torch.Tensor:
-        return self.targets[torch.from_numpy(index).to(self.device)].permute(0, 3, 1, 2).float() / 255.0
+        """The lanes' targets (B, 3, S, S) in [0, 1] on the device: only these images are read and moved."""
+        return torch.from_numpy(self.images[index]).to(self.device).permute(0, 3, 1, 2).float() / 255.0
 
     def _observation(self, canvas: torch.Tensor, target_index: np.ndarray, step: np.ndarray) -> dict[str, np.ndarray]:
         pixels = (canvas * 255.0).round().to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
