@@ -24,8 +24,9 @@ import torch
 from paint_learning import SMALL, run_config
 
 
-def gradient_stats(learner, obs: torch.Tensor) -> dict[str, float]:
-    """Per-sample gradient statistics of the actor objective's two terms at a = μ(s)."""
+def gradient_stats(learner, obs: torch.Tensor, spec) -> dict[str, float]:
+    """Per-sample gradient statistics of the actor objective's two terms at a = μ(s), and the
+    real (renderer's) reward of μ(s) beside the imagined one: how far the actor exploits the model."""
     from afterstate_rl.learners.optim import evaluating, frozen
 
     with frozen(learner.critic, learner.model), evaluating(learner.critic, learner.model, learner.actor):
@@ -34,10 +35,16 @@ def gradient_stats(learner, obs: torch.Tensor) -> dict[str, float]:
         value = learner.config.gamma * learner.rule.ascended(learner.critic(*x1))
         g_r, = torch.autograd.grad(reward.sum(), action, retain_graph=True)
         g_v, = torch.autograd.grad(value.sum(), action)
+    with torch.no_grad():
+        real_next = spec.gt_dynamics(obs, action)
+        real_reward = spec.gt_transition_reward(obs, real_next)
+        bound = spec.gt_transition_reward(obs, real_next.clone().index_copy_(1, torch.arange(3), real_next[:, 3:6]))
     cos = torch.nn.functional.cosine_similarity
     return {"reward_grad_norm": float(g_r.norm(dim=1).mean()), "value_grad_norm": float(g_v.norm(dim=1).mean()),
             "cos_reward_value": float(cos(g_r, g_v, dim=1).mean()), "cos_reward_total": float(cos(g_r, g_r + g_v, dim=1).mean()),
-            "reward": float(reward.detach().mean()), "value": float(value.detach().mean())}
+            "reward": float(reward.detach().mean()), "real_reward": float(real_reward.mean()), "value": float(value.detach().mean()),
+            # the most any stroke sequence could still gain from s: painting the target exactly
+            "reward_bound": float(bound.mean())}
 
 
 def main() -> None:
@@ -59,12 +66,15 @@ def main() -> None:
     run_dir = args.out / "runs" / name
     config = run_config(args.variant, args.seed, str(args.out), args.steps, overrides)
     runtime = LocalRuntime(config, run_dir)
+    from afterstate_rl.envs import task_kind
+
+    spec = task_kind(config.task).spec
     learner, update, rows = runtime.agent.policy_learner, runtime.agent.update, []
 
     def measured_update(batch):
         metrics = update(batch)
         if learner.updates % args.every == 0:
-            rows.append({"update": learner.updates, **gradient_stats(learner, batch.to(learner.device).obs)})
+            rows.append({"update": learner.updates, **gradient_stats(learner, batch.to(learner.device).obs, spec)})
         return metrics
 
     runtime.agent.update = measured_update
@@ -76,10 +86,11 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{name}.json").write_text(json.dumps(result, indent=1))
     print(f"{name}: L_T/L_0 at evaluations {[round(e[1], 3) for e in result['evals']]}")
-    print("update | |g_r| | |g_v| | cos(g_r, g_v) | cos(g_r, g_r+g_v)")
+    print("update | |g_r| | |g_v| | cos(g_r, g_v) | cos(g_r, g_r+g_v) | imagined r | real r | gain bound | γV")
     for row in rows[:: max(1, len(rows) // 12)]:
         print(f"{row['update']:6d} | {row['reward_grad_norm']:.2e} | {row['value_grad_norm']:.2e} | "
-              f"{row['cos_reward_value']:+.2f} | {row['cos_reward_total']:+.2f}")
+              f"{row['cos_reward_value']:+.2f} | {row['cos_reward_total']:+.2f} | {row['reward']:+.3f} | {row['real_reward']:+.3f} | "
+              f"{row['reward_bound']:.3f} | {row['value']:+.3f}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 # PaintGym, CPU preset: the embedded synthetic targets (no download), 64×64 canvas, one stroke
 # per step, 50-step episodes, the small CoordConv CNN, the cVAE world model. Updates are the
-# cost on a CPU (~1 s per AS-DDPG update at batch 32 on one core), so a quarter update per env
+# cost on a CPU (~0.23 s per AS-DDPG update at batch 32 on one core), so a quarter update per env
 # step. Evaluation paints 20 held-out targets and writes eval/step_<N>.png (Fig. 3).
 task:
   env: afterstate_rl/PaintGym-v0
@@ -18,15 +18,18 @@ algo:
   # opacity off tanh's bound at 0, where it would paint nothing and get no gradient to come back.
   gamma: 0.99
   action_penalty: 0.01
-  batch_size: 32
+  batch_size: 32  # cut: Table 4 has 256; updates are the cost on a CPU
   hidden_sizes: [256]
-  actor_lr: 3.0e-4
-  critic_lr: 1.0e-3
+  actor_lr: 1.0e-4  # Table 4
+  critic_lr: 1.0e-3  # Table 4
+  # Table 4 gives no target rate; the paper's PaintGym agent is Learning to Paint's, whose τ is 0.001.
+  # At the library default 0.005 the single DDPG critic runs away at γ 0.99 (BENCHMARKS.md, PaintGym).
+  tau: 0.001
   model_lr: 1.0e-3
   exploration_noise: 0.2
 runtime:
-  total_steps: 20000
-  buffer_size: 100000
+  total_steps: 20000  # cut: Table 4 has 2.5M
+  buffer_size: 100000  # cut: Table 4 has 500K
   warmup_steps: 1000
   updates_per_step: 0.25
   eval_interval: 2000
