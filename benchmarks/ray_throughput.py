@@ -15,7 +15,7 @@
    quarter update per env step), local against Ray over the same window.
 
     python benchmarks/ray_throughput.py [--steps 4000] [--json out.json]
-    python benchmarks/ray_throughput.py --paint [--steps 2400] [--json out.json]
+    python benchmarks/ray_throughput.py --paint [--steps 2400] [--paint-workers 1 2 4] [--json out.json]
 """
 
 from __future__ import annotations
@@ -148,11 +148,16 @@ def window_rates(run_dir: Path, after: int) -> dict:
     return out
 
 
-def local_and_ray(base: dict, tmp: Path, after: int) -> dict:
-    """Rates after env step `after` of the local runtime and of the Ray runtime with 2 env workers."""
+def local_and_ray(base: dict, tmp: Path, after: int, workers: tuple[int, ...] = (2,)) -> dict:
+    """Rates after env step `after` of the local runtime and of the Ray runtime with each number of
+    env workers ("ray" is the first; "ray_<n>_workers" every one)."""
     LocalRuntime(RunConfig.from_flat(base), tmp / "local").run()
-    RayRuntime(RunConfig.from_flat({**base, "runtime": "ray", "num_workers": 2}), tmp / "ray").run()
-    return {"local": window_rates(tmp / "local", after), "ray": window_rates(tmp / "ray", after)}
+    out = {"local": window_rates(tmp / "local", after)}
+    for n in workers:
+        RayRuntime(RunConfig.from_flat({**base, "runtime": "ray", "num_workers": n}), tmp / f"ray{n}").run()
+        out[f"ray_{n}_workers"] = window_rates(tmp / f"ray{n}", after)
+    out["ray"] = out[f"ray_{workers[0]}_workers"]
+    return out
 
 
 def runtime_rates(steps: int) -> dict:
@@ -162,7 +167,7 @@ def runtime_rates(steps: int) -> dict:
         return local_and_ray(base, Path(tmp), 1500)
 
 
-def paint_rates(steps: int) -> dict:
+def paint_rates(steps: int, workers: tuple[int, ...] = (2,)) -> dict:
     import yaml
 
     from afterstate_rl.distributed.config import flatten_yaml
@@ -170,7 +175,7 @@ def paint_rates(steps: int) -> dict:
     base = {**flatten_yaml(yaml.safe_load(Path(PAINT_PRESET).read_text()), PAINT_PRESET), "total_steps": steps, "warmup_steps": 1000,
             "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": 128, "checkpoint_interval": 10 * steps, "progress": False}
     with tempfile.TemporaryDirectory() as tmp:
-        return local_and_ray(base, Path(tmp), 1200)
+        return local_and_ray(base, Path(tmp), 1200, workers)
 
 
 def _fractions(r: dict) -> str:
@@ -183,19 +188,26 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=4000)
     parser.add_argument("--json")
     parser.add_argument("--paint", action="store_true", help="only the PaintGym runtimes (4.)")
+    parser.add_argument("--paint-workers", type=int, nargs="+", default=[2], metavar="N",
+                        help="with --paint: the Ray runtime with each of these numbers of env workers")
     parser.add_argument("--replay", action="store_true", help="only the replay insert/sample rates (1.)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    ray.init(num_cpus=2, include_dashboard=False)
+    # Logical CPUs: env workers and the replay take 0.25 each, the two learners 0.5 each (ray_runtime).
+    # Past 2 workers this oversubscribes the 2 cores of this machine, which is what it measures.
+    logical_cpus = max(2, int(np.ceil(0.25 * (max(args.paint_workers) + 1) + 1.0))) if args.paint else 2
+    ray.init(num_cpus=logical_cpus, include_dashboard=False)
     results: dict = {"date": time.strftime("%Y-%m-%d")}
     if args.paint:
-        results["paint"] = paint_rates(args.steps)
+        results["paint"] = paint_rates(args.steps, tuple(args.paint_workers))
         ray.shutdown()
-        local, remote = results["paint"]["local"], results["paint"]["ray"]
-        for name, r in (("local", local), ("ray", remote)):
-            print(f"PaintGym {name}: {r['env_steps_per_s']:.1f} env steps/s, {r['updates_per_s']:.2f} policy updates/s")
-        print(f"ray / local: env steps {remote['env_steps_per_s'] / local['env_steps_per_s']:.2f}x, "
-              f"updates {remote['updates_per_s'] / local['updates_per_s']:.2f}x; ray actors: {_fractions(remote)}")
+        local = results["paint"]["local"]
+        print(f"PaintGym local: {local['env_steps_per_s']:.1f} env steps/s, {local['updates_per_s']:.2f} policy updates/s")
+        for n in args.paint_workers:
+            remote = results["paint"][f"ray_{n}_workers"]
+            print(f"PaintGym ray, {n} env workers: {remote['env_steps_per_s']:.1f} env steps/s "
+                  f"({remote['env_steps_per_s'] / local['env_steps_per_s']:.2f}x local), {remote['updates_per_s']:.2f} policy "
+                  f"updates/s ({remote['updates_per_s'] / local['updates_per_s']:.2f}x); ray actors: {_fractions(remote)}")
     else:
         paint = {"env": "afterstate_rl/PaintGym-v0", "canvas_size": 64, "num_envs": 16, "buffer_size": 50_000}
         results["replay"] = {"humanoid": replay_rates({"env": "Humanoid-v5", "num_envs": 8, "buffer_size": 200_000}, 125),
