@@ -69,6 +69,8 @@ def _job(args: tuple[str, int, str, int]) -> None:
     result = {"variant": variant, "seed": seed, "env_steps": steps, "updates": runtime.updates,
               "wall_s": time.perf_counter() - start, "steps": [c["env_step"] for c in curve],
               "relative_l2": [c["relative_l2"] for c in curve]}
+    if "discriminator_gap" in curve[-1]:  # reward=wgan: D(I, I) − D(C_T, I) of the run's own discriminator
+        result["discriminator_gap"] = [c["discriminator_gap"] for c in curve]
     (out_path / f"{variant}-s{seed}.json").write_text(json.dumps(result))
     print(f"{variant} seed {seed}: relative L2 {result['relative_l2'][-1]:.3f} in {result['wall_s']:.0f} s", flush=True)
 
@@ -83,6 +85,9 @@ def report(out: Path) -> str:
         best = np.array([min(r["relative_l2"]) for r in runs])
         lines.append(f"| {variant} | {len(runs)} | {runs[0]['env_steps']} | {runs[0]['updates']} | {final.mean():.3f} ± {final.std():.3f} | "
                      f"{best.mean():.3f} ± {best.std():.3f} | {np.mean([r['wall_s'] for r in runs]):.0f} |")
+        if all("discriminator_gap" in r for r in runs):
+            gap = np.array([r["discriminator_gap"][-1] for r in runs])
+            lines[-1] += f" D(I, I) − D(C_T, I) {gap.mean():.3f} ± {gap.std():.3f} |"
     return "\n".join(lines)
 
 

@@ -553,8 +553,23 @@ class CanvasTask:
                 frames.append(info["final_obs"]["canvas"][0] if terminated[0] else obs["canvas"][0])
         targets, canvases = base.images[chosen], info["final_obs"]["canvas"]
         relative = relative_l2(targets, canvases)
-        return Evaluation(returns, {"relative_l2": float(relative.mean()), "relative_l2_std": float(relative.std())},
-                          (targets, canvases))
+        metrics = {"relative_l2": float(relative.mean()), "relative_l2_std": float(relative.std())}
+        if self.wgan is not None:
+            metrics.update(self._discriminator_scores(targets, canvases))
+        return Evaluation(returns, metrics, (targets, canvases))
+
+    def _discriminator_scores(self, targets: np.ndarray, canvases: np.ndarray) -> dict[str, float]:
+        """The run's own discriminator on the final canvases, D(C_T, I), and on the targets
+        themselves, D(I, I) (its "real" score): only the gap is comparable across runs, each of
+        which trains its own D."""
+        def floats(images: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(images)).to(self.device).permute(0, 3, 1, 2).float() / 255.0
+
+        target, canvas = floats(targets), floats(canvases)
+        with torch.no_grad():
+            final, real = self.wgan.discriminator(canvas, target), self.wgan.discriminator(target, target)
+        return {"discriminator_final": float(final.mean()), "discriminator_target": float(real.mean()),
+                "discriminator_gap": float((real - final).mean())}
 
     def save_figure(self, path: Path, evaluation: Evaluation) -> None:
         """Targets over final canvases, the paper's Fig. 3."""

@@ -140,6 +140,13 @@ def test_wgan_reward_trains_alongside_and_is_checkpointed(tmp_path, capsys):
     assert wgan.updates == first.updates > 0 and np.isfinite(row["wgan_distance"])
     assert first.agent.policy_learner.model.transition_reward == first.kind._wgan_planes_reward  # imagined steps use the same D
     assert first.env.unwrapped.wgan is wgan.wgan  # ... as the env's rewards do
+    # Evaluations score the final canvases with the run's own discriminator, beside its score of the targets.
+    scores = json.loads(sorted((tmp_path / "eval").glob("step_*.json"))[-1].read_text())
+    with torch.no_grad():
+        targets = torch.from_numpy(first.kind.images.test[:4]).permute(0, 3, 1, 2).float() / 255.0
+        real = wgan.wgan.discriminator(targets, targets).mean()
+    assert scores["discriminator_target"] == pytest.approx(float(real), abs=1e-5)
+    assert scores["discriminator_gap"] == pytest.approx(scores["discriminator_target"] - scores["discriminator_final"], abs=1e-6)
     resumed = LocalRuntime(config.replace(total_steps=120), tmp_path, resume=True)
     for a, b in zip(wgan.wgan.discriminator.state_dict().values(), resumed.kind.learned_reward().wgan.discriminator.state_dict().values()):
         assert torch.equal(a, b)
