@@ -6,11 +6,12 @@ State planes (B, 7, H, W): canvas C, target I, step plane (envs.paint.observatio
   parameters a, to the mean and log-variance of z (`latent` dims).
 - Decoder p(C₁ | z, a, C). What a stroke covers and its colour do not depend on the canvas it
   lands on, so the decoder sees only (z, a) and composites onto C with the renderer's own rule,
-  Ĉ₁ = C·(1 − A) + A·k. Two decoders (`maps`):
-  "stroke" (default): an MLP from (z, a) to an 8×-downsampled feature map and to the stroke's
-    colour k (3 sigmoids); three 3×3 convolutions, each followed by a 2× pixel shuffle, grow
-    the map to the opacity A (one sigmoid channel) at full resolution. No convolution runs at
-    full resolution and nothing of the canvas passes through a layer.
+  Ĉ₁ = C·(1 − A) + A·k. Two decoders (`model_maps`):
+  "stroke" (default): an MLP from (z, a) to an 8×-downsampled feature map and to each stroke's
+    colour k (3 sigmoids per stroke); three 3×3 convolutions, each followed by a 2× pixel
+    shuffle, grow the map to one opacity A per stroke (sigmoids) at full resolution. The strokes
+    of a step are composited in order, as the env paints them. No convolution runs at full
+    resolution and nothing of the canvas passes through a layer.
   "full" (the first decoder, kept as the reference for benchmarks/paint_model.py): a Linear
     from (z, a) to the 8×-downsampled map, a convolution and three nearest-upsampling
     convolutions (64, 32, 16, 8 channels), then a 3×3 convolution that also sees C, to an
@@ -35,7 +36,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from afterstate_rl.envs.paint import next_planes, planes_transition_reward
+from afterstate_rl.envs.paint import STROKE_DIM, next_planes, planes_transition_reward
 
 
 MAPS = ("stroke", "full")  # the decoders (module docstring)
@@ -67,13 +68,16 @@ class PaintWorldModel(nn.Module):
         cells_features = 2 * width * self.cells**2
         if maps_at == "stroke":
             self.stroke_in = nn.Sequential(nn.Linear(latent + act_dim, 512), nn.ReLU())
-            self.stroke_colour = nn.Linear(512, 3)
+            self.strokes = act_dim // STROKE_DIM
+            if act_dim != self.strokes * STROKE_DIM:
+                raise ValueError(f"the stroke decoder needs whole strokes of {STROKE_DIM} values, got act_dim {act_dim}")
+            self.stroke_colour = nn.Linear(512, 3 * self.strokes)
             self.decoder_in = nn.Linear(512, cells_features)
             # Each 3×3 convolution makes 4× the channels a 2× pixel shuffle folds into space.
             self.decoder = nn.Sequential(
                 nn.ReLU(), nn.Conv2d(2 * width, 4 * width, 3, 1, 1), nn.PixelShuffle(2), nn.ReLU(),   # width @ S/4
                 nn.Conv2d(width, 2 * width, 3, 1, 1), nn.PixelShuffle(2), nn.ReLU(),                 # width/2 @ S/2
-                nn.Conv2d(width // 2, 4, 3, 1, 1), nn.PixelShuffle(2))                                # 1 @ S: A's logit
+                nn.Conv2d(width // 2, 4 * self.strokes, 3, 1, 1), nn.PixelShuffle(2))                 # strokes @ S: A's logits
             return
         # "full": channels halve as the resolution doubles.
         self.decoder_in = nn.Linear(latent + act_dim, cells_features)
@@ -89,9 +93,11 @@ class PaintWorldModel(nn.Module):
         batch = z.shape[0]
         if self.maps_at == "stroke":
             hidden = self.stroke_in(torch.cat([z, action], -1))
-            opacity = torch.sigmoid(self.decoder(self.decoder_in(hidden).view(batch, -1, self.cells, self.cells)))
-            colour = torch.sigmoid(self.stroke_colour(hidden))[:, :, None, None]
-            return torch.lerp(canvas, colour.to(canvas.dtype), opacity.to(canvas.dtype))
+            opacity = torch.sigmoid(self.decoder(self.decoder_in(hidden).view(batch, -1, self.cells, self.cells))).to(canvas.dtype)
+            colour = torch.sigmoid(self.stroke_colour(hidden)).to(canvas.dtype)[:, :, None, None]
+            for k in range(self.strokes):
+                canvas = torch.lerp(canvas, colour[:, 3 * k : 3 * k + 3], opacity[:, k : k + 1])
+            return canvas
         hidden = self.decoder_in(torch.cat([z, action], -1)).view(batch, -1, self.cells, self.cells)
         maps = self.output(torch.cat([self.decoder(hidden), canvas], 1))
         opacity, colour = torch.sigmoid(maps[:, :1]), torch.sigmoid(maps[:, 1:])

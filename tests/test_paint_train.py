@@ -308,6 +308,16 @@ def test_stroke_decoder_paints_one_colour_through_its_opacity_onto_the_canvas():
     blank = planes.clone()
     blank[:, :3] = 0.0
     assert torch.allclose(model.next_obs(blank, action)[:, :3], opacity[:, :1] * colour, atol=1e-4)
+    # Several strokes per step: one opacity and one colour each, composited in order.
+    model = PaintWorldModel((7, 16, 16), 2 * 13, episode_steps=10)
+    action = torch.rand(3, 26) * 2 - 1
+    hidden = model.stroke_in(torch.cat([torch.zeros(3, model.latent_dim), action], -1))
+    colours = torch.sigmoid(model.stroke_colour(hidden))[:, :, None, None]
+    opacities = torch.sigmoid(model.decoder(model.decoder_in(hidden).view(3, -1, model.cells, model.cells)))
+    assert opacities.shape == (3, 2, 16, 16)
+    first = planes[:, :3] * (1 - opacities[:, :1]) + opacities[:, :1] * colours[:, :3]
+    expected = first * (1 - opacities[:, 1:]) + opacities[:, 1:] * colours[:, 3:]
+    assert torch.allclose(model.next_obs(planes, action)[:, :3], expected, atol=1e-5)
 
 
 def test_learned_reward_model_regresses_the_replayed_reward_and_is_what_imagination_returns(tmp_path):
