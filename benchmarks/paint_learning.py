@@ -29,7 +29,8 @@ PRESET = "configs/paint-synthetic.yaml"
 # 10-step episodes, half an update per env step, evaluations every 800 env steps.
 SMALL = {"canvas_size": 32, "max_episode_steps": 10, "updates_per_step": 0.5, "warmup_steps": 480,
          "buffer_size": 20_000, "dataset_limit": 500, "eval_interval": 800}
-VARIANTS = {"as-ddpg": {"algo": "as-ddpg"}, "ddpg": {"algo": "ddpg"}, "as-ddpg-gt": {"algo": "as-ddpg", "models": "ground-truth"}}
+VARIANTS = {"as-ddpg": {"algo": "as-ddpg"}, "ddpg": {"algo": "ddpg"}, "as-ddpg-gt": {"algo": "as-ddpg", "models": "ground-truth"},
+            "as-td3": {"algo": "as-td3"}}  # as-td3: an ablation (twin critics), not the paper's PaintGym agent
 
 
 def run_config(variant: str, seed: int, out: str, steps: int, overrides: dict | None = None):
