@@ -19,7 +19,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from afterstate_rl.distributed.canvas_replay import CanvasReplay
 from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, load_agent_state, save_checkpoint
 from afterstate_rl.distributed.config import ConfigError, RunConfig
 from afterstate_rl.distributed.interrupts import RunInterrupted, StopRequests
@@ -54,9 +53,9 @@ def _size(n: int) -> str:
 
 
 def check_memory(kind: Any, buffer_size: int, max_lanes: int, dataset_copies: int = 1) -> dict | None:
-    """For a kind that estimates its memory (PaintGym: `memory_estimate`), print one line of what
-    the replay and the data set take in RAM and raise ConfigError if their sum exceeds the memory
-    available now (envs.kinds.available_memory); None for other kinds."""
+    """For a kind that estimates its memory (`memory_estimate`: the image tasks), print one line of
+    what the replay and the data set take in RAM and raise ConfigError if their sum exceeds the
+    memory available now (envs.kinds.available_memory); None for other kinds."""
     estimate = getattr(kind, "memory_estimate", None)
     if estimate is None:
         return None
@@ -66,9 +65,8 @@ def check_memory(kind: Any, buffer_size: int, max_lanes: int, dataset_copies: in
     print(f"afterstate: memory: replay {_size(e['replay_bytes'])} (buffer_size={buffer_size}) + {data} = "
           f"{_size(e['ram_bytes'])} of {'an unknown amount' if available is None else _size(available)} available")
     if available is not None and e["ram_bytes"] > available:
-        spec = kind.storage(max_lanes)
-        fits = CanvasReplay.capacity_for_bytes(max(available - e["dataset_ram_bytes"], 0), spec.canvas_shape, spec.act_dim,
-                                               spec.episode_steps, max_lanes)
+        budget = available - e["dataset_ram_bytes"] - e["replay_fixed_bytes"]
+        fits = max(int(budget / e["replay_bytes_per_transition"]) - 1, 0)
         raise ConfigError(f"the run needs {_size(e['ram_bytes'])} ({e['ram_bytes']} B) of RAM: the replay {_size(e['replay_bytes'])} "
                           f"for buffer_size={buffer_size} + the data set {_size(e['dataset_ram_bytes'])} in RAM, but "
                           f"{_size(available)} ({available} B) is available; lower buffer_size (at most {fits} fit"

@@ -443,16 +443,20 @@ def paint_memory_estimate(task: TaskConfig, buffer_size: int, images: paint.Imag
     at 0 when memory-mapped from the image cache (page cache: shared, and the kernel evicts it).
     Networks, batches and the renderer's buffers are not counted. Keys: replay_bytes,
     dataset_bytes (the images' size, however held), dataset_mapped, dataset_ram_bytes and
-    ram_bytes (replay + dataset_ram_bytes, what a run is checked against)."""
+    ram_bytes (replay + dataset_ram_bytes, what a run is checked against), and the replay's
+    linear form, replay_fixed_bytes + buffer_size · replay_bytes_per_transition (at most one
+    frame more than replay_bytes), from which a runtime finds the largest buffer that fits."""
     lanes = task.num_envs if max_lanes is None else max_lanes
     frame = task.canvas_size * task.canvas_size * 3
     act_dim = paint.STROKE_DIM * task.strokes_per_step
+    row = 4 * 8 + 4 * act_dim + 4 + 4
     frames = buffer_size + math.ceil(buffer_size / task.episode_steps) + 5 * lanes + 1
-    replay = frames * frame + buffer_size * (4 * 8 + 4 * act_dim + 4 + 4)
+    replay = frames * frame + buffer_size * row
     mapped = images.mapped
     in_ram = 0 if mapped else images.nbytes * dataset_copies
     return {"replay_bytes": replay, "dataset_bytes": images.nbytes, "dataset_mapped": mapped,
-            "dataset_ram_bytes": in_ram, "ram_bytes": replay + in_ram}
+            "dataset_ram_bytes": in_ram, "ram_bytes": replay + in_ram, "replay_fixed_bytes": (5 * lanes + 2) * frame,
+            "replay_bytes_per_transition": frame * (1 + 1 / task.episode_steps) + row}
 
 
 def available_memory() -> int | None:
