@@ -47,11 +47,17 @@ def random_transitions(n: int, seed: int = 0, task: str = TASK, envs: int = 16) 
     return {k: np.concatenate(v)[:n] for k, v in out.items()}
 
 
-def ours_updates_per_s(algo: str, data: dict, updates: int) -> float:
+def agent_and_replay(algo: str, data: dict):
+    """This project's agent for `algo` at the benchmark's shapes, and a replay holding `data`."""
     obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
     agent = build(AlgoConfig(algo=algo, batch_size=BATCH, hidden_sizes=HIDDEN), obs_dim, act_dim, TASK)
     replay = ReplayBuffer(len(data["obs"]), transition_fields(obs_dim, act_dim))
     replay.add(Chunk(data, lanes=1))
+    return agent, replay
+
+
+def ours_updates_per_s(algo: str, data: dict, updates: int) -> float:
+    agent, replay = agent_and_replay(algo, data)
     rng = np.random.default_rng(0)
 
     def one() -> None:  # exactly what LocalRuntime._update does per update

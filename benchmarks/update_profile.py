@@ -21,21 +21,16 @@ from contextlib import contextmanager
 
 import numpy as np
 import torch
-from throughput import BATCH, HIDDEN, TASK, random_transitions
+from throughput import BATCH, HIDDEN, TASK, agent_and_replay, random_transitions
 
-from afterstate_rl.envs import Chunk
-from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
-from afterstate_rl.learners import AlgoConfig, build, losses
+from afterstate_rl.learners import losses
 from afterstate_rl.learners.optim import polyak
 
 ALGOS = ("sac", "td3", "ddpg", "as-sac", "as-td3", "as-ddpg")
 
 
 def profile(algo: str, data: dict, updates: int) -> dict:
-    obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
-    agent = build(AlgoConfig(algo=algo, batch_size=BATCH, hidden_sizes=HIDDEN), obs_dim, act_dim, TASK)
-    replay = ReplayBuffer(len(data["obs"]), transition_fields(obs_dim, act_dim))
-    replay.add(Chunk(data, lanes=1))
+    agent, replay = agent_and_replay(algo, data)
     rng = np.random.default_rng(0)
     policy, model = agent.policy_learner, agent.model_learner
     for _ in range(20):
