@@ -76,6 +76,11 @@ def entropy_temperature_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, ta
     return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
 
 
+def entropy_temperature_grad(log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
+    """∂/∂log α of `entropy_temperature_loss`, which is linear in log α: −E[log π(a|s) + H̄]."""
+    return -(log_prob.detach() + target_entropy).mean()
+
+
 def greedy(target_values: torch.Tensor, online_values: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """The bootstrap of a greedy policy over K discrete candidates: (value (B,), index (B,)) of
     max_k Q′(s₁, k) (DQN, Mnih et al. 2015), or of Q′(s₁, argmax_k Q(s₁, k)) when the online

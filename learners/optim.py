@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import weakref
 from typing import Iterator
 
 import torch
@@ -18,24 +19,88 @@ def configure_torch(threads: int = 1) -> None:
     torch.set_flush_denormal(True)
 
 
+class FusedAdam(torch.optim.Adam):
+    """torch.optim.Adam(fused=True) whose steps after the first call its fused kernel directly.
+
+    Same kernel, same state and state_dict as torch's, so results are bit-identical and
+    checkpoints interchangeable. What is skipped is torch's per-step bookkeeping (grouping
+    tensors by device and dtype, building the state lists, the capture checks): about 0.12 ms
+    of a 0.26 ms step on a SAC critic, three steps per SAC update. Any step it cannot take this
+    way (the first, a parameter without a gradient, a second parameter group, after
+    `load_state_dict`) goes through torch's own `step`.
+    """
+
+    def __init__(self, params, lr: float) -> None:
+        super().__init__(params, lr=lr, fused=True)
+        self._lists: tuple[list[torch.Tensor], ...] | None = None
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        super().load_state_dict(state_dict)
+        self._lists = None
+
+    @torch.no_grad()
+    def step(self, closure=None):  # type: ignore[override]
+        if closure is not None or len(self.param_groups) != 1:
+            return super().step(closure)
+        if self._lists is None:
+            result = super().step()  # initialises the state
+            params = [p for p in self.param_groups[0]["params"] if p in self.state]
+            states = [self.state[p] for p in params]
+            self._lists = (params, [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states], [s["step"] for s in states])
+            return result
+        params, exp_avgs, exp_avg_sqs, steps = self._lists
+        grads = [p.grad for p in params]
+        if any(g is None for g in grads) or len(params) != len(self.param_groups[0]["params"]):
+            self._lists = None
+            return super().step()
+        group = self.param_groups[0]
+        beta1, beta2 = group["betas"]
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=group["amsgrad"], lr=group["lr"],
+                           beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
+                           maximize=group["maximize"], grad_scale=None, found_inf=None)
+        return None
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        if self._lists is None or not set_to_none or len(self._lists[0]) != len(self.param_groups[0]["params"]):
+            return super().zero_grad(set_to_none)
+        for p in self._lists[0]:
+            p.grad = None
+
+
 def adam(params, lr: float) -> torch.optim.Adam:
     # The fused kernel updates all tensors in one pass: ~10% more SAC updates/s on one CPU thread.
-    return torch.optim.Adam(params, lr=lr, fused=True)
+    return FusedAdam(params, lr)
+
+
+class _PolyakLists:
+    """The tensor lists of one (target, source) pair, built once: a module's parameters and
+    buffers are fixed once it trains."""
+
+    def __init__(self, target: nn.Module, source: nn.Module) -> None:
+        self.source = weakref.ref(source)
+        self.params = (list(target.parameters()), list(source.parameters()))
+        pairs = list(zip(target.buffers(), source.buffers()))
+        floats = [(t, s) for t, s in pairs if t.is_floating_point()]
+        self.float_buffers = ([t for t, _ in floats], [s for _, s in floats])
+        self.other_buffers = [(t, s) for t, s in pairs if not t.is_floating_point()]
+
+
+_polyak_lists: weakref.WeakKeyDictionary[nn.Module, _PolyakLists] = weakref.WeakKeyDictionary()
 
 
 def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
     """target ← (1 − τ)·target + τ·source, parameters and float buffers (BatchNorm's running
     statistics, which an eval-mode target network normalises with); integer buffers are copied."""
+    lists = _polyak_lists.get(target)
+    if lists is None or lists.source() is not source:
+        lists = _polyak_lists[target] = _PolyakLists(target, source)
     with torch.no_grad():
-        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
-        pairs = list(zip(target.buffers(), source.buffers()))
-        if pairs:
-            floats = [(t, s) for t, s in pairs if t.is_floating_point()]
-            if floats:
-                torch._foreach_lerp_([t for t, _ in floats], [s for _, s in floats], tau)
-            for t, s in pairs:
-                if not t.is_floating_point():
-                    t.copy_(s)
+        torch._foreach_lerp_(*lists.params, tau)
+        if lists.float_buffers[0]:
+            torch._foreach_lerp_(*lists.float_buffers, tau)
+        for t, s in lists.other_buffers:
+            t.copy_(s)
 
 
 _MODE_LAYERS = (nn.modules.batchnorm._BatchNorm, nn.Dropout)

@@ -95,9 +95,8 @@ class SACRule:
         return values.min(0).values
 
     def after_actor_step(self, log_prob: Scalar, metrics: Metrics) -> None:
-        alpha_loss = losses.entropy_temperature_loss(self.log_alpha, log_prob, self.target_entropy)
-        self.alpha_opt.zero_grad(set_to_none=True)
-        alpha_loss.backward()
+        # The temperature loss is linear in log α: its gradient is set directly, without an autograd pass.
+        self.log_alpha.grad = losses.entropy_temperature_grad(log_prob, self.target_entropy)
         self.alpha_opt.step()
         metrics["alpha"] = self.log_alpha.detach().exp()
 

@@ -1,0 +1,86 @@
+"""The update path's speed helpers compute exactly what the plain torch forms compute."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from afterstate_rl.learners import losses
+from afterstate_rl.learners.networks import EnsembleCritic
+from afterstate_rl.learners.optim import FusedAdam, polyak
+
+
+def _steps(net: nn.Module, opt: torch.optim.Optimizer, seed: int, steps: int) -> None:
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(steps):
+        opt.zero_grad(set_to_none=True)
+        x = torch.randn(32, 5, generator=gen)
+        net(x, None).pow(2).mean().backward()
+        opt.step()
+
+
+def test_fused_adam_is_bit_identical_to_torch_adam_and_its_state_interchangeable():
+    torch.manual_seed(0)
+    ours = EnsembleCritic(2, 5, (16, 16))
+    theirs = copy.deepcopy(ours)
+    opt_ours = FusedAdam(ours.parameters(), lr=1e-2)
+    opt_theirs = torch.optim.Adam(theirs.parameters(), lr=1e-2, fused=True)
+    _steps(ours, opt_ours, seed=1, steps=6)
+    _steps(theirs, opt_theirs, seed=1, steps=6)
+    for a, b in zip(ours.parameters(), theirs.parameters()):
+        assert torch.equal(a, b)
+    assert opt_ours.state_dict()["state"][0]["step"] == 6
+
+    # A learning-rate change reaches the direct path, and torch's state loads into ours.
+    resumed = copy.deepcopy(theirs)
+    opt_resumed = FusedAdam(resumed.parameters(), lr=1e-2)
+    opt_resumed.load_state_dict(copy.deepcopy(opt_theirs.state_dict()))  # as a checkpoint would: torch shares tensors otherwise
+    for opt in (opt_resumed, opt_theirs):
+        opt.param_groups[0]["lr"] = 3e-3
+    _steps(resumed, opt_resumed, seed=2, steps=3)
+    _steps(theirs, opt_theirs, seed=2, steps=3)
+    for a, b in zip(resumed.parameters(), theirs.parameters()):
+        assert torch.equal(a, b)
+
+
+def test_fused_adam_skips_a_parameter_without_gradient_as_torch_does():
+    torch.manual_seed(0)
+    used, unused = nn.Parameter(torch.randn(4)), nn.Parameter(torch.randn(4))
+    opt = FusedAdam([used, unused], lr=0.1)
+    for _ in range(3):  # the direct path is taken from the second step on
+        opt.zero_grad()
+        used.pow(2).sum().backward()
+        opt.step()
+    before = unused.detach().clone()
+    opt.zero_grad()
+    (used.sum() * 0 + used.pow(2).sum()).backward()
+    opt.step()
+    assert torch.equal(unused, before) and unused not in opt.state
+    unused.grad = torch.ones(4)
+    opt.step()
+    assert not torch.equal(unused, before)  # now stepped, with its own fresh state
+    assert int(opt.state[unused]["step"]) == 1
+
+
+def test_temperature_gradient_is_the_loss_gradient():
+    log_alpha = torch.tensor(-0.7, requires_grad=True)
+    log_prob = torch.randn(64)
+    losses.entropy_temperature_loss(log_alpha, log_prob, target_entropy=-6.0).backward()
+    torch.testing.assert_close(losses.entropy_temperature_grad(log_prob, -6.0), log_alpha.grad)
+
+
+def test_polyak_follows_the_source_it_is_given():
+    torch.manual_seed(0)
+    target, first, second = (nn.BatchNorm1d(3) for _ in range(3))
+    for m in (first, second):
+        nn.init.normal_(m.weight)
+        m.running_mean.normal_()
+        m.num_batches_tracked.fill_(7)
+    polyak(target, first, 1.0)
+    assert torch.equal(target.weight, first.weight) and torch.equal(target.running_mean, first.running_mean)
+    assert int(target.num_batches_tracked) == 7
+    polyak(target, second, 0.5)  # a new source is not served from the first one's cached lists
+    torch.testing.assert_close(target.weight, (first.weight + second.weight) / 2)
+    torch.testing.assert_close(target.running_mean, (first.running_mean + second.running_mean) / 2)
