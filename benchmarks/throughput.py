@@ -1,13 +1,19 @@
-"""Gradient updates/s and collector env steps/s on HalfCheetah-v5, one torch thread.
+"""Gradient updates/s and collector env steps/s, one torch thread.
 
-Compares, in one process and one run: this project's SAC, TD3 and AS-SAC (model update
-included) against Stable-Baselines3's SAC, all with batch 256 and [256, 256] networks, on replay
-filled with the same random-policy HalfCheetah transitions. Reports the fraction of the compute
-limit: the FLOPs of one SAC update (counted from the layer shapes) at the single-thread sgemm
-rate measured here. Then the collector (policy forward + vector-env step + replay insert) against
-the raw Gymnasium vector env with random actions.
+Updates: this project's SAC, TD3, DDPG and their AS forms (model update included; "as-sac" is
+the paper's "Ours", without reward in the actor, "as-sac-ar" the AR form), against
+Stable-Baselines3's SAC, all with batch 256 and [256, 256] networks, on replay filled with the
+same random-policy HalfCheetah-v5 transitions. Every contender runs --updates updates per round,
+the rounds interleave them (--rounds), and the median round counts: on a shared 2-core machine
+speed drifts by 10-30% within minutes, and interleaving puts that drift on every contender
+alike. Reports the fraction of the compute limit: the FLOPs of one SAC update (counted from the
+layer shapes) at the single-thread sgemm rate measured here.
 
-    python benchmarks/throughput.py [--updates 300] [--envs 16] [--json out.json]
+Collector: LocalRuntime.collect(1) (policy forward + vector-env step + replay insert) against the
+raw Gymnasium vector env of the same task stepped with precomputed random actions, in
+interleaved blocks, on HalfCheetah-v5, Hopper-v5 and Pendulum-v1.
+
+    python benchmarks/throughput.py [--updates 300] [--rounds 3] [--envs 16] [--json out.json]
 """
 
 from __future__ import annotations
@@ -22,12 +28,15 @@ import torch
 
 from afterstate_rl.distributed import LocalRuntime, RunConfig
 from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
+from afterstate_rl.distributed.sweep import VARIANTS
 from afterstate_rl.envs import Chunk, make_vector, real_next_obs
 from afterstate_rl.learners import AlgoConfig, build
 
 TASK = "HalfCheetah-v5"
 BATCH = 256
 HIDDEN = (256, 256)
+CONTENDERS = ("sac", "td3", "ddpg", "as-sac", "as-sac-ar", "as-td3", "as-ddpg")
+COLLECTOR_TASKS = ("HalfCheetah-v5", "Hopper-v5", "Pendulum-v1")
 
 
 def random_transitions(n: int, seed: int = 0, task: str = TASK, envs: int = 16) -> dict[str, np.ndarray]:
@@ -48,30 +57,32 @@ def random_transitions(n: int, seed: int = 0, task: str = TASK, envs: int = 16) 
 
 
 def agent_and_replay(algo: str, data: dict):
-    """This project's agent for `algo` at the benchmark's shapes, and a replay holding `data`."""
+    """This project's agent for `algo` (an algorithm or a named variant of `afterstate sweep`,
+    e.g. as-sac-ar) at the benchmark's shapes, and a replay holding `data`."""
     obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
-    agent = build(AlgoConfig(algo=algo, batch_size=BATCH, hidden_sizes=HIDDEN), obs_dim, act_dim, TASK)
+    agent = build(AlgoConfig(**VARIANTS.get(algo, {"algo": algo}), batch_size=BATCH, hidden_sizes=HIDDEN), obs_dim, act_dim, TASK)
     replay = ReplayBuffer(len(data["obs"]), transition_fields(obs_dim, act_dim))
     replay.add(Chunk(data, lanes=1))
     return agent, replay
 
 
-def ours_updates_per_s(algo: str, data: dict, updates: int) -> float:
+def ours_round(algo: str, data: dict):
+    """A callable running `n` updates of `algo` and returning updates/s; agent and replay persist."""
     agent, replay = agent_and_replay(algo, data)
     rng = np.random.default_rng(0)
 
-    def one() -> None:  # exactly what LocalRuntime._update does per update
-        agent.update(replay.sample(BATCH, rng).to("cpu"))
+    def run(n: int) -> float:
+        start = time.perf_counter()
+        for _ in range(n):
+            agent.update(replay.sample(BATCH, rng).to("cpu"))  # exactly what LocalRuntime._update does per update
+        return n / (time.perf_counter() - start)
 
-    for _ in range(20):
-        one()
-    start = time.perf_counter()
-    for _ in range(updates):
-        one()
-    return updates / (time.perf_counter() - start)
+    run(20)
+    return run
 
 
-def sb3_updates_per_s(data: dict, updates: int) -> float | None:
+def sb3_round(data: dict):
+    """The same for Stable-Baselines3 SAC; None where it is not installed."""
     try:
         import gymnasium as gym
         from stable_baselines3 import SAC
@@ -83,14 +94,26 @@ def sb3_updates_per_s(data: dict, updates: int) -> float | None:
                 policy_kwargs={"net_arch": list(HIDDEN)}, device="cpu", seed=0)
     model.set_logger(configure(None, []))
     n = len(data["obs"])
-    for i in range(0, n, 1000):  # SB3's buffer takes (n_envs=1, ...) per add
-        for j in range(i, min(i + 1000, n)):
-            model.replay_buffer.add(data["obs"][j:j + 1], data["next_obs"][j:j + 1], data["action"][j:j + 1],
-                                    data["reward"][j:j + 1], data["terminated"][j:j + 1], [{}])
-    model.train(gradient_steps=20, batch_size=BATCH)
-    start = time.perf_counter()
-    model.train(gradient_steps=updates, batch_size=BATCH)
-    return updates / (time.perf_counter() - start)
+    for j in range(n):  # SB3's buffer takes (n_envs=1, ...) per add
+        model.replay_buffer.add(data["obs"][j:j + 1], data["next_obs"][j:j + 1], data["action"][j:j + 1],
+                                data["reward"][j:j + 1], data["terminated"][j:j + 1], [{}])
+
+    def run(updates: int) -> float:
+        start = time.perf_counter()
+        model.train(gradient_steps=updates, batch_size=BATCH)
+        return updates / (time.perf_counter() - start)
+
+    run(20)
+    return run
+
+
+def interleaved_medians(runs: dict, n: int, rounds: int) -> dict[str, dict]:
+    """Every callable of `runs` once per round, `rounds` rounds: {name: {median, rounds}}."""
+    rates: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(rounds):
+        for name, run in runs.items():
+            rates[name].append(run(n))
+    return {name: {"median": float(np.median(r)), "rounds": r} for name, r in rates.items()}
 
 
 def sgemm_gflops() -> float:
@@ -116,60 +139,80 @@ def sac_update_gflop(obs_dim: int, act_dim: int) -> float:
     return (actor + critic + 3 * critic + actor + 2 * critic + 2 * actor) / 1e9
 
 
-def collector_rates(num_envs: int, steps: int) -> tuple[float, float]:
-    env = make_vector(TASK, num_envs, 0)
+def collector_rates(task: str, num_envs: int, steps: int, rounds: int) -> dict:
+    """Env steps/s of the raw vector env (random actions) and of LocalRuntime.collect(1) on
+    `task`, in interleaved blocks of `steps` vector steps."""
+    env = make_vector(task, num_envs, 0)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (steps, num_envs, env.single_action_space.shape[0])).astype(np.float32)
-    start = time.perf_counter()
-    for a in actions:
-        env.step(a)
-    raw = steps * num_envs / (time.perf_counter() - start)
 
-    config = RunConfig.from_flat({"env": TASK, "num_envs": num_envs, "warmup_steps": 0, "progress": False,
-                                  "buffer_size": steps * num_envs + 1, "hidden_sizes": list(HIDDEN)})
+    def raw(n: int) -> float:
+        start = time.perf_counter()
+        for a in actions[:n]:
+            env.step(a)
+        return n * num_envs / (time.perf_counter() - start)
+
+    config = RunConfig.from_flat({"env": task, "num_envs": num_envs, "warmup_steps": 0, "progress": False,
+                                  "buffer_size": (rounds + 1) * steps * num_envs + 1, "hidden_sizes": list(HIDDEN)})
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
         runtime = LocalRuntime(config, tmp)
-        start = time.perf_counter()
-        for _ in range(steps):
-            runtime.collect(1)  # one vector step into replay, as the local loop does
-        ours = steps * num_envs / (time.perf_counter() - start)
-    return raw, ours
+
+        def ours(n: int) -> float:
+            start = time.perf_counter()
+            for _ in range(n):
+                runtime.collect(1)  # one vector step into replay, as the local loop does with train_every 1
+            return n * num_envs / (time.perf_counter() - start)
+
+        ours(20)
+        raw(20)
+        rates = interleaved_medians({"raw": raw, "ours": ours}, steps, rounds)
+    return {"raw_env_steps_per_s": rates["raw"]["median"], "collector_env_steps_per_s": rates["ours"]["median"],
+            "ratio": rates["ours"]["median"] / rates["raw"]["median"], "rounds": {k: v["rounds"] for k, v in rates.items()}}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--updates", type=int, default=300)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--updates", type=int, default=300, help="updates per contender per round")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--algos", nargs="+", default=list(CONTENDERS))
     parser.add_argument("--envs", type=int, default=16)
-    parser.add_argument("--env-steps", type=int, default=300, help="vector steps for the collector comparison")
+    parser.add_argument("--env-steps", type=int, default=300, help="vector steps per collector block")
     parser.add_argument("--json", help="also write the results here")
     args = parser.parse_args()
-    torch.set_num_threads(1)
+    from afterstate_rl.learners import configure_torch
+
+    configure_torch(1)  # what every runtime process does: one thread, denormals flushed
     data = random_transitions(20_000)
     results: dict = {"date": time.strftime("%Y-%m-%d"), "torch": torch.__version__, "cpu": platform.processor() or platform.machine(),
-                     "threads": 1, "batch": BATCH, "hidden": list(HIDDEN)}
-    results["sb3_sac"] = sb3_updates_per_s(data, args.updates)
-    for algo in ("sac", "td3", "as-sac"):
-        results[algo] = ours_updates_per_s(algo, data, args.updates)
+                     "threads": 1, "batch": BATCH, "hidden": list(HIDDEN), "rounds": args.rounds, "updates_per_round": args.updates}
+    runs = {}
+    sb3 = sb3_round(data)
+    if sb3 is not None:
+        runs["sb3_sac"] = sb3
+    for algo in args.algos:
+        runs[algo] = ours_round(algo, data)
+    results["updates_per_s"] = interleaved_medians(runs, args.updates, args.rounds)
     results["sgemm_gflops"] = sgemm_gflops()
     flop = sac_update_gflop(data["obs"].shape[1], data["action"].shape[1])
     results["sac_update_gflop"] = flop
     results["sac_compute_limit"] = results["sgemm_gflops"] / flop
-    results["raw_env_steps_per_s"], results["collector_env_steps_per_s"] = collector_rates(args.envs, args.env_steps)
+    results["collector"] = {task: collector_rates(task, args.envs, args.env_steps, args.rounds) for task in COLLECTOR_TASKS}
 
-    sb3 = results["sb3_sac"]
-    print(f"updates/s (batch {BATCH}, {list(HIDDEN)}, 1 thread, {TASK}):")
-    if sb3:
-        print(f"  Stable-Baselines3 SAC  {sb3:7.1f}")
-    for algo in ("sac", "td3", "as-sac"):
-        ratio = f"  {results[algo] / sb3:.2f}x SB3 SAC" if sb3 else ""
-        print(f"  afterstate-rl {algo:7s} {results[algo]:7.1f}{ratio}")
-    print(f"compute limit: {flop:.3f} GFLOP per SAC update at {results['sgemm_gflops']:.0f} GFLOP/s sgemm = "
-          f"{results['sac_compute_limit']:.0f} updates/s; our SAC reaches {results['sac'] / results['sac_compute_limit']:.0%}")
-    print(f"collector, {args.envs} envs: raw vector env {results['raw_env_steps_per_s']:.0f} env steps/s, ours "
-          f"{results['collector_env_steps_per_s']:.0f} ({results['collector_env_steps_per_s'] / results['raw_env_steps_per_s']:.2f}x)")
+    rates = {k: v["median"] for k, v in results["updates_per_s"].items()}
+    sb3_rate = rates.get("sb3_sac")
+    print(f"updates/s (batch {BATCH}, {list(HIDDEN)}, 1 thread, {TASK}; median of {args.rounds} interleaved rounds):")
+    for name, rate in rates.items():
+        ratio = f"  {rate / sb3_rate:.2f}x SB3 SAC" if sb3_rate else ""
+        print(f"  {name:10s} {rate:7.1f}{ratio}")
+    if "sac" in rates:
+        print(f"compute limit: {flop:.3f} GFLOP per SAC update at {results['sgemm_gflops']:.0f} GFLOP/s sgemm = "
+              f"{results['sac_compute_limit']:.0f} updates/s; our SAC reaches {rates['sac'] / results['sac_compute_limit']:.0%}")
+    for task, c in results["collector"].items():
+        print(f"collector {task}, {args.envs} envs: raw vector env {c['raw_env_steps_per_s']:.0f} env steps/s, ours "
+              f"{c['collector_env_steps_per_s']:.0f} ({c['ratio']:.2f}x)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)

@@ -26,7 +26,7 @@ from throughput import BATCH, HIDDEN, TASK, agent_and_replay, random_transitions
 from afterstate_rl.learners import losses
 from afterstate_rl.learners.optim import polyak
 
-ALGOS = ("sac", "td3", "ddpg", "as-sac", "as-td3", "as-ddpg")
+ALGOS = ("sac", "td3", "ddpg", "as-sac", "as-sac-ar", "as-td3", "as-ddpg")
 
 
 def profile(algo: str, data: dict, updates: int) -> dict:

@@ -192,7 +192,7 @@ class MBPOAgent:
         for _ in range(length):
             if obs.shape[0] == 0:
                 break
-            action = self.policy.actor.sample(obs)[0]
+            action = self.policy.actor.sample_action(obs)
             next_obs, reward = self.ensemble.sample(obs, action)
             terminated = self.task.termination_fn(next_obs)
             self.model_buffer.add(obs, action, reward, next_obs, terminated)

@@ -107,6 +107,11 @@ class GaussianActor(nn.Module):
         """The deterministic action tanh(mean), used for evaluation."""
         return torch.tanh(self._mean_log_std(obs)[0])
 
+    def sample_action(self, obs: torch.Tensor) -> torch.Tensor:
+        """The action of `sample` alone, from the same noise draw: acting needs no log π."""
+        mean, log_std = self._mean_log_std(obs)
+        return torch.tanh(mean + log_std.exp() * torch.randn_like(mean))
+
     def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mean, log_std = self._mean_log_std(obs)
         std = log_std.exp()

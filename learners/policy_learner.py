@@ -59,7 +59,7 @@ class Policy:
         if deterministic:
             action = self.actor(o)
         elif self.stochastic:
-            action = self.actor.sample(o)[0]
+            action = self.actor.sample_action(o)
         else:
             action = (self.actor(o) + self.noise * torch.randn(o.shape[0], self.act_dim, device=self.device)).clamp(-1.0, 1.0)
         return action.cpu().numpy()
@@ -215,12 +215,18 @@ class AfterstateValue:
                 return self.critic_input(batch.obs, self.model.latent(batch.obs, batch.action))
         return self.critic_input(batch.obs, batch.next_obs)
 
-    def imagine(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[CriticInput, torch.Tensor, Scalar]:
-        """One imagined step: (critic input of x̂ = f_trans(s, a) or z, f_rew(s, a), d̂ of x̂)."""
+    def imagine(self, obs: torch.Tensor, action: torch.Tensor, with_reward: bool = True) -> tuple[CriticInput, Scalar, Scalar]:
+        """One imagined step: (critic input of x̂ = f_trans(s, a) or z, f_rew(s, a), d̂ of x̂).
+        `with_reward=False` returns 0 for f_rew and, where the model can (`transition`), does
+        not run f_rew at all: the actor's objective without AR has no use for it."""
         if self.latent:
             next_obs, reward, z = self.model.latent_step(obs, action)
             return self.critic_input(obs, z), reward, self.terminal(next_obs)
-        next_obs, reward = self.model.step(obs, action)
+        transition = None if with_reward else getattr(self.model, "transition", None)
+        if transition is not None:
+            next_obs, reward = transition(obs, action), 0.0
+        else:
+            next_obs, reward = self.model.step(obs, action)
         return self.critic_input(obs, next_obs), reward, self.terminal(next_obs)
 
     def target(self, batch: Batch, next_action: torch.Tensor, next_log_prob: Scalar, target_critic: nn.Module, alpha: Scalar) -> torch.Tensor:
@@ -230,7 +236,7 @@ class AfterstateValue:
 
     def actor_loss(self, obs: torch.Tensor, action: torch.Tensor, log_prob: Scalar, critic: nn.Module,
                    ascended: Callable[[torch.Tensor], torch.Tensor], alpha: Scalar) -> torch.Tensor:
-        x1, reward1, terminal1 = self.imagine(obs, action)
+        x1, reward1, terminal1 = self.imagine(obs, action, with_reward=bool(self.reward_in_actor))
         return losses.afterstate_actor_loss(ascended(critic(*x1)), self.reward_in_actor * reward1, terminal1, log_prob, self.gamma, alpha)
 
 

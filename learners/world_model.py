@@ -85,6 +85,10 @@ class WorldModel(nn.Module):
         next_obs, reward, _ = self.latent_step(obs, action)
         return next_obs, reward
 
+    def transition(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """f_trans(s, a) alone."""
+        return obs + self.delta_norm.denormalize(self.dynamics(self._inputs(obs, action)))
+
     def latent_step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(f_trans(s, a), f_rew(s, a), z = enc_trans(s, a)): one encoder pass for the Latent critics."""
         x = self._inputs(obs, action)
@@ -111,6 +115,10 @@ class GroundTruthModel(nn.Module):
         super().__init__()
         self._dynamics, self._reward = dynamics, reward
         self.transition_reward = transition_reward  # (obs, next obs) -> reward: the task's, e.g. PaintGym's WGAN reward
+
+    def transition(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """f_trans(s, a) alone."""
+        return self._dynamics(obs, action)
 
     def step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(f_trans(s, a), f_rew(s, a)); the reward from (s, s₁) when the task has that form,

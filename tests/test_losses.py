@@ -96,6 +96,30 @@ def test_agent_actor_objective_with_known_models(reward_in_actor):
     assert loss.item() == pytest.approx(-((2.5 if reward_in_actor else 0.0) + GAMMA * 7.0))
 
 
+def test_actor_without_ar_never_runs_the_reward_model_and_gets_the_same_gradient():
+    """reward_in_actor=False multiplies f_rew by 0 in Eq. 3; the learned model then skips f_rew
+    (WorldModel.transition), which must change neither the loss nor the actor's gradient."""
+    torch.manual_seed(0)
+    agent = build(AlgoConfig(algo="as-sac", reward_in_actor=False, hidden_sizes=(16,), model_hidden=16), 3, 1,
+                  task_spec("Pendulum-v1")).policy_learner
+    calls = []
+    agent.model.reward_model.register_forward_hook(lambda *args: calls.append(1))
+    obs = torch.randn(8, 3)
+    torch.manual_seed(1)
+    loss, _ = agent.actor_loss(obs)
+    grads = torch.autograd.grad(loss, list(agent.actor.parameters()))
+    assert calls == []
+    transition = agent.model.transition
+    agent.model.transition = None  # the fallback: step(), f_rew computed then multiplied by 0
+    torch.manual_seed(1)
+    loss_via_step, _ = agent.actor_loss(obs)
+    agent.model.transition = transition
+    assert calls == [1]
+    assert torch.equal(loss, loss_via_step)
+    for g, g_step in zip(grads, torch.autograd.grad(loss_via_step, list(agent.actor.parameters()))):
+        assert torch.equal(g, g_step)
+
+
 def test_imagined_termination_known_vs_value():
     """Hopper's termination fn marks an imagined fall; 'known' masks V′ there, 'value' does not."""
     for mode, expected in (("known", 0.0), ("value", None)):
@@ -142,6 +166,8 @@ def test_sac_log_prob_matches_change_of_variables():
     expected = (normal.log_prob(pre) - torch.log(1 - action.pow(2) + 1e-12)).sum(-1)
     assert torch.allclose(log_prob, expected, atol=1e-3)
     assert math.isfinite(log_prob.sum().item())
+    torch.manual_seed(1)  # acting draws the same action from the same noise, without log π
+    assert torch.equal(actor.sample_action(obs), action)
 
 
 def test_action_penalty_adds_pre_tanh_l2_and_pulls_a_saturated_actor_back():
