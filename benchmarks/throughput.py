@@ -1,7 +1,8 @@
 """Gradient updates/s and collector env steps/s, one torch thread.
 
 Updates: this project's SAC, TD3, DDPG and their AS forms (model update included; "as-sac" is
-the paper's "Ours", without reward in the actor, "as-sac-ar" the AR form), against
+the paper's "Ours", without reward in the actor, "as-sac-ar" the AR form; "+bf16" marks
+fp32_precision bf16, oneDNN's bfloat16 matmuls), against
 Stable-Baselines3's SAC, all with batch 256 and [256, 256] networks, on replay filled with the
 same random-policy HalfCheetah-v5 transitions. Every contender runs --updates updates per round,
 the rounds interleave them (--rounds), and the median round counts: on a shared 2-core machine
@@ -35,7 +36,7 @@ from afterstate_rl.learners import AlgoConfig, build
 TASK = "HalfCheetah-v5"
 BATCH = 256
 HIDDEN = (256, 256)
-CONTENDERS = ("sac", "td3", "ddpg", "as-sac", "as-sac-ar", "as-td3", "as-ddpg")
+CONTENDERS = ("sac", "td3", "ddpg", "as-sac", "as-sac-ar", "as-td3", "as-ddpg", "sac+bf16", "as-sac+bf16", "td3+bf16")
 COLLECTOR_TASKS = ("HalfCheetah-v5", "Hopper-v5", "Pendulum-v1")
 
 
@@ -58,9 +59,12 @@ def random_transitions(n: int, seed: int = 0, task: str = TASK, envs: int = 16) 
 
 def agent_and_replay(algo: str, data: dict):
     """This project's agent for `algo` (an algorithm or a named variant of `afterstate sweep`,
-    e.g. as-sac-ar) at the benchmark's shapes, and a replay holding `data`."""
+    e.g. as-sac-ar; a "+bf16" suffix sets fp32_precision bf16) at the benchmark's shapes, and a
+    replay holding `data`."""
     obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
-    agent = build(AlgoConfig(**VARIANTS.get(algo, {"algo": algo}), batch_size=BATCH, hidden_sizes=HIDDEN), obs_dim, act_dim, TASK)
+    name, _, precision = algo.partition("+")  # "sac+bf16": fp32_precision bf16
+    agent = build(AlgoConfig(**VARIANTS.get(name, {"algo": name}), batch_size=BATCH, hidden_sizes=HIDDEN, fp32_precision=precision or "ieee"),
+                  obs_dim, act_dim, TASK)
     replay = ReplayBuffer(len(data["obs"]), transition_fields(obs_dim, act_dim))
     replay.add(Chunk(data, lanes=1))
     return agent, replay

@@ -215,6 +215,11 @@ class RunConfig:
                                           self.insert_chunk, self.algo.batch_size * self.runtime.sample_batches)
             except RateLimiterConfigError as exc:
                 raise ConfigError(str(exc)) from exc
+        gpu_learners = self.runtime.device.startswith("cuda") or self.runtime.policy_learner_gpus > 0 or self.runtime.model_learner_gpus > 0
+        if self.algo.fp32_precision != "ieee" and gpu_learners:
+            raise ConfigError(f"fp32_precision={self.algo.fp32_precision!r} is oneDNN's CPU path and does not reach learners on a GPU "
+                              f"(device={self.runtime.device!r}, policy_learner_gpus={self.runtime.policy_learner_gpus:g}, "
+                              f"model_learner_gpus={self.runtime.model_learner_gpus:g}); use 'ieee' there")
         if self.runtime.runtime == "ray" and self.runtime.device != "cpu":
             raise ConfigError(f"device={self.runtime.device!r} is the local runtime's; on the Ray runtime each learner runs on "
                               "the device Ray assigns it: set policy_learner_gpus / model_learner_gpus (fractions allowed)")

@@ -65,7 +65,7 @@ def make_model_learner(config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int
         return None
     shape, device = obs_shape(obs_dim), torch.device(device)
     model = model if model is not None else _place(make_model(config, shape, act_dim, task), shape, device)
-    return ModelLearner(model, config.model_lr, device)
+    return ModelLearner(model, config.model_lr, device, config.fp32_precision)
 
 
 def make_policy(config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int, task: TaskSpec,

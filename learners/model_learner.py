@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from afterstate_rl.learners.batch import Batch
-from afterstate_rl.learners.optim import adam
+from afterstate_rl.learners.optim import adam, fp32_precision
 
 Metrics = dict[str, torch.Tensor]
 
@@ -24,18 +24,19 @@ class ModelLearner:
     publishes = "model"
     needs: tuple[str, ...] = ()
 
-    def __init__(self, model: nn.Module, lr: float, device: str | torch.device = "cpu") -> None:
-        self.model, self.device = model, torch.device(device)
+    def __init__(self, model: nn.Module, lr: float, device: str | torch.device = "cpu", precision: str = "ieee") -> None:
+        self.model, self.device, self.precision = model, torch.device(device), precision
         self.opt = adam(model.parameters(), lr)
         self.updates = 0
 
     def update(self, batch: Batch) -> Metrics:
         """One gradient step on `batch` (moved to this learner's device)."""
         b = batch.to(self.device)
-        loss, metrics = self.model.loss(b.obs, b.action, b.reward, b.next_obs)
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        self.opt.step()
+        with fp32_precision(self.precision):  # AlgoConfig.fp32_precision
+            loss, metrics = self.model.loss(b.obs, b.action, b.reward, b.next_obs)
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            self.opt.step()
         self.updates += 1
         return metrics
 

@@ -103,6 +103,25 @@ def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
             t.copy_(s)
 
 
+@contextlib.contextmanager
+def fp32_precision(precision: str) -> Iterator[None]:
+    """float32 matmuls and convolutions at `precision` inside (AlgoConfig.fp32_precision): "ieee"
+    leaves torch as it is; "bf16" lets oneDNN round their inputs to bfloat16, accumulating in
+    float32 (3-4x the sgemm rate on this machine's AMX), and restores the previous setting after."""
+    if precision == "ieee":
+        yield
+        return
+    backends = (torch.backends.mkldnn.matmul, torch.backends.mkldnn.conv)
+    before = [b.fp32_precision for b in backends]
+    for b in backends:
+        b.fp32_precision = precision
+    try:
+        yield
+    finally:
+        for b, value in zip(backends, before):
+            b.fp32_precision = value
+
+
 _MODE_LAYERS = (nn.modules.batchnorm._BatchNorm, nn.Dropout)
 
 

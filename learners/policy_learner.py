@@ -23,7 +23,7 @@ from afterstate_rl.learners import losses
 from afterstate_rl.learners.batch import Batch
 from afterstate_rl.learners.config import AlgoConfig
 from afterstate_rl.learners.networks import DeterministicActor, GaussianActor, ObsShape, make_critic
-from afterstate_rl.learners.optim import adam, evaluating, frozen, mode_matters, polyak
+from afterstate_rl.learners.optim import adam, evaluating, fp32_precision, frozen, mode_matters, polyak
 
 Metrics = dict[str, torch.Tensor]
 CriticInput = tuple[torch.Tensor, torch.Tensor | None]  # critic(x, extra)
@@ -292,8 +292,12 @@ class PolicyLearner:
         return loss + penalty, log_prob
 
     def update(self, batch: Batch) -> Metrics:
-        """One critic step; every `actor_every`-th call also an actor, temperature and target step."""
-        batch = batch.to(self.device)
+        """One critic step; every `actor_every`-th call also an actor, temperature and target step,
+        at the config's fp32_precision."""
+        with fp32_precision(self.config.fp32_precision):
+            return self._update(batch.to(self.device))
+
+    def _update(self, batch: Batch) -> Metrics:
         target = self.td_target(batch)
         critic_loss = losses.critic_loss(self.critic(*self.value.real_input(batch)), target)
         self.critic_opt.zero_grad(set_to_none=True)

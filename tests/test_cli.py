@@ -62,6 +62,8 @@ def test_preset_and_overrides(tmp_path, tiny):
         (["--algo", "td3", "--set", "init_alpha=0.5"], "init_alpha=0.5 would be ignored: it applies to sac, as-sac, mbpo and mbpo-as only"),
         (["--steps", "1000"], "warmup_steps=1000 must be < total_steps=1000"),
         (["--set", "hidden_sizes=[64,"], "the value is not valid YAML"),
+        (["--set", "fp32_precision=tf32"], "fp32_precision='tf32' is not one of ieee, bf16"),
+        (["--set", "fp32_precision=bf16", "--set", "device=cuda"], "fp32_precision='bf16' is oneDNN's CPU path"),
     ],
 )
 def test_bad_input_fails_before_any_work(args, message, tmp_path, capsys):

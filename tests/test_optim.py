@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import copy
 
+import pytest
 import torch
 from torch import nn
 
-from afterstate_rl.learners import losses
+from afterstate_rl.envs import task_spec
+from afterstate_rl.learners import AlgoConfig, Batch, build, losses
+from afterstate_rl.learners.config import _cpu_has_bf16
 from afterstate_rl.learners.networks import EnsembleCritic
-from afterstate_rl.learners.optim import FusedAdam, polyak
+from afterstate_rl.learners.optim import FusedAdam, fp32_precision, polyak
 
 
 def _steps(net: nn.Module, opt: torch.optim.Optimizer, seed: int, steps: int) -> None:
@@ -84,3 +87,31 @@ def test_polyak_follows_the_source_it_is_given():
     polyak(target, second, 0.5)  # a new source is not served from the first one's cached lists
     torch.testing.assert_close(target.weight, (first.weight + second.weight) / 2)
     torch.testing.assert_close(target.running_mean, (first.running_mean + second.running_mean) / 2)
+
+
+@pytest.mark.skipif(not _cpu_has_bf16(), reason="this CPU has no bfloat16 matrix instructions")
+def test_bf16_precision_rounds_matmul_inputs_inside_only_and_the_learners_use_it():
+    a, b = torch.randn(64, 256, dtype=torch.float64), torch.randn(256, 64, dtype=torch.float64)
+    exact = a @ b
+    a32, b32 = a.float(), b.float()
+    with fp32_precision("bf16"):
+        reduced = a32 @ b32
+    ieee = a32 @ b32
+    assert (ieee.double() - exact).abs().max() < 1e-3  # float32 again after the block
+    error = (reduced.double() - exact).abs().max()
+    assert 1e-3 < error < 0.5  # bf16's 8-bit mantissa, float32 accumulation
+
+    def updated_critic(precision: str) -> torch.Tensor:
+        torch.manual_seed(0)
+        agent = build(AlgoConfig(algo="as-sac", hidden_sizes=(32,), model_hidden=32, fp32_precision=precision), 3, 1,
+                      task_spec("Pendulum-v1"))
+        gen = torch.Generator().manual_seed(1)
+        batch = Batch(obs=torch.randn(64, 3, generator=gen), action=torch.rand(64, 1, generator=gen) * 2 - 1,
+                      reward=torch.randn(64, generator=gen), next_obs=torch.randn(64, 3, generator=gen), terminated=torch.zeros(64))
+        agent.update(batch)
+        return torch.cat([p.detach().flatten() for p in [*agent.policy_learner.critic.parameters(), *agent.model_learner.model.parameters()]])
+
+    ieee_params, bf16_params = updated_critic("ieee"), updated_critic("bf16")
+    assert not torch.equal(ieee_params, bf16_params)
+    torch.testing.assert_close(bf16_params, ieee_params, atol=5e-3, rtol=0)  # one Adam step of lr 1e-3 apart at most
+    assert torch.backends.mkldnn.matmul.fp32_precision != "bf16"
