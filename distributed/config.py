@@ -334,6 +334,8 @@ def _unused_settings(task: TaskConfig, algo: AlgoConfig) -> list[tuple[dict[str,
               (_AFTERSTATE_ACTOR_KEYS, algo, algo.afterstate and not algo.discrete, "as-sac, as-td3, as-ddpg and mbpo-as"),
               (_PAINT_KEYS, task, task.is_paint, "env afterstate_rl/PaintGym-v0"),
               (_RECSIM_KEYS, task, task.is_recsim, "env afterstate_rl/RecSim-v0"),
+              (("fp32_precision",), algo, not algo.discrete,
+               "the actor-critics' policy and model learners (sac, td3, ddpg, their as- forms, mbpo's SAC updates)"),
               (("model_maps", "reward_model"), algo, task.is_paint and algo.learned_models,
                "the learned PaintGym world model (as-* algorithms, models=learned, on afterstate_rl/PaintGym-v0)")]
     unused = []

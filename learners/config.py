@@ -16,7 +16,8 @@ FP32_PRECISIONS = ("ieee", "bf16")  # torch's names (torch.backends.mkldnn.matmu
 REWARD_MODELS = ("exact", "learned")  # PaintWorldModel f_rew: the task's reward of the predicted canvas, or a learned net
 
 
-def _cpu_has_bf16() -> bool:
+def cpu_has_bf16() -> bool:
+    """Whether oneDNN can compute bfloat16 matmuls on this CPU (AMX or AVX512-BF16): fp32_precision bf16 needs it."""
     import torch
 
     return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
@@ -100,9 +101,10 @@ class AlgoConfig:
     real_ratio: float = 0.05  # share of real transitions in each policy batch
     model_maps: str = "stroke"  # PaintGym's cVAE decoder: "stroke" (opacity by pixel shuffle, one colour) or the first, "full"
     reward_model: str = "exact"  # PaintGym's f_rew: "exact" (the task's reward of the predicted canvas) or "learned" (D.3)
-    # How the learners' float32 matmuls and convolutions compute: "ieee" exactly, or "bf16" (CPU
-    # only: oneDNN rounds their inputs to bfloat16 and accumulates in float32, on AMX / AVX512-BF16;
-    # the CPU counterpart of a GPU's TF32). Weights, optimizer state and every other op stay float32.
+    # How the policy and model learners' float32 matmuls and convolutions compute: "ieee" exactly,
+    # or "bf16" (CPU only: oneDNN rounds their inputs to bfloat16 and accumulates in float32, on AMX /
+    # AVX512-BF16; the CPU counterpart of a GPU's TF32). Weights, optimizer state and every other op
+    # stay float32. MBPO's ensemble fits and rollouts and the DQN family compute in ieee.
     fp32_precision: str = "ieee"
 
     def __post_init__(self) -> None:
@@ -110,7 +112,7 @@ class AlgoConfig:
         _check_choice("critic_input", self.critic_input, CRITIC_INPUTS)
         _check_choice("models", self.models, MODELS)
         _check_choice("fp32_precision", self.fp32_precision, FP32_PRECISIONS)
-        if self.fp32_precision == "bf16" and not _cpu_has_bf16():
+        if self.fp32_precision == "bf16" and not cpu_has_bf16():
             raise ValueError("fp32_precision='bf16' needs a CPU with bfloat16 matrix instructions (AMX or AVX512-BF16), "
                              "which this one lacks; use 'ieee'")
         _check_choice("imagined_termination", self.imagined_termination, IMAGINED_TERMINATIONS)

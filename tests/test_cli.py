@@ -9,6 +9,7 @@ import pytest
 from afterstate_rl.cli import main, run_folder_name
 from conftest import applicable, as_sets as sets
 from afterstate_rl.learners import ALGOS, AlgoConfig
+from afterstate_rl.learners.config import cpu_has_bf16
 
 # The DQN family runs on RecSim: test_recsim.py. MBPO's defaults are not tiny (a 7x200 ensemble, rollouts of 100K rows):
 # tests/test_mbpo.py trains mbpo and mbpo-as end to end on a cut of them.
@@ -63,7 +64,10 @@ def test_preset_and_overrides(tmp_path, tiny):
         (["--steps", "1000"], "warmup_steps=1000 must be < total_steps=1000"),
         (["--set", "hidden_sizes=[64,"], "the value is not valid YAML"),
         (["--set", "fp32_precision=tf32"], "fp32_precision='tf32' is not one of ieee, bf16"),
-        (["--set", "fp32_precision=bf16", "--set", "device=cuda"], "fp32_precision='bf16' is oneDNN's CPU path"),
+        *([(["--set", "fp32_precision=bf16", "--set", "device=cuda"], "fp32_precision='bf16' is oneDNN's CPU path"),
+           (["--algo", "dqn", "--env", "afterstate_rl/RecSim-v0", "--set", "fp32_precision=bf16"], "fp32_precision='bf16' would be ignored")]
+          if cpu_has_bf16() else
+          [(["--set", "fp32_precision=bf16"], "fp32_precision='bf16' needs a CPU with bfloat16 matrix instructions")]),
     ],
 )
 def test_bad_input_fails_before_any_work(args, message, tmp_path, capsys):

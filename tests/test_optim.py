@@ -10,7 +10,7 @@ from torch import nn
 
 from afterstate_rl.envs import task_spec
 from afterstate_rl.learners import AlgoConfig, Batch, build, losses
-from afterstate_rl.learners.config import _cpu_has_bf16
+from afterstate_rl.learners.config import cpu_has_bf16
 from afterstate_rl.learners.networks import EnsembleCritic
 from afterstate_rl.learners.optim import FusedAdam, fp32_precision, polyak
 
@@ -89,7 +89,7 @@ def test_polyak_follows_the_source_it_is_given():
     torch.testing.assert_close(target.running_mean, (first.running_mean + second.running_mean) / 2)
 
 
-@pytest.mark.skipif(not _cpu_has_bf16(), reason="this CPU has no bfloat16 matrix instructions")
+@pytest.mark.skipif(not cpu_has_bf16(), reason="this CPU has no bfloat16 matrix instructions")
 def test_bf16_precision_rounds_matmul_inputs_inside_only_and_the_learners_use_it():
     a, b = torch.randn(64, 256, dtype=torch.float64), torch.randn(256, 64, dtype=torch.float64)
     exact = a @ b
