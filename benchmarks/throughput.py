@@ -15,6 +15,7 @@ raw Gymnasium vector env of the same task stepped with precomputed random action
 interleaved blocks, on HalfCheetah-v5, Hopper-v5 and Pendulum-v1.
 
     python benchmarks/throughput.py [--updates 300] [--rounds 3] [--envs 16] [--json out.json]
+    python benchmarks/throughput.py --device cuda --algos sac as-sac   # a GPU's updates/s (eager), SB3 on it too
 """
 
 from __future__ import annotations
@@ -57,35 +58,38 @@ def random_transitions(n: int, seed: int = 0, task: str = TASK, envs: int = 16) 
     return {k: np.concatenate(v)[:n] for k, v in out.items()}
 
 
-def agent_and_replay(algo: str, data: dict):
+def agent_and_replay(algo: str, data: dict, device: str = "cpu"):
     """This project's agent for `algo` (an algorithm or a named variant of `afterstate sweep`,
     e.g. as-sac-ar; a "+bf16" suffix sets fp32_precision bf16) at the benchmark's shapes, and a
     replay holding `data`."""
     obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
     name, _, precision = algo.partition("+")  # "sac+bf16": fp32_precision bf16
     agent = build(AlgoConfig(**VARIANTS.get(name, {"algo": name}), batch_size=BATCH, hidden_sizes=HIDDEN, fp32_precision=precision or "ieee"),
-                  obs_dim, act_dim, TASK)
+                  obs_dim, act_dim, TASK, device)
     replay = ReplayBuffer(len(data["obs"]), transition_fields(obs_dim, act_dim))
     replay.add(Chunk(data, lanes=1))
     return agent, replay
 
 
-def ours_round(algo: str, data: dict):
-    """A callable running `n` updates of `algo` and returning updates/s; agent and replay persist."""
-    agent, replay = agent_and_replay(algo, data)
+def ours_round(algo: str, data: dict, device: str = "cpu"):
+    """A callable running `n` updates of `algo` and returning updates/s; agent and replay persist.
+    On a GPU each round ends with a synchronisation, so the rate counts finished updates."""
+    agent, replay = agent_and_replay(algo, data, device)
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     rng = np.random.default_rng(0)
 
     def run(n: int) -> float:
         start = time.perf_counter()
         for _ in range(n):
-            agent.update(replay.sample(BATCH, rng).to("cpu"))  # exactly what LocalRuntime._update does per update
+            agent.update(replay.sample(BATCH, rng).to(device))  # exactly what LocalRuntime._update does per update
+        sync()
         return n / (time.perf_counter() - start)
 
     run(20)
     return run
 
 
-def sb3_round(data: dict):
+def sb3_round(data: dict, device: str = "cpu"):
     """The same for Stable-Baselines3 SAC; None where it is not installed."""
     try:
         import gymnasium as gym
@@ -95,7 +99,7 @@ def sb3_round(data: dict):
         return None
     env = gym.make(TASK)
     model = SAC("MlpPolicy", env, batch_size=BATCH, learning_starts=0, buffer_size=len(data["obs"]),
-                policy_kwargs={"net_arch": list(HIDDEN)}, device="cpu", seed=0)
+                policy_kwargs={"net_arch": list(HIDDEN)}, device=device, seed=0)
     model.set_logger(configure(None, []))
     n = len(data["obs"])
     for j in range(n):  # SB3's buffer takes (n_envs=1, ...) per add
@@ -158,7 +162,7 @@ def collector_rates(task: str, num_envs: int, steps: int, rounds: int) -> dict:
         return n * num_envs / (time.perf_counter() - start)
 
     config = RunConfig.from_flat({"env": task, "num_envs": num_envs, "warmup_steps": 0, "progress": False,
-                                  "buffer_size": (rounds + 1) * steps * num_envs + 1, "hidden_sizes": list(HIDDEN)})
+                                  "buffer_size": max(BATCH, (rounds + 1) * steps * num_envs) + 1, "hidden_sizes": list(HIDDEN)})
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -184,6 +188,7 @@ def main() -> None:
     parser.add_argument("--algos", nargs="+", default=list(CONTENDERS))
     parser.add_argument("--envs", type=int, default=16)
     parser.add_argument("--env-steps", type=int, default=300, help="vector steps per collector block")
+    parser.add_argument("--device", default="cpu", help="where the learners run (cuda: updates only, no collector)")
     parser.add_argument("--json", help="also write the results here")
     args = parser.parse_args()
     from afterstate_rl.learners import configure_torch
@@ -191,27 +196,29 @@ def main() -> None:
     configure_torch(1)  # what every runtime process does: one thread, denormals flushed
     data = random_transitions(20_000)
     results: dict = {"date": time.strftime("%Y-%m-%d"), "torch": torch.__version__, "cpu": platform.processor() or platform.machine(),
-                     "threads": 1, "batch": BATCH, "hidden": list(HIDDEN), "rounds": args.rounds, "updates_per_round": args.updates}
+                     "threads": 1, "batch": BATCH, "hidden": list(HIDDEN), "rounds": args.rounds, "updates_per_round": args.updates,
+                     "device": args.device}
     runs = {}
-    sb3 = sb3_round(data)
+    sb3 = sb3_round(data, args.device)
     if sb3 is not None:
         runs["sb3_sac"] = sb3
     for algo in args.algos:
-        runs[algo] = ours_round(algo, data)
+        runs[algo] = ours_round(algo, data, args.device)
     results["updates_per_s"] = interleaved_medians(runs, args.updates, args.rounds)
     results["sgemm_gflops"] = sgemm_gflops()
     flop = sac_update_gflop(data["obs"].shape[1], data["action"].shape[1])
     results["sac_update_gflop"] = flop
     results["sac_compute_limit"] = results["sgemm_gflops"] / flop
-    results["collector"] = {task: collector_rates(task, args.envs, args.env_steps, args.rounds) for task in COLLECTOR_TASKS}
+    on_cpu = args.device == "cpu"
+    results["collector"] = {task: collector_rates(task, args.envs, args.env_steps, args.rounds) for task in COLLECTOR_TASKS} if on_cpu else {}
 
     rates = {k: v["median"] for k, v in results["updates_per_s"].items()}
     sb3_rate = rates.get("sb3_sac")
-    print(f"updates/s (batch {BATCH}, {list(HIDDEN)}, 1 thread, {TASK}; median of {args.rounds} interleaved rounds):")
+    print(f"updates/s (batch {BATCH}, {list(HIDDEN)}, 1 thread, {TASK}, {args.device}; median of {args.rounds} interleaved rounds):")
     for name, rate in rates.items():
         ratio = f"  {rate / sb3_rate:.2f}x SB3 SAC" if sb3_rate else ""
         print(f"  {name:10s} {rate:7.1f}{ratio}")
-    if "sac" in rates:
+    if "sac" in rates and on_cpu:
         print(f"compute limit: {flop:.3f} GFLOP per SAC update at {results['sgemm_gflops']:.0f} GFLOP/s sgemm = "
               f"{results['sac_compute_limit']:.0f} updates/s; our SAC reaches {rates['sac'] / results['sac_compute_limit']:.0%}")
     for task, c in results["collector"].items():
