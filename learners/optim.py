@@ -26,7 +26,7 @@ class FusedAdam(torch.optim.Adam):
     checkpoints interchangeable. What is skipped is torch's per-step bookkeeping (grouping
     tensors by device and dtype, building the state lists, the capture checks): about 0.12 ms
     of a 0.26 ms step on a SAC critic, three steps per SAC update. Any step it cannot take this
-    way (the first, a parameter without a gradient, a second parameter group, after
+    way (the first, a parameter without a gradient, a second parameter group, AMSGrad, after
     `load_state_dict`) goes through torch's own `step`.
     """
 
@@ -40,7 +40,7 @@ class FusedAdam(torch.optim.Adam):
 
     @torch.no_grad()
     def step(self, closure=None):  # type: ignore[override]
-        if closure is not None or len(self.param_groups) != 1:
+        if closure is not None or len(self.param_groups) != 1 or self.param_groups[0]["amsgrad"]:
             return super().step(closure)
         if self._lists is None:
             result = super().step()  # initialises the state
@@ -56,7 +56,7 @@ class FusedAdam(torch.optim.Adam):
         group = self.param_groups[0]
         beta1, beta2 = group["betas"]
         torch._foreach_add_(steps, 1)
-        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=group["amsgrad"], lr=group["lr"],
+        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=group["lr"],
                            beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
                            maximize=group["maximize"], grad_scale=None, found_inf=None)
         return None
