@@ -149,7 +149,9 @@ def sac_update_gflop(obs_dim: int, act_dim: int) -> float:
 
 def collector_rates(task: str, num_envs: int, steps: int, rounds: int) -> dict:
     """Env steps/s of the raw vector env (random actions) and of LocalRuntime.collect(1) on
-    `task`, in interleaved blocks of `steps` vector steps."""
+    `task`, acting with the policy and, on the warm-up path, with random actions (which separates
+    the policy's forward from the collector's own work, and resets as often as raw does), in
+    interleaved blocks of `steps` vector steps."""
     env = make_vector(task, num_envs, 0)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -161,31 +163,40 @@ def collector_rates(task: str, num_envs: int, steps: int, rounds: int) -> dict:
             env.step(a)
         return n * num_envs / (time.perf_counter() - start)
 
-    config = RunConfig.from_flat({"env": task, "num_envs": num_envs, "warmup_steps": 0, "progress": False,
-                                  "buffer_size": max(BATCH, (rounds + 1) * steps * num_envs) + 1, "hidden_sizes": list(HIDDEN)})
     import tempfile
 
-    with tempfile.TemporaryDirectory() as tmp:
-        runtime = LocalRuntime(config, tmp)
+    def runtime(tmp: str, random_actions: bool) -> LocalRuntime:
+        warmup = {"warmup_steps": 10**9, "total_steps": 10**9 + 1} if random_actions else {"warmup_steps": 0}
+        config = RunConfig.from_flat({"env": task, "num_envs": num_envs, **warmup, "progress": False,
+                                      "buffer_size": max(BATCH, (rounds + 1) * steps * num_envs) + 1, "hidden_sizes": list(HIDDEN)})
+        return LocalRuntime(config, tmp)
 
-        def ours(n: int) -> float:
+    def collecting(rt: LocalRuntime):
+        def run(n: int) -> float:
             start = time.perf_counter()
             for _ in range(n):
-                runtime.collect(1)  # one vector step into replay, as the local loop does with train_every 1
+                rt.collect(1)  # one vector step into replay, as the local loop does with train_every 1
             return n * num_envs / (time.perf_counter() - start)
+        return run
 
-        ours(20)
-        raw(20)
-        rates = interleaved_medians({"raw": raw, "ours": ours}, steps, rounds)
-    return {"raw_env_steps_per_s": rates["raw"]["median"], "collector_env_steps_per_s": rates["ours"]["median"],
-            "ratio": rates["ours"]["median"] / rates["raw"]["median"], "rounds": {k: v["rounds"] for k, v in rates.items()}}
+    with tempfile.TemporaryDirectory() as policy_dir, tempfile.TemporaryDirectory() as random_dir:
+        runs = {"raw": raw, "ours": collecting(runtime(policy_dir, False)), "ours_random_actions": collecting(runtime(random_dir, True))}
+        for run in runs.values():
+            run(20)
+        rates = interleaved_medians(runs, steps, rounds)
+    raw_rate = rates["raw"]["median"]
+    return {"raw_env_steps_per_s": raw_rate, "collector_env_steps_per_s": rates["ours"]["median"],
+            "ratio": rates["ours"]["median"] / raw_rate,
+            "random_actions_env_steps_per_s": rates["ours_random_actions"]["median"],
+            "random_actions_ratio": rates["ours_random_actions"]["median"] / raw_rate,
+            "rounds": {k: v["rounds"] for k, v in rates.items()}}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--updates", type=int, default=300, help="updates per contender per round")
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--algos", nargs="+", default=list(CONTENDERS))
+    parser.add_argument("--algos", nargs="*", default=list(CONTENDERS), help="update contenders (none: the collector only)")
     parser.add_argument("--envs", type=int, default=16)
     parser.add_argument("--env-steps", type=int, default=300, help="vector steps per collector block")
     parser.add_argument("--device", default="cpu", help="where the learners run (cuda: updates only, no collector)")
@@ -199,12 +210,12 @@ def main() -> None:
                      "threads": 1, "batch": BATCH, "hidden": list(HIDDEN), "rounds": args.rounds, "updates_per_round": args.updates,
                      "device": args.device}
     runs = {}
-    sb3 = sb3_round(data, args.device)
+    sb3 = sb3_round(data, args.device) if args.algos else None
     if sb3 is not None:
         runs["sb3_sac"] = sb3
     for algo in args.algos:
         runs[algo] = ours_round(algo, data, args.device)
-    results["updates_per_s"] = interleaved_medians(runs, args.updates, args.rounds)
+    results["updates_per_s"] = interleaved_medians(runs, args.updates, args.rounds) if runs else {}
     results["sgemm_gflops"] = sgemm_gflops()
     flop = sac_update_gflop(data["obs"].shape[1], data["action"].shape[1])
     results["sac_update_gflop"] = flop
@@ -214,7 +225,8 @@ def main() -> None:
 
     rates = {k: v["median"] for k, v in results["updates_per_s"].items()}
     sb3_rate = rates.get("sb3_sac")
-    print(f"updates/s (batch {BATCH}, {list(HIDDEN)}, 1 thread, {TASK}, {args.device}; median of {args.rounds} interleaved rounds):")
+    if rates:
+        print(f"updates/s (batch {BATCH}, {list(HIDDEN)}, 1 thread, {TASK}, {args.device}; median of {args.rounds} interleaved rounds):")
     for name, rate in rates.items():
         ratio = f"  {rate / sb3_rate:.2f}x SB3 SAC" if sb3_rate else ""
         print(f"  {name:10s} {rate:7.1f}{ratio}")
@@ -223,7 +235,8 @@ def main() -> None:
               f"{results['sac_compute_limit']:.0f} updates/s; our SAC reaches {rates['sac'] / results['sac_compute_limit']:.0%}")
     for task, c in results["collector"].items():
         print(f"collector {task}, {args.envs} envs: raw vector env {c['raw_env_steps_per_s']:.0f} env steps/s, ours "
-              f"{c['collector_env_steps_per_s']:.0f} ({c['ratio']:.2f}x)")
+              f"{c['collector_env_steps_per_s']:.0f} ({c['ratio']:.2f}x); ours with random actions "
+              f"{c['random_actions_env_steps_per_s']:.0f} ({c['random_actions_ratio']:.2f}x)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
