@@ -61,12 +61,6 @@ class FusedAdam(torch.optim.Adam):
                            maximize=group["maximize"], grad_scale=None, found_inf=None)
         return None
 
-    def zero_grad(self, set_to_none: bool = True) -> None:
-        if self._lists is None or not set_to_none or len(self._lists[0]) != len(self.param_groups[0]["params"]):
-            return super().zero_grad(set_to_none)
-        for p in self._lists[0]:
-            p.grad = None
-
 
 def adam(params, lr: float) -> torch.optim.Adam:
     # The fused kernel updates all tensors in one pass: ~10% more SAC updates/s on one CPU thread.
