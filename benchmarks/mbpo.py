@@ -70,18 +70,21 @@ def main() -> None:
         fit_and_roll = time.perf_counter() - start
         row: dict = {"fit_epochs": float(fit["model_epochs"]), "fit_plus_rollout_s": fit_and_roll}
         starts = torch.as_tensor(data["obs"][np.random.default_rng(1).integers(0, args.rows, args.rollout)], device=device)
-        agent.model_buffer.resize(args.rollout * args.k)
+        model = agent.model_learner
+        stored = 0
 
         def roll() -> None:
-            agent.rollout(starts, args.k)
+            nonlocal stored
+            rows, rolled = model.rollout(starts, args.k)
+            model.model_buffer.add(**rows)
             sync()
+            stored = int(rolled["rollout_transitions"])
 
         seconds = timed(roll)
-        stored = agent.model_buffer.size
         row["rollout_transitions_per_s"] = stored / seconds
         with torch.no_grad():
             actions = torch.rand(args.rollout, act_dim, device=device) * 2 - 1
-            forward = timed(lambda: (agent.ensemble.sample(starts, actions), sync()), 3)
+            forward = timed(lambda: (model.ensemble.sample(starts, actions), sync()), 3)
         row["ensemble_sample_transitions_per_s"] = args.rollout / forward
         real = Batch.from_mapping(replay.sample_rows(config.batch_size, np.random.default_rng(2)))
         agent.update(real)  # warm-up
@@ -89,7 +92,7 @@ def main() -> None:
         seconds = timed(lambda: (agent.update(real), sync()), args.updates)
         row["policy_updates_per_s"] = 1.0 / seconds
         fit_start = time.perf_counter()
-        fitted = agent.model_learner.fit(*(torch.as_tensor(data[k], device=device) for k in ("obs", "action", "reward", "next_obs")))
+        fitted = model.fitter.fit(*(torch.as_tensor(data[k], device=device) for k in ("obs", "action", "reward", "next_obs")))
         sync()
         row["fit_s_per_epoch"] = (time.perf_counter() - fit_start) / fitted["model_epochs"]
         row["fit_train_rows"] = fitted["model_train_rows"]

@@ -13,9 +13,14 @@
    busy and blocked fractions, so that a missed goal shows what limits it.
 4. PaintGym (`--paint`): configs/paint-synthetic.yaml (64×64, 16 envs, AS-DDPG with the cVAE, a
    quarter update per env step), local against Ray over the same window.
+5. MBPO (`--mbpo`): configs/mbpo-hopper-cpu.yaml (one env, a fit every 1000 env steps, 2 SAC
+   updates per env step), local against Ray with one env worker, over the same window after the
+   warm-up: the Ray model learner fits while the policy learner trains, the local runtime stops
+   for each fit. Also the fit lag the Ray run logged.
 
     python benchmarks/ray_throughput.py [--steps 4000] [--json out.json]
     python benchmarks/ray_throughput.py --paint [--steps 2400] [--paint-workers 1 2 4] [--json out.json]
+    python benchmarks/ray_throughput.py --mbpo [--steps 9000] [--algo mbpo] [--json out.json]
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from afterstate_rl.learners import Policy
 
 HALFCHEETAH = {"env": "HalfCheetah-v5", "algo": "as-sac", "num_envs": 16}
 PAINT_PRESET = "configs/paint-synthetic.yaml"
+MBPO_PRESET = "configs/mbpo-hopper-cpu.yaml"
 
 
 def _rate(fn, seconds: float) -> float:
@@ -145,6 +151,11 @@ def window_rates(run_dir: Path, after: int) -> dict:
     dt = last["wall_time"] - first["wall_time"]
     out = {"env_steps_per_s": (last["env_step"] - first["env_step"]) / dt, "updates_per_s": (last["updates"] - first["updates"]) / dt}
     out.update({k: v for k, v in last.items() if k.endswith("_fraction") or k.startswith("model_lag")})
+    lags = [r["model_fit_lag_env_steps"] for r in rows if r.get("model_fit_lag_env_steps") is not None]
+    if lags:
+        out["model_fit_lag_env_steps_mean"], out["model_fit_lag_env_steps_max"] = float(np.mean(lags)), max(lags)
+    if last.get("model_fits") is not None:
+        out["model_fits"] = last["model_fits"]
     return out
 
 
@@ -168,14 +179,26 @@ def runtime_rates(steps: int) -> dict:
 
 
 def paint_rates(steps: int, workers: tuple[int, ...] = (2,)) -> dict:
+    base = {**_preset(PAINT_PRESET), "total_steps": steps, "warmup_steps": 1000,
+            "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": 128, "checkpoint_interval": 10 * steps, "progress": False}
+    with tempfile.TemporaryDirectory() as tmp:
+        return local_and_ray(base, Path(tmp), 1200, workers)
+
+
+def mbpo_rates(steps: int, algo: str) -> dict:
+    """MBPO on the CPU cut, local against Ray with one env worker (one env, as the original)."""
+    base = {**_preset(MBPO_PRESET), "algo": algo, "total_steps": steps, "eval_interval": 10 * steps, "eval_episodes": 1,
+            "log_interval": 250, "checkpoint_interval": 10 * steps, "progress": False}
+    with tempfile.TemporaryDirectory() as tmp:
+        return local_and_ray(base, Path(tmp), base["warmup_steps"] + 500, (1,))
+
+
+def _preset(path: str) -> dict:
     import yaml
 
     from afterstate_rl.distributed.config import flatten_yaml
 
-    base = {**flatten_yaml(yaml.safe_load(Path(PAINT_PRESET).read_text()), PAINT_PRESET), "total_steps": steps, "warmup_steps": 1000,
-            "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": 128, "checkpoint_interval": 10 * steps, "progress": False}
-    with tempfile.TemporaryDirectory() as tmp:
-        return local_and_ray(base, Path(tmp), 1200, workers)
+    return flatten_yaml(yaml.safe_load(Path(path).read_text()), path)
 
 
 def _fractions(r: dict) -> str:
@@ -191,7 +214,25 @@ def main() -> None:
     parser.add_argument("--paint-workers", type=int, nargs="+", default=[2], metavar="N",
                         help="with --paint: the Ray runtime with each of these numbers of env workers")
     parser.add_argument("--replay", action="store_true", help="only the replay insert/sample rates (1.)")
+    parser.add_argument("--mbpo", action="store_true", help="only MBPO's runtimes (5.)")
+    parser.add_argument("--algo", default="mbpo", choices=["mbpo", "mbpo-as"], help="with --mbpo: which of the two")
     args = parser.parse_args()
+    if args.mbpo:
+        torch.set_num_threads(1)
+        ray.init(num_cpus=2, include_dashboard=False)
+        steps = args.steps if args.steps != parser.get_default("steps") else 9000
+        result = {"date": time.strftime("%Y-%m-%d"), "preset": MBPO_PRESET, "algo": args.algo, "steps": steps,
+                  "mbpo": mbpo_rates(steps, args.algo)}
+        ray.shutdown()
+        local, remote = result["mbpo"]["local"], result["mbpo"]["ray"]
+        print(f"{args.algo} local: {local['env_steps_per_s']:.1f} env steps/s, {local['updates_per_s']:.1f} policy updates/s")
+        print(f"{args.algo} ray, 1 env worker: {remote['env_steps_per_s']:.1f} env steps/s "
+              f"({remote['env_steps_per_s'] / local['env_steps_per_s']:.2f}x local), {remote['updates_per_s']:.1f} policy updates/s "
+              f"({remote['updates_per_s'] / local['updates_per_s']:.2f}x); fit lag mean {remote.get('model_fit_lag_env_steps_mean')} "
+              f"max {remote.get('model_fit_lag_env_steps_max')} env steps; actors: {_fractions(remote)}")
+        if args.json:
+            Path(args.json).write_text(json.dumps(result, indent=2))
+        return
     torch.set_num_threads(1)
     # Logical CPUs: env workers and the replay take 0.25 each, the two learners 0.5 each (ray_runtime).
     # Past 2 workers this oversubscribes the 2 cores of this machine, which is what it measures.

@@ -203,9 +203,6 @@ class RunConfig:
                                   f"items to choose from: use one of {', '.join(discrete)}")
             raise ConfigError(f"algo={self.algo.algo!r} chooses among candidate items; env={self.task.env!r} has continuous "
                               f"actions: use one of {', '.join(a for a in ALGOS if a not in discrete)}")
-        if self.algo.mbpo and self.runtime.runtime == "ray":
-            raise ConfigError(f"algo={self.algo.algo!r} runs on runtime='local' only: on Ray the model learner would make the branched "
-                              "rollouts into a model buffer the policy learner samples, which is not built yet (issue 14)")
         if self.algo.mbpo and (self.task.is_paint or task_spec(self.task.env).kind != "vector"):
             raise ConfigError(f"algo={self.algo.algo!r} needs a state-vector task (Pendulum-v1 or a MuJoCo task), not env={self.task.env!r}")
         if self.runtime.runtime == "ray" and self.rate_limiter() is not None:

@@ -45,10 +45,13 @@ from afterstate_rl.distributed.replay_log import SOURCES_FILE, ChunkId, ReplayLo
 from afterstate_rl.distributed.resources import ResourceError, current_learner_device
 from afterstate_rl.envs import Chunk, task_kind
 from afterstate_rl.learners import Batch, configure_torch, make_model_learner, make_policy, make_policy_learner
+from afterstate_rl.learners.batch import FIELDS
+from afterstate_rl.learners.mbpo import MBPOModelLearner, mixed_batch
 
 MAX_INFLIGHT = 2  # outstanding calls per producer or consumer: back-pressure, not a full object store
 WEIGHT_POLL_S = 0.2  # consumers ask the WeightStore for a newer version at most this often
 MODEL_WAIT_S = 0.002  # polling period while the policy learner waits for a fresh enough model
+POLL_EMPTY_S = 0.05  # polling period while MBPO's policy learner waits for imagined rows, or its model learner for replay rows
 
 
 def _reconstructed() -> bool:
@@ -58,7 +61,9 @@ def _reconstructed() -> bool:
 def to_cpu(state: Any) -> Any:
     """A state dict (nested dicts, lists, tensors) with every tensor on the CPU: weights travel as CPU state dicts."""
     if isinstance(state, torch.Tensor):
-        return state.detach().cpu()
+        # A copy, also of CPU tensors (.cpu() would return the live tensor): Ray serialises a
+        # return value after the call, when the learner's thread may be updating it.
+        return state.detach().to("cpu", copy=True)
     if isinstance(state, dict):
         return {k: to_cpu(v) for k, v in state.items()}
     if isinstance(state, (list, tuple)):
@@ -262,6 +267,11 @@ class ReplayActor:
         self.clock.busy += time.perf_counter() - begun
         return batch
 
+    def contents(self, at_least: int) -> tuple[int, dict[str, np.ndarray] | None]:
+        """(transitions ever inserted, every filled row by field once `at_least` transitions were
+        inserted, else None): what MBPO's model learner fits on. Only read."""
+        return self.buffer.inserted, (self.buffer.contents() if self.buffer.inserted >= at_least else None)
+
     def save(self, path: str) -> int:
         """Snapshot to `path` (Arrow IPC) with the chunk ids it holds beside it, start a new log
         segment, and drop the segments every kept checkpoint already holds. Returns the
@@ -361,9 +371,12 @@ class LearnerActor:
     """One learner (a ModelLearner or a PolicyLearner) on the device Ray assigned it: sample,
     update, publish. `role` ("model" or "policy") picks the learner once, here."""
 
-    def __init__(self, role: str, flat_config: dict, replay: Any, store: Any) -> None:
+    def __init__(self, role: str, flat_config: dict, replay: Any, store: Any, model_learner: Any = None) -> None:
         configure_torch(1)
         self.role, self.replay, self.store = role, replay, store
+        # MBPO's policy learner: each real batch is mixed with imagined rows sampled from the
+        # model learner's buffer (learners.mbpo.mixed_batch), as MBPOAgent does in one process.
+        self.model_learner = model_learner
         self.config = config = RunConfig.from_flat(flat_config)
         self.device = current_learner_device(role)
         torch.manual_seed(config.runtime.seed + (1 if role == "model" else 2))
@@ -390,6 +403,8 @@ class LearnerActor:
             self.learner.updates = self.restored_updates + self.lost_updates[1]
             replay.rebase.remote(role)
         self.model_weights = Subscription(store, "model") if "model" in self.learner.needs else None
+        self.real_rows = int(config.algo.batch_size * config.algo.real_ratio)
+        self.imagined_rows = config.algo.batch_size - self.real_rows
         self.model_version = -1  # model updates of the model the policy learner imagines with
         self.lag_sum, self.lag_count, self.lag_max = 0, 0, 0
         self.losses: dict[str, float] = {}
@@ -413,8 +428,11 @@ class LearnerActor:
 
     def _fresh_model(self) -> bool:
         """Hold a model with at least max(model_warmup, updates + 1 − max_model_lag) updates before
-        the next policy update, waiting for the model learner if need be; False if stopped."""
-        needed = max(self.model_warmup, self.learner.updates + 1 - self.max_model_lag)
+        the next policy update, waiting for the model learner if need be; False if stopped.
+        MBPO's ensemble is refit every model_train_every env steps, not per policy update: any
+        fitted one will do, the newest published is taken as it comes and no lag is counted."""
+        mbpo = self.config.algo.mbpo
+        needed = 1 if mbpo else max(self.model_warmup, self.learner.updates + 1 - self.max_model_lag)
         self._take_model(force=False)
         start = time.perf_counter()
         while self.model_version < needed:
@@ -424,9 +442,33 @@ class LearnerActor:
             if self.model_version < needed:
                 time.sleep(MODEL_WAIT_S)
         self.clock.blocked += time.perf_counter() - start
-        lag = self.learner.updates + 1 - self.model_version
-        self.lag_sum, self.lag_count, self.lag_max = self.lag_sum + lag, self.lag_count + 1, max(self.lag_max, lag)
+        if not mbpo:
+            lag = self.learner.updates + 1 - self.model_version
+            self.lag_sum, self.lag_count, self.lag_max = self.lag_sum + lag, self.lag_count + 1, max(self.lag_max, lag)
         return True
+
+    def _sample_imagined(self) -> Any:
+        """A ref to sample_batches stacked batches of imagined rows (MBPO), or None."""
+        if self.model_learner is None:
+            return None
+        return self.model_learner.sample_imagined.remote(self.imagined_rows, self.config.runtime.sample_batches)
+
+    def _imagined(self, ref: Any) -> list[Batch | None] | None:
+        """The imagined batches of `ref` (one None per real batch without MBPO), waiting while the
+        model learner's buffer is empty (before its first rollout, or after a restart that lost
+        it); None if stopped meanwhile."""
+        k = self.config.runtime.sample_batches
+        if ref is None:
+            return [None] * k
+        start = time.perf_counter()
+        stacked = ray.get(ref)
+        while stacked is None:
+            if self._stop.is_set():
+                return None
+            time.sleep(POLL_EMPTY_S)
+            stacked = ray.get(self._sample_imagined())
+        self.clock.blocked += time.perf_counter() - start
+        return [b.to(self.device) for b in stacked.unstack()]
 
     def run(self) -> int:
         configure_torch(1)  # this method's thread, not the constructor's, does the work
@@ -434,6 +476,7 @@ class LearnerActor:
         if self.learner.publishes == "actor":
             self._publish()  # env workers act with this learner's actor from the start
         pending = self.replay.sample.remote(self.role, batch_size, rt.sample_batches, self.learner.updates)
+        pending_imagined = self._sample_imagined()
         while not self._stop.is_set():
             start = time.perf_counter()
             ready, _ = ray.wait([pending], timeout=1.0)
@@ -442,11 +485,18 @@ class LearnerActor:
                 continue
             batches = ray.get(pending)
             self.clock.blocked += time.perf_counter() - start
-            pending = self.replay.sample.remote(self.role, batch_size, rt.sample_batches, self.learner.updates)  # prefetch the next
-            for batch in batches.unstack():
+            imagined = self._imagined(pending_imagined)
+            if imagined is None:
+                return self.learner.updates
+            # prefetch the next
+            pending = self.replay.sample.remote(self.role, batch_size, rt.sample_batches, self.learner.updates)
+            pending_imagined = self._sample_imagined()
+            for batch, imagined_batch in zip(batches.unstack(), imagined):
                 if self.model_weights is not None and not self._fresh_model():
                     return self.learner.updates
                 start, cpu_start = time.perf_counter(), time.thread_time()
+                if imagined_batch is not None:
+                    batch = mixed_batch(batch.to(self.device), imagined_batch, self.real_rows)
                 with self._lock:
                     metrics = self.learner.update(batch)
                     self.update_cpu_s += time.thread_time() - cpu_start
@@ -484,3 +534,105 @@ class LearnerActor:
                     "restored_updates": self.restored_updates, "lost_updates": self.lost_updates,
                     "update_cpu_s": self.update_cpu_s,
                     "device": self.device, "node": ray.get_runtime_context().get_node_id(), **lag, **self.clock.fractions()}
+
+
+@ray.remote(num_cpus=0.5, max_concurrency=4)
+class MBPOModelActor:
+    """MBPO's model learner (learners.mbpo.MBPOModelLearner) on the device Ray assigned it.
+
+    Each time the replay has received `model_train_every` more transitions (the first time: the
+    warm-up) it fits the ensemble on the whole replay, rolls out from its states with the newest
+    actor the policy learner published, and adds the rows to its model buffer. The policy learner
+    samples that buffer (`sample_imagined`) while this actor fits, so SAC's updates run beside
+    the model's fits instead of waiting for them (the local runtime's MBPOAgent stops collecting
+    and updating during a fit). What that changes: the rollouts of a fit start from the replay
+    and the actor of the moment its fit began, and a slow fit lets the policy learner go on
+    with older imagined rows; `model_fit_lag_env_steps` in its stats says by how much.
+
+    After each fit it publishes the ensemble as "model" (mbpo-as's policy learner imagines with
+    it) and its full state, model buffer included, as "model_state": a restart resumes from
+    there, and `state()` (checkpoints) is that state, as of the last finished fit.
+    """
+
+    def __init__(self, flat_config: dict, replay: Any, store: Any) -> None:
+        configure_torch(1)
+        self.replay, self.store = replay, store
+        self.config = config = RunConfig.from_flat(flat_config)
+        self.device = current_learner_device("model")
+        torch.manual_seed(config.runtime.seed + 1)
+        kind = task_kind(config.task, config.runtime.seed)
+        self.policy = make_policy(config.algo, kind.obs_shape, kind.act_dim, kind.spec, self.device)  # rolls out with the published actor
+        self.learner = MBPOModelLearner(config.algo, kind.obs_shape[0], kind.act_dim, kind.spec, self.policy.actor, self.device)
+        published = ray.get(store.get.remote("model_state"))
+        if published is not None:
+            self.learner.load_state_dict(ray.get(published[1][0]))
+        self.restored_updates = self.learner.updates
+        self.snapshot = to_cpu(self.learner.state_dict())
+        self.actor_weights = Subscription(store, "actor")
+        self.min_size = config.min_replay_size
+        self.inserted = 0  # transitions in the replay at its latest poll
+        self.losses: dict[str, float] = {}  # the newest fit's metrics (they describe the model in use until the next fit)
+        self.clock = Clock()
+        self.update_cpu_s = 0.0
+        self._lock = threading.Lock()  # self.snapshot and self.losses
+        self._stop = threading.Event()
+
+    def _next_fit_at(self) -> int:
+        """Transitions the replay must hold before the next fit (learners.mbpo's `due`)."""
+        trained_at = self.learner.trained_at
+        return self.min_size if trained_at < 0 else trained_at + self.config.algo.model_train_every
+
+    def run(self) -> int:
+        configure_torch(1)  # this method's thread, not the constructor's, does the work
+        if self.learner.trained_at >= 0:  # a resumed or restarted ensemble: mbpo-as's policy learner imagines with it from the start
+            self.store.publish.remote("model", self.learner.updates, to_cpu(self.learner.weights()))
+        while not self._stop.is_set():
+            start = time.perf_counter()
+            self.inserted, contents = ray.get(self.replay.contents.remote(self._next_fit_at()))
+            if contents is None or self._newest_actor() < 0:  # not due, or no actor published yet
+                time.sleep(POLL_EMPTY_S)
+                self.clock.blocked += time.perf_counter() - start
+                continue
+            begun, cpu_start = time.perf_counter(), time.thread_time()
+            self.clock.blocked += begun - start
+            metrics = self.learner.fit_and_rollout(contents, self.inserted)
+            snapshot = to_cpu(self.learner.state_dict())
+            version = self.learner.updates
+            self.store.publish.remote("model", version, to_cpu(self.learner.weights()))
+            self.store.publish.remote("model_state", version, snapshot)
+            with self._lock:
+                self.snapshot, self.losses = snapshot, metrics
+            self.update_cpu_s += time.thread_time() - cpu_start
+            self.clock.busy += time.perf_counter() - begun
+        return self.learner.updates
+
+    def _newest_actor(self) -> int:
+        state = self.actor_weights.newer(force=True)
+        if state is not None:
+            self.policy.actor.load_state_dict(state)
+        return self.actor_weights.version
+
+    def sample_imagined(self, rows: int, num_batches: int) -> Batch | None:
+        """`num_batches` batches of `rows` imagined transitions, stacked (num_batches, rows, ...)
+        on the CPU; None while the model buffer is empty."""
+        batch = self.learner.sample(rows * num_batches)
+        if batch is None:
+            return None
+        return Batch(*(getattr(batch, f).reshape(num_batches, rows, *getattr(batch, f).shape[1:]).cpu() for f in FIELDS))
+
+    def state(self) -> dict:
+        """The state as of the last finished fit (or as restored), model buffer included."""
+        with self._lock:
+            return self.snapshot
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def stats(self) -> dict[str, Any]:
+        with self._lock:  # counted as of the last finished fit, which is what a restart resumes from
+            losses, snapshot = dict(self.losses), self.snapshot
+        trained_at, updates = snapshot["mbpo"]["trained_at"], int(snapshot["counters"]["model_updates"])
+        return {"updates": updates, "fits": int(snapshot["ensemble_counters"]["fits"]), "losses": losses, "pid": os.getpid(),
+                "version": updates, "restored_updates": self.restored_updates, "lost_updates": None,
+                "update_cpu_s": self.update_cpu_s, "model_fit_lag_env_steps": (self.inserted - trained_at) if trained_at >= 0 else None,
+                "device": self.device, "node": ray.get_runtime_context().get_node_id(), **self.clock.fractions()}

@@ -26,14 +26,14 @@ from afterstate_rl.distributed.checkpoint import latest_checkpoint, list_checkpo
 from afterstate_rl.distributed.config import RunConfig
 from afterstate_rl.distributed.interrupts import RunInterrupted, StopRequests
 from afterstate_rl.distributed.local import NonFiniteEnvError, check_memory
-from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, ReplayActor, WeightStore, learner_state_path
+from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, MBPOModelActor, ReplayActor, WeightStore, learner_state_path
 from afterstate_rl.distributed.replay import load_replay
 from afterstate_rl.distributed.resources import ResourceError, actor_requests, check_resources, placement_bundles
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import build, configure_torch, make_policy
-from afterstate_rl.learners.agent import merge_states, split_state
+from afterstate_rl.learners.agent_state import merge_states, split_state
 
 RESTART = {"max_restarts": -1, "max_task_retries": -1}
 POLL_S = 0.5
@@ -59,7 +59,10 @@ class RayRuntime:
         self.kind = task_kind(config.task, rt.seed)
         check_memory(self.kind, rt.buffer_size, config.envs_per_worker, dataset_copies=2)  # the driver's and the replay actor's, one node
         self.eval_env = self.kind.make_eval_env(rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
-        self.roles = ("model", "policy") if config.algo.learned_models else ("policy",)
+        self.roles = ("model", "policy") if config.algo.has_model_learner else ("policy",)
+        # The learners that sample the replay, each under the rate limiter: MBPO's model learner
+        # reads the whole replay at each fit instead (MBPOModelActor).
+        self.replay_consumers = ("policy",) if config.algo.mbpo else self.roles
         self.initial_parts: dict[str, dict] | None = None  # a resumed run's learner states, by role
         self.resumed: dict | None = None  # what a resume restored, for events.jsonl
         self.env_step = 0
@@ -138,16 +141,22 @@ class RayRuntime:
         # sweep's placement group, bundle 0 is the driver's, so the replay and the store share it.
         self.store = WeightStore.options(**RESTART, scheduling_strategy=placed("weight store") if placed else here).remote(str(self.run_dir))
         self.replay = ReplayActor.options(**RESTART, scheduling_strategy=placed("replay") if placed else here).remote(
-            flat, self.roles, str(self.run_dir))
+            flat, self.replay_consumers, str(self.run_dir))
         if self.initial_parts is not None:  # the store owns the resumed state: a learner restarted at any moment finds it
             ray.get([self.store.publish.remote(f"{role}_state", int(part["counters"][f"{role}_updates"]), part)
                      for role, part in self.initial_parts.items()], timeout=CALL_TIMEOUT_S)
-        self.learners = {
-            role: LearnerActor.options(**RESTART, num_cpus=getattr(rt, f"{role}_learner_cpus"),
-                                       num_gpus=getattr(rt, f"{role}_learner_gpus"),
-                                       **({"scheduling_strategy": placed(f"{role} learner")} if placed else {})
-                                       ).remote(role, flat, self.replay, self.store)
-            for role in self.roles}
+        def learner_options(role: str) -> dict[str, Any]:
+            return {**RESTART, "num_cpus": getattr(rt, f"{role}_learner_cpus"), "num_gpus": getattr(rt, f"{role}_learner_gpus"),
+                    **({"scheduling_strategy": placed(f"{role} learner")} if placed else {})}
+
+        self.learners = {}
+        if c.algo.mbpo:  # the model learner first: the policy learner samples its model buffer
+            self.learners["model"] = MBPOModelActor.options(**learner_options("model")).remote(flat, self.replay, self.store)
+            self.learners["policy"] = LearnerActor.options(**learner_options("policy")).remote(
+                "policy", flat, self.replay, self.store, self.learners["model"])
+        else:
+            self.learners = {role: LearnerActor.options(**learner_options(role)).remote(role, flat, self.replay, self.store)
+                             for role in self.roles}
         for name, actor in [("replay", self.replay), *((f"{r} learner", l) for r, l in self.learners.items())]:
             try:  # constructed, or the reason it could not be
                 ray.get(actor.stats.remote(), timeout=CALL_TIMEOUT_S)
@@ -374,6 +383,9 @@ class RayRuntime:
             row.update(l["losses"])
         if "model_lag_mean" in policy:
             row["model_lag_mean"], row["model_lag_max"] = policy["model_lag_mean"], policy["model_lag_max"]
+        model = stats["learners"].get("model", {})
+        if "fits" in model:  # MBPO's model learner: its fits, and how far the replay has moved past the newest one's data
+            row["model_fits"], row["model_fit_lag_env_steps"] = model["fits"], model["model_fit_lag_env_steps"]
         self.metrics.append(row)
         self.metrics.flush()
         return now, self.env_step, policy["updates"]

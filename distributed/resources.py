@@ -74,12 +74,12 @@ def actor_requests(config: "RunConfig") -> dict[str, dict[str, float]]:
     """Every actor's Ray resource request in a Ray-runtime run of `config`, by the names errors and
     events use: "env worker <i>" ({"CPU": 0.25} and one unit of `worker_resource` if set),
     "replay" ({"CPU": 0.25}) and "<role> learner" for each learner role (`<role>_learner_cpus`,
-    `<role>_learner_gpus`; the model learner only for algorithms with learned models)."""
+    `<role>_learner_gpus`; the model learner only for algorithms with learned models and MBPO)."""
     rt = config.runtime
     worker = {"CPU": WORKER_CPUS, **({rt.worker_resource: 1.0} if rt.worker_resource else {})}
     requests: dict[str, dict[str, float]] = {f"env worker {i}": dict(worker) for i in range(rt.num_workers)}
     requests["replay"] = {"CPU": REPLAY_CPUS}
-    for role in (("model", "policy") if config.algo.learned_models else ("policy",)):
+    for role in (("model", "policy") if config.algo.has_model_learner else ("policy",)):
         requests[f"{role} learner"] = {"CPU": getattr(rt, f"{role}_learner_cpus"), "GPU": getattr(rt, f"{role}_learner_gpus")}
     return requests
 

@@ -16,7 +16,8 @@ from afterstate_rl.envs import TaskSpec, task_spec
 from afterstate_rl.learners.batch import Batch
 from afterstate_rl.learners.candidate_learner import CandidateLearner, CandidatePolicy, make_candidate_model, make_candidate_policy
 from afterstate_rl.learners.config import AlgoConfig
-from afterstate_rl.learners.mbpo import MBPOAgent
+from afterstate_rl.learners.agent_state import merge_states, split_state
+from afterstate_rl.learners.mbpo import MBPOAgent, make_ensemble
 from afterstate_rl.learners.model_learner import ModelLearner
 from afterstate_rl.learners.networks import ObsShape, obs_shape
 from afterstate_rl.learners.policy_learner import Metrics, Policy, PolicyLearner
@@ -28,6 +29,8 @@ def make_model(config: AlgoConfig, shape: ObsShape, act_dim: int, task: TaskSpec
     observations) or ground truth (the task's exact functions); None for plain baselines."""
     if not config.afterstate:
         return None
+    if config.mbpo:  # mbpo-as: the Gaussian ensemble's elite mean
+        return make_ensemble(config, shape[0], act_dim)
     if config.discrete and config.models == "learned":
         return make_candidate_model(config, shape, task)
     if config.models == "ground-truth":
@@ -132,30 +135,6 @@ class Agent:
         self.policy_learner.load_state_dict(policy_part)
         if self.model_learner is not None:
             self.model_learner.load_state_dict(model_part)
-
-
-MODEL_PARTS = ("model", "model_opt")
-
-
-def merge_states(policy_state: dict, model_state: dict | None) -> dict:
-    """One agent state from a policy learner's and (if any) a model learner's state."""
-    state = {k: v for k, v in policy_state.items() if k != "counters"}
-    model_updates = 0
-    if model_state is not None:
-        state.update({k: model_state[k] for k in MODEL_PARTS})
-        model_updates = model_state["counters"]["model_updates"]
-    state["counters"] = {"policy_updates": policy_state["counters"]["policy_updates"], "model_updates": model_updates}
-    return state
-
-
-def split_state(state: dict) -> tuple[dict, dict | None]:
-    """The inverse of merge_states: (policy learner state, model learner state or None)."""
-    counters = state["counters"]
-    policy = {k: v for k, v in state.items() if k not in MODEL_PARTS and k != "counters"}
-    policy["counters"] = {"policy_updates": counters["policy_updates"]}
-    if "model" not in state:
-        return policy, None
-    return policy, {"model": state["model"], "model_opt": state["model_opt"], "counters": {"model_updates": counters["model_updates"]}}
 
 
 def build(config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int, task: TaskSpec | str,

@@ -176,6 +176,12 @@ class AlgoConfig:
         return self.afterstate and self.models == "learned" and not self.mbpo
 
     @property
+    def has_model_learner(self) -> bool:
+        """A model learner beside the policy learner (its own actor on the Ray runtime): the
+        learned-model afterstate agents' ModelLearner, or MBPO's ensemble fits and rollouts."""
+        return self.learned_models or self.mbpo
+
+    @property
     def discrete(self) -> bool:
         """Acts by scoring the task's candidate actions (DQN family) instead of with an actor."""
         return self.base in DISCRETE_BASES

@@ -1,7 +1,7 @@
 """MBPO (Janner et al. 2019) and MBPO + AS on the project's SAC: the agent, its rollout-length
 schedule and its model buffer.
 
-Every `model_train_every` env steps (250) the agent fits its Gaussian ensemble
+Every `model_train_every` env steps (250) the model learner fits its Gaussian ensemble
 (`mbpo_model`) on every real transition, then makes branched rollouts: `rollout_batch_size`
 start states drawn uniformly from the real replay, each rolled `k` steps with the current policy
 π(·|s) through the ensemble (one elite per row, TS1), where k follows the task's rollout-length
@@ -14,22 +14,29 @@ original) trains SAC on a batch of which `real_ratio` (5%) is real and the rest 
 MBPO + AS (`mbpo-as`) is the same with AS-SAC's afterstate critic, imagining its Eq. 2 target and
 Eq. 3 actor objective with the ensemble's elite mean (`GaussianEnsemble.step`).
 
-The runtime seam: the local runtime calls `after_collect(replay, env_step)` after each collect
-past the warm-up (the only place the agent sees the real replay and the env step), and
-`update(batch)` per update with a real replay batch, as for every agent.
+The pieces, as for every agent: `MBPOModelLearner` (the ensemble, its fits, the schedule and the
+model buffer) and a `PolicyLearner` (SAC or AS-SAC). `MBPOAgent` composes them in one process,
+sharing the ensemble and the actor: the local runtime calls `after_collect(replay, env_step)`
+after each collect past the warm-up (the only place the agent sees the real replay and the env
+step) and `update(batch)` per update with a real replay batch. The Ray runtime runs each in its
+own actor (distributed.ray_actors): the model learner fits and rolls out while the policy
+learner trains, which samples its imagined rows from the model learner's buffer.
 """
 
 from __future__ import annotations
 
+import threading
 from typing import Any, Protocol
 
 import numpy as np
 import torch
 
 from afterstate_rl.envs import TaskSpec
+from afterstate_rl.learners.agent_state import MBPO_MODEL_PARTS, merge_states, split_state
 from afterstate_rl.learners.batch import FIELDS, Batch
 from afterstate_rl.learners.config import AlgoConfig
 from afterstate_rl.learners.mbpo_model import EnsembleLearner, GaussianEnsemble
+from afterstate_rl.learners.networks import GaussianActor
 from afterstate_rl.learners.policy_learner import Metrics, Policy, PolicyLearner
 
 # (min_epoch, max_epoch, min_length, max_length) per task: the original MBPO configs
@@ -126,6 +133,15 @@ class ModelBuffer:
             self.add(**{f: rows[f].to(self.device) for f in FIELDS})
 
 
+def mixed_batch(real: Batch, imagined: Batch | None, real_rows: int) -> Batch:
+    """A policy batch: the first `real_rows` rows of `real`, then the rows of `imagined` (the
+    model buffer's), all of `real` when there are no imagined rows yet. Both on one device."""
+    if imagined is None:
+        return real
+    n_real = min(real_rows, len(real))
+    return Batch(*(torch.cat([getattr(real, f)[:n_real], getattr(imagined, f)]) for f in FIELDS))
+
+
 class RealReplay(Protocol):
     """What MBPO reads of the real replay (distributed.replay.ReplayBuffer): never writes."""
 
@@ -134,87 +150,155 @@ class RealReplay(Protocol):
     def contents(self) -> dict[str, np.ndarray]: ...
 
 
-class MBPOAgent:
-    """MBPO (algo 'mbpo') or MBPO + AS ('mbpo-as'): SAC (or AS-SAC) on real and imagined data,
-    with the same interface as `Agent` (policy, update, state_dict) plus `after_collect`."""
+class MBPOModelLearner:
+    """MBPO's model side: the Gaussian ensemble and its fits, the rollout-length schedule, and the
+    model buffer its branched rollouts fill. It rolls out with `actor` (the policy learner's own
+    in one process; an acting copy that loads the published weights under Ray) and publishes the
+    ensemble's weights as "model" (mbpo-as's policy learner imagines with them)."""
 
-    def __init__(self, config: AlgoConfig, obs_dim: int, act_dim: int, task: TaskSpec, device: str | torch.device = "cpu") -> None:
-        if not config.mbpo:
-            raise ValueError(f"MBPOAgent runs algo mbpo or mbpo-as, not {config.algo!r}")
-        self.config, self.task, self.device = config, task, torch.device(device)
-        self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.ensemble = GaussianEnsemble(obs_dim, act_dim, config.ensemble_size, config.elites, config.ensemble_hidden).to(self.device)
-        self.model_learner = EnsembleLearner(self.ensemble, config.model_lr, max_epochs=config.model_max_epochs)
-        self.policy_learner = PolicyLearner(config, (obs_dim,), act_dim, task, self.ensemble if config.afterstate else None, self.device)
-        self.policy: Policy = self.policy_learner.policy
+    publishes = "model"
+
+    def __init__(self, config: AlgoConfig, obs_dim: int, act_dim: int, task: TaskSpec, actor: GaussianActor,
+                 device: str | torch.device = "cpu", ensemble: GaussianEnsemble | None = None) -> None:
+        self.config, self.task, self.device, self.actor = config, task, torch.device(device), actor
+        self.ensemble = ensemble if ensemble is not None else make_ensemble(config, obs_dim, act_dim).to(self.device)
+        self.fitter = EnsembleLearner(self.ensemble, config.model_lr, max_epochs=config.model_max_epochs)
         self.schedule = rollout_schedule(config, task.task_id)
         self.length = rollout_length(0, self.schedule)
         self.model_buffer = ModelBuffer(model_buffer_capacity(config, self.length), obs_dim, act_dim, self.device)
         self.trained_at = -1  # env step of the last model fit; -1: never
         self.started_at = -1  # env step of the first fit: MBPO's epochs count from there (the original's exclude its warm-up)
-        self.real_rows = int(config.batch_size * config.real_ratio)  # the original's int(256 · 0.05) = 12
+        # The Ray actor samples the model buffer in one thread while it fits in another.
+        self.buffer_lock = threading.Lock()
 
-    # ----- the runtime's calls ---------------------------------------------------------------
-    def after_collect(self, replay: RealReplay, env_step: int) -> Metrics:
-        """Every `model_train_every` env steps (and the first time it is called): fit the ensemble
-        on all of `replay`, set k for this epoch, resize the model buffer, roll out. The replay is
-        only read. Returns the fit's and the rollout's metrics ({} when nothing was due).
+    @property
+    def updates(self) -> int:
+        """Gradient steps of the ensemble, over all fits (the run's `model_updates`)."""
+        return self.fitter.updates
 
-        The epoch of the schedule is (env_step − the first fit's env step) // epoch_length: as in
-        the original, epochs count from the end of the random warm-up. Unlike the port, which
-        first fits 250 steps after it (training SAC on real data only until then), the first
-        fit is at the first call, so no policy update runs without imagined data."""
-        if self.trained_at >= 0 and env_step - self.trained_at < self.config.model_train_every:
-            return {}
-        if self.started_at < 0:
-            self.started_at = env_step
-        data = {f: torch.as_tensor(v, device=self.device) for f, v in replay.contents().items() if f in FIELDS}
-        metrics = self.model_learner.fit(data["obs"], data["action"], data["reward"], data["next_obs"])
-        self.trained_at = env_step
-        self.length = rollout_length(self.epoch(env_step), self.schedule)
-        self.model_buffer.resize(model_buffer_capacity(self.config, self.length))
-        start = data["obs"][torch.randint(len(data["obs"]), (self.config.rollout_batch_size,), device=self.device)]
-        metrics.update(self.rollout(start, self.length))
-        metrics.update({"rollout_length": float(self.length), "model_buffer_size": float(len(self.model_buffer))})
-        return {k: torch.tensor(v) for k, v in metrics.items()}
+    def due(self, env_step: int) -> bool:
+        """Whether a fit is due at this env step: the first call, then every `model_train_every`."""
+        return self.trained_at < 0 or env_step - self.trained_at >= self.config.model_train_every
 
     def epoch(self, env_step: int) -> int:
         """MBPO's epoch at this env step: epochs of epoch_length since the first model fit."""
         return max(0, env_step - self.started_at) // self.config.epoch_length if self.started_at >= 0 else 0
 
+    def fit(self, replay: dict[str, np.ndarray | torch.Tensor], env_step: int) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
+        """Fit the ensemble on every transition of `replay` (the real replay's contents, fields of
+        (N, ...)) and set k for this epoch. Returns the data as tensors on this learner's device
+        (the rollouts start from its states) and the fit's metrics.
+
+        The epoch of the schedule is (env_step − the first fit's env step) // epoch_length: as in
+        the original, epochs count from the end of the random warm-up."""
+        if self.started_at < 0:
+            self.started_at = env_step
+        # np.require: Ray hands over read-only arrays, which torch will not wrap without a copy.
+        data = {f: torch.as_tensor(np.require(v, requirements="CW") if isinstance(v, np.ndarray) else v, device=self.device)
+                for f, v in replay.items() if f in FIELDS}
+        metrics = self.fitter.fit(data["obs"], data["action"], data["reward"], data["next_obs"])
+        self.trained_at = env_step
+        self.length = rollout_length(self.epoch(env_step), self.schedule)
+        return data, metrics
+
     @torch.no_grad()
-    def rollout(self, obs: torch.Tensor, length: int) -> dict[str, float]:
-        """Branched rollouts of `length` steps from start states obs (R, obs_dim) into the model
-        buffer: a ~ π(·|s) (the current policy, sampling as in training), (s₁, r) from one elite per
-        row (TS1), d₁ by the task's termination function; terminated rows stop. Returns
-        rollout_transitions (rows stored) and rollout_terminated (rows that terminated)."""
-        stored, terminated_rows = 0, 0
+    def rollout(self, obs: torch.Tensor, length: int) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
+        """Branched rollouts of `length` steps from start states obs (R, obs_dim): a ~ π(·|s) (the
+        current policy, sampling as in training), (s₁, r) from one elite per row (TS1), d₁ by the
+        task's termination function; terminated rows stop. Returns the imagined rows (field ->
+        (n, ...), step by step) and rollout_transitions (rows) and rollout_terminated."""
+        steps: list[tuple[torch.Tensor, ...]] = []
         for _ in range(length):
             if obs.shape[0] == 0:
                 break
-            action = self.policy.actor.sample_action(obs)
+            action = self.actor.sample_action(obs)
             next_obs, reward = self.ensemble.sample(obs, action)
             terminated = self.task.termination_fn(next_obs)
-            self.model_buffer.add(obs, action, reward, next_obs, terminated)
-            stored += obs.shape[0]
-            terminated_rows += int(terminated.sum())
+            steps.append((obs, action, reward, next_obs, terminated.float()))
             obs = next_obs[~terminated]
-        return {"rollout_transitions": float(stored), "rollout_terminated": float(terminated_rows)}
+        rows = {f: torch.cat([step[i] for step in steps]) for i, f in enumerate(FIELDS)} if steps else {}
+        stored = len(rows["reward"]) if rows else 0
+        terminated_rows = int(rows["terminated"].sum()) if rows else 0
+        return rows, {"rollout_transitions": float(stored), "rollout_terminated": float(terminated_rows)}
 
-    def mixed_batch(self, real: Batch) -> Batch:
-        """The policy batch: the first int(B · real_ratio) rows of the real batch, then B − that
-        many rows of the model buffer (all real while the model buffer is empty)."""
-        real = real.to(self.device)
-        size = len(real)
-        if len(self.model_buffer) == 0:
-            return real
-        n_real = min(self.real_rows, size)
-        imagined = self.model_buffer.sample(size - n_real)
-        return Batch(*(torch.cat([getattr(real, f)[:n_real], getattr(imagined, f)]) for f in FIELDS))
+    def store(self, rows: dict[str, torch.Tensor]) -> None:
+        """Size the model buffer for the current k (keeping its newest rows), then add `rows`."""
+        with self.buffer_lock:
+            self.model_buffer.resize(model_buffer_capacity(self.config, self.length))
+            if rows:
+                self.model_buffer.add(**rows)
+
+    def fit_and_rollout(self, replay: dict[str, np.ndarray], env_step: int) -> dict[str, float]:
+        """One MBPO model step: fit on all of `replay` (the real replay's contents, only read),
+        roll out from `rollout_batch_size` of its states, store the rollouts. Returns the metrics."""
+        data, metrics = self.fit(replay, env_step)
+        start = data["obs"][torch.randint(len(data["obs"]), (self.config.rollout_batch_size,), device=self.device)]
+        rows, rolled = self.rollout(start, self.length)
+        self.store(rows)
+        return {**metrics, **rolled, "rollout_length": float(self.length), "model_buffer_size": float(len(self.model_buffer))}
+
+    def sample(self, rows: int) -> Batch | None:
+        """`rows` imagined transitions drawn uniformly (None while the buffer is empty)."""
+        with self.buffer_lock:
+            return self.model_buffer.sample(rows) if len(self.model_buffer) else None
+
+    def weights(self) -> dict:
+        """What mbpo-as's policy learner imagines with: the ensemble (scaler and elites included)."""
+        return self.ensemble.state_dict()
+
+    def state_dict(self) -> dict:
+        """Ensemble (weights, scaler, elites, optimiser), model buffer and counters: tensors and
+        plain containers only. The model buffer is saved whole, so a resumed run draws from the
+        same imagined data (at the original's Hopper settings, up to 6M rows, ~0.7 GB)."""
+        with self.buffer_lock:
+            buffer = self.model_buffer.state_dict()
+        return {**self.fitter.state_dict(), "model_buffer": buffer,
+                "mbpo": {"trained_at": self.trained_at, "started_at": self.started_at, "rollout_length": self.length},
+                "counters": {"model_updates": self.updates}}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.fitter.load_state_dict(state)
+        self.model_buffer.load_state_dict(state["model_buffer"])
+        mbpo = state["mbpo"]
+        self.trained_at, self.started_at, self.length = int(mbpo["trained_at"]), int(mbpo["started_at"]), int(mbpo["rollout_length"])
+
+
+def make_ensemble(config: AlgoConfig, obs_dim: int, act_dim: int) -> GaussianEnsemble:
+    """The Gaussian ensemble `config` describes."""
+    return GaussianEnsemble(obs_dim, act_dim, config.ensemble_size, config.elites, config.ensemble_hidden)
+
+
+class MBPOAgent:
+    """MBPO (algo 'mbpo') or MBPO + AS ('mbpo-as') in one process: SAC (or AS-SAC) on real and
+    imagined data, with the same interface as `Agent` (policy, update, state_dict, after_collect)."""
+
+    def __init__(self, config: AlgoConfig, obs_dim: int, act_dim: int, task: TaskSpec, device: str | torch.device = "cpu") -> None:
+        if not config.mbpo:
+            raise ValueError(f"MBPOAgent runs algo mbpo or mbpo-as, not {config.algo!r}")
+        self.config, self.device = config, torch.device(device)
+        ensemble = make_ensemble(config, obs_dim, act_dim).to(self.device)
+        self.policy_learner = PolicyLearner(config, (obs_dim,), act_dim, task, ensemble if config.afterstate else None, self.device)
+        self.policy: Policy = self.policy_learner.policy
+        self.model_learner = MBPOModelLearner(config, obs_dim, act_dim, task, self.policy.actor, self.device, ensemble)
+        self.real_rows = int(config.batch_size * config.real_ratio)  # the original's int(256 · 0.05) = 12
+
+    def after_collect(self, replay: RealReplay, env_step: int) -> Metrics:
+        """Every `model_train_every` env steps (and the first time it is called): fit the ensemble
+        on all of `replay`, set k for this epoch, resize the model buffer, roll out. The replay is
+        only read. Returns the fit's and the rollout's metrics ({} when nothing was due).
+
+        Unlike the port, which first fits 250 steps after the warm-up (training SAC on real data
+        only until then), the first fit is at the first call, so no policy update runs without
+        imagined data."""
+        if not self.model_learner.due(env_step):
+            return {}
+        return {k: torch.tensor(v) for k, v in self.model_learner.fit_and_rollout(replay.contents(), env_step).items()}
 
     def update(self, batch: Batch) -> Metrics:
         """One SAC (AS-SAC) update on the mix of `batch` (a real replay batch) and model data."""
-        return self.policy_learner.update(self.mixed_batch(batch))
+        real = batch.to(self.device)
+        imagined = self.model_learner.sample(len(real) - min(self.real_rows, len(real)))
+        return self.policy_learner.update(mixed_batch(real, imagined, self.real_rows))
 
     @property
     def policy_updates(self) -> int:
@@ -224,35 +308,19 @@ class MBPOAgent:
     def model_updates(self) -> int:
         return self.model_learner.updates
 
-    # ----- state -------------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        """Policy learner, ensemble (weights, scaler, elites, optimiser), model buffer and
-        counters: tensors and plain containers only. The model buffer is saved whole, so a
-        resumed run draws from the same imagined data (at the original's Hopper settings, up to
-        6M rows, ~0.7 GB)."""
-        policy = self.policy_learner.state_dict()
-        state = {k: v for k, v in policy.items() if k != "counters"}
-        state.update(self.model_learner.state_dict())
-        state["model_buffer"] = self.model_buffer.state_dict()
-        state["mbpo"] = {"trained_at": self.trained_at, "started_at": self.started_at, "rollout_length": self.length}
-        state["counters"] = {"policy_updates": self.policy_learner.updates, "model_updates": self.model_learner.updates}
-        return state
+        """Both learners' states as one flat dict (agent_state.merge_states, the checkpoint layout)."""
+        return merge_states(self.policy_learner.state_dict(), self.model_learner.state_dict())
 
     def load_state_dict(self, state: dict) -> None:
         # The parts' names without building a state (which would copy the whole model buffer).
-        expected = {k for k in self.policy_learner.state_dict() if k != "counters"} | set(self.model_learner.state_dict()) | {
-            "model_buffer", "mbpo", "counters"}
+        expected = {k for k in self.policy_learner.state_dict() if k != "counters"} | {*MBPO_MODEL_PARTS, "counters"}
         if set(state) != expected:
             raise ValueError(f"agent state has parts {sorted(state)}, this agent expects {sorted(expected)}")
-        counters = state["counters"]
-        policy = {k: v for k, v in state.items() if k not in ("model_buffer", "mbpo", "ensemble", "ensemble_opt", "ensemble_counters", "counters")}
-        policy["counters"] = {"policy_updates": counters["policy_updates"]}
-        self.policy_learner.load_state_dict(policy)
-        self.model_learner.load_state_dict(state)
-        self.model_buffer.load_state_dict(state["model_buffer"])
-        mbpo = state["mbpo"]
-        self.trained_at, self.started_at, self.length = int(mbpo["trained_at"]), int(mbpo["started_at"]), int(mbpo["rollout_length"])
+        policy_part, model_part = split_state(state)
+        self.policy_learner.load_state_dict(policy_part)
+        self.model_learner.load_state_dict(model_part)
 
 
-__all__ = ["DEFAULT_ROLLOUT_SCHEDULE", "MBPOAgent", "ModelBuffer", "ROLLOUT_SCHEDULES", "model_buffer_capacity",
-           "rollout_length", "rollout_schedule"]
+__all__ = ["DEFAULT_ROLLOUT_SCHEDULE", "MBPOAgent", "MBPOModelLearner", "ModelBuffer", "ROLLOUT_SCHEDULES", "make_ensemble",
+           "mixed_batch", "model_buffer_capacity", "rollout_length", "rollout_schedule"]

@@ -265,7 +265,7 @@ class PolicyLearner:
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False).eval()  # targets are computed in eval mode
         self.actor_opt = adam(self.actor.parameters(), config.actor_lr)
         self.critic_opt = adam(self.critic.parameters(), config.critic_lr)
-        self.needs: tuple[str, ...] = ("model",) if config.learned_models else ()
+        self.needs: tuple[str, ...] = ("model",) if config.has_model_learner and model is not None else ()  # published by a model learner
         self.updates = 0
 
     @property

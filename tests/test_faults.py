@@ -66,6 +66,16 @@ def wait_until(condition, timeout: float, what: str) -> None:
         time.sleep(0.1)
 
 
+def kill_during_run(runtime, actor: str, after_steps: int = 500) -> None:
+    """Run `runtime`, SIGKILL `actor` (a key of its pids) once past `after_steps` env steps, and
+    let the run finish; it must not fail."""
+    thread, outcome = run_in_thread(runtime)
+    wait_until(lambda: actor in getattr(runtime, "pids", {}) and runtime.env_step > after_steps, 180, f"the {actor} to get going")
+    os.kill(runtime.pids[actor], signal.SIGKILL)
+    thread.join(300)
+    assert "error" not in outcome, outcome.get("error")
+
+
 def replay_rows(run_dir: Path) -> list[tuple]:
     """Every (obs, action) row of the newest checkpoint's replay, to look for duplicates."""
     from afterstate_rl.distributed.replay import ReplayBuffer
@@ -126,17 +136,29 @@ def test_learner_killed_right_after_a_resume_restarts_from_the_stored_state(role
     check_run(resumed.run_dir, 1600)
 
 
+def test_mbpo_model_learner_killed_restarts_from_its_last_fit_and_the_run_finishes(cluster, tiny, tmp_path, monkeypatch):
+    from afterstate_rl.distributed.ray_runtime import RayRuntime
+
+    monkeypatch.chdir(tmp_path)
+    mbpo = {"ensemble_hidden": 32, "rollout_batch_size": 100, "model_train_every": 100, "model_max_epochs": 5,
+            "epoch_length": 100, "rollout_schedule": [0, 2, 1, 3]}
+    config = RunConfig.from_flat(applicable({**tiny, **FAULT, **mbpo, "algo": "mbpo", "env": "Hopper-v5", "total_steps": 1200}))
+    runtime = RayRuntime(config, Path("runs/mbpo"))
+    kill_during_run(runtime, "model learner")  # past its first fits
+    (restarted,) = [e for e in events(runtime.run_dir) if e["event"] == "model learner restarted"]
+    assert restarted["restored_updates"] >= 1  # the state it published after its last finished fit, model buffer included
+    rows = check_run(runtime.run_dir, 1200)
+    fits = [r["model_fits"] for r in rows if r.get("model_fits") is not None]
+    assert fits == sorted(fits) and fits[-1] > fits[0]  # it went on fitting after the restart
+
+
 def test_env_worker_killed_reports_what_it_lost_and_the_run_finishes(cluster, tiny, tmp_path, monkeypatch):
     from afterstate_rl.distributed.ray_runtime import RayRuntime
 
     monkeypatch.chdir(tmp_path)
     config = RunConfig.from_flat(applicable({**tiny, **FAULT, "algo": "sac", "total_steps": 1600}))
     runtime = RayRuntime(config, Path("runs/worker"))
-    thread, outcome = run_in_thread(runtime)
-    wait_until(lambda: "worker 0" in getattr(runtime, "pids", {}) and runtime.env_step > 500, 180, "the run to get going")
-    os.kill(runtime.pids["worker 0"], signal.SIGKILL)
-    thread.join(300)
-    assert "error" not in outcome, outcome.get("error")
+    kill_during_run(runtime, "worker 0")
     (restarted,) = [e for e in events(runtime.run_dir) if e["event"] == "env worker restarted"]
     assert restarted["worker"] == 0 and 0 <= restarted["lost_transitions_at_least"] <= 3 * config.insert_chunk
     check_run(runtime.run_dir, 1600)

@@ -12,7 +12,7 @@ from afterstate_rl.distributed.config import ConfigError, RunConfig
 from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
 from afterstate_rl.envs import Chunk, task_spec
 from afterstate_rl.learners import AlgoConfig, Batch, MBPOAgent, build
-from afterstate_rl.learners.mbpo import ROLLOUT_SCHEDULES, model_buffer_capacity, rollout_length, rollout_schedule
+from afterstate_rl.learners.mbpo import ROLLOUT_SCHEDULES, mixed_batch, model_buffer_capacity, rollout_length, rollout_schedule
 from afterstate_rl.learners.mbpo_model import EnsembleLearner, GaussianEnsemble
 from conftest import applicable, as_sets as sets
 
@@ -130,9 +130,9 @@ def test_policy_batches_mix_real_and_model_rows_at_real_ratio():
     torch.manual_seed(0)
     agent = tiny_agent(real_ratio=0.05)
     model = rows(500, reward=-1.0)
-    agent.model_buffer.add(**{k: torch.as_tensor(v) for k, v in model.items()})
-    real = Batch.from_mapping(rows(200, reward=1.0))
-    mixed = agent.mixed_batch(real)
+    agent.model_learner.model_buffer.add(**{k: torch.as_tensor(v) for k, v in model.items()})
+    real = Batch.from_mapping(rows(200, reward=1.0)).to("cpu")
+    mixed = mixed_batch(real, agent.model_learner.sample(190), agent.real_rows)
     assert len(mixed) == 200
     assert int((mixed.reward == 1.0).sum()) == 10 and int((mixed.reward == -1.0).sum()) == 190  # int(200 · 0.05) real
     seen = []
@@ -140,13 +140,16 @@ def test_policy_batches_mix_real_and_model_rows_at_real_ratio():
     agent.update(real)
     assert int((seen[0].reward == 1.0).sum()) == 10
     all_real = tiny_agent(real_ratio=1.0)
-    all_real.model_buffer.add(**{k: torch.as_tensor(v) for k, v in model.items()})
-    assert bool((all_real.mixed_batch(real).reward == 1.0).all())
+    all_real.model_learner.model_buffer.add(**{k: torch.as_tensor(v) for k, v in model.items()})
+    all_real.policy_learner.update = lambda batch: seen.append(batch) or {}
+    all_real.update(real)
+    assert len(seen[-1]) == 200 and bool((seen[-1].reward == 1.0).all())
+    assert mixed_batch(real, None, 10) is real  # nothing imagined yet: the real batch as it is
 
 
 def test_imagined_rollouts_stop_at_terminated_rows():
     torch.manual_seed(0)
-    agent = tiny_agent()
+    model = tiny_agent().model_learner
     hopper_terminated = task_spec("Hopper-v5").termination_fn
 
     def falls_if_marked(obs, action):  # a stand-in model: rows marked in feature 5 fall (z = 0.3), the rest stay healthy
@@ -154,15 +157,13 @@ def test_imagined_rollouts_stop_at_terminated_rows():
         next_obs[:, 0] = torch.where(obs[:, 5] > 0, 0.3, 1.25)
         return next_obs, torch.ones(obs.shape[0])
 
-    agent.ensemble.sample = falls_if_marked
+    model.ensemble.sample = falls_if_marked
     start = torch.zeros(10, HOPPER_OBS)
     start[:, 0] = 1.25
     start[:4, 5] = 1.0  # 4 of 10 rows fall at the first imagined step
-    agent.model_buffer.resize(1000)
-    metrics = agent.rollout(start, length=5)
-    stored = agent.model_buffer.rows()
+    stored, metrics = model.rollout(start, length=5)
     assert metrics == {"rollout_transitions": 10 + 4 * 6, "rollout_terminated": 4}
-    assert len(agent.model_buffer) == 34 and int(stored["terminated"].sum()) == 4
+    assert len(stored["reward"]) == 34 and int(stored["terminated"].sum()) == 4
     assert bool((stored["terminated"].bool() == hopper_terminated(stored["next_obs"])).all())  # d₁ from the known fn
     assert not bool(hopper_terminated(stored["obs"]).any())  # no rollout continues from a terminal state
 
@@ -177,7 +178,7 @@ def test_imagined_transitions_never_enter_the_real_replay():
     replay.add(Chunk(fake, lanes=1))
     before = {k: v.copy() for k, v in replay.contents().items()}
     metrics = agent.after_collect(replay, env_step=300)
-    assert metrics["rollout_transitions"] > 0 and len(agent.model_buffer) == int(metrics["rollout_transitions"])
+    assert metrics["rollout_transitions"] > 0 and len(agent.model_learner.model_buffer) == int(metrics["rollout_transitions"])
     assert len(replay) == 300 and replay.inserted == 300
     assert all(np.array_equal(replay.contents()[k], before[k]) for k in before)
     assert agent.after_collect(replay, env_step=350) == {}  # the next fit is due 100 env steps later
@@ -185,7 +186,6 @@ def test_imagined_transitions_never_enter_the_real_replay():
 
 
 @pytest.mark.parametrize("changes, message", [
-    ({"runtime": "ray"}, "runs on runtime='local' only"),
     ({"elites": 8}, "elites=8 must be <= ensemble_size=7"),
     ({"rollout_schedule": [20, 10, 1, 15]}, "rollout_schedule=[20, 10, 1, 15] must be [min_epoch, max_epoch, min_length, max_length]"),
     ({"real_ratio": 1.5}, "real_ratio must be in [0, 1], got 1.5"),
@@ -203,8 +203,8 @@ def test_bad_mbpo_settings_are_refused(changes, message):
 
 def test_mbpo_as_imagines_with_the_elite_mean():
     agent = tiny_agent("mbpo-as")
-    assert agent.policy_learner.model is agent.ensemble
-    assert tiny_agent("mbpo").policy_learner.model is None
+    assert agent.policy_learner.model is agent.model_learner.ensemble and agent.policy_learner.needs == ("model",)
+    assert tiny_agent("mbpo").policy_learner.model is None and tiny_agent("mbpo").policy_learner.needs == ()
 
 
 def train(algo: str, run, tiny, steps: int) -> int:
@@ -272,18 +272,52 @@ def test_report_labels_and_sweep_variants():
 def test_epochs_count_from_the_first_fit_and_the_buffer_keeps_the_newest_rows():
     torch.manual_seed(0)
     agent = tiny_agent(epoch_length=100, rollout_schedule=(1, 3, 1, 5), model_retain_epochs=2)
+    model = agent.model_learner
     replay = ReplayBuffer(1000, transition_fields(HOPPER_OBS, HOPPER_ACT))
     replay.add(Chunk(rows(300, reward=0.5), lanes=1))
     agent.after_collect(replay, env_step=5000)  # the first fit, after a 5000-step warm-up: epoch 0
-    assert agent.epoch(5000) == 0 and agent.epoch(5099) == 0 and agent.epoch(5250) == 2 and agent.length == 1
+    assert model.epoch(5000) == 0 and model.epoch(5099) == 0 and model.epoch(5250) == 2 and model.length == 1
     # capacity = retain 2 epochs x k x 50 start states x (100 / 100) fits per epoch
-    assert agent.model_buffer.capacity == model_buffer_capacity(agent.config, 1) == 100
+    assert model.model_buffer.capacity == model_buffer_capacity(agent.config, 1) == 100
     agent.after_collect(replay, env_step=5200)
-    assert agent.length == 3 and agent.model_buffer.capacity == 300
-    buffer = agent.model_buffer
+    assert model.length == 3 and model.model_buffer.capacity == 300
+    buffer = model.model_buffer
     buffer.resize(10)
     marks = torch.arange(25, dtype=torch.float32)
     buffer.add(torch.zeros(25, HOPPER_OBS), torch.zeros(25, HOPPER_ACT), marks, torch.zeros(25, HOPPER_OBS), torch.zeros(25))
     assert buffer.rows()["reward"].tolist() == list(range(15, 25))  # a ring: the newest 10
     buffer.resize(4)
     assert buffer.rows()["reward"].tolist() == [21.0, 22.0, 23.0, 24.0]
+
+
+RAY_TINY = {"runtime": "ray", "num_workers": 2, "chunk_size": 32, "sample_batches": 2, "publish_every": 20}
+
+
+@pytest.mark.parametrize("algo", ["mbpo-as", pytest.param("mbpo", marks=pytest.mark.slow)])
+def test_mbpo_through_the_ray_runtime_fits_beside_the_policy_learner_and_resumes(algo, tiny, ray_local, tmp_path):
+    from afterstate_rl.distributed.resources import actor_requests
+
+    flat = applicable({**tiny, **TINY_MBPO, **RAY_TINY, "algo": algo})
+    assert "model learner" in actor_requests(RunConfig.from_flat(flat))  # MBPO's fits and rollouts: an actor of their own
+    run = tmp_path / "run"
+    assert main(["train", "--algo", algo, "--env", "Hopper-v5", "--steps", "500", "--run-dir", str(run), *sets(flat)]) == 0
+    rows = pq.read_table(run / "metrics.parquet").to_pylist()
+    last = rows[-1]
+    assert last["env_step"] >= 500 and last["policy_updates"] > 0 and last["critic_loss"] is not None
+    assert last["model_fits"] >= 2 and last["model_updates"] > 0 and last["rollout_length"] >= 1
+    assert all(r["model_fits"] >= 1 for r in rows if r["policy_updates"])  # no SAC update before the first rollout
+    # Only the policy learner samples the replay under the limiter (a model-learner consumer that
+    # never samples would have stalled the env workers): about batch_size transitions per env step.
+    assert last["policy_samples_per_insert"] == pytest.approx(tiny["batch_size"], rel=0.5)
+    assert last.get("model_samples_per_insert") is None and last["model_fit_lag_env_steps"] >= 0
+    ckpt = latest_checkpoint(run, {"algo": algo, "env": "Hopper-v5", "obs_dim": HOPPER_OBS, "act_dim": HOPPER_ACT}, None)
+    held = ckpt.runtime["env_step"]
+    replay = ReplayBuffer.load(ckpt.path / "replay.arrow")
+    assert len(replay) == replay.inserted == held  # imagined rows stay in the model buffer, never in the real replay
+    assert len(ckpt.agent["model_buffer"]["rows"]["reward"]) > 0 and ckpt.agent["counters"]["model_updates"] > 0
+    assert main(["eval", str(run), "--episodes", "1"]) == 0
+    assert main(["train", "--resume", str(run), "--steps", "700"]) == 0
+    resumed = pq.read_table(run / "metrics.parquet").to_pylist()
+    after = [r for r in resumed if r["env_step"] > held]
+    assert after and after[-1]["env_step"] >= 700
+    assert min(r["model_fits"] for r in after) >= ckpt.agent["ensemble_counters"]["fits"]  # the fits went on from the checkpoint's

@@ -26,7 +26,7 @@ from afterstate_rl.envs import (
 )
 from afterstate_rl.envs.termination import never_terminates
 from afterstate_rl.learners import AlgoConfig, Batch, build, make_model_learner, make_policy_learner
-from afterstate_rl.learners.agent import merge_states, split_state
+from afterstate_rl.learners.agent_state import merge_states, split_state
 
 ROOT = Path(__file__).resolve().parents[1]
 LEGACY = Path(__file__).parent / "data" / "legacy-as-sac-pendulum"
