@@ -16,11 +16,13 @@
 5. MBPO (`--mbpo`): configs/mbpo-hopper-cpu.yaml (one env, a fit every 1000 env steps, 2 SAC
    updates per env step), local against Ray with one env worker, over the same window after the
    warm-up: the Ray model learner fits while the policy learner trains, the local runtime stops
-   for each fit. Also the fit lag the Ray run logged.
+   for each fit. Also the fit lag the Ray run logged. `--mbpo-model original` gives the cut the
+   original's model side (a fit every 250 env steps to early stopping, 100K rollout start
+   states), where the fits are most of the work.
 
     python benchmarks/ray_throughput.py [--steps 4000] [--json out.json]
     python benchmarks/ray_throughput.py --paint [--steps 2400] [--paint-workers 1 2 4] [--json out.json]
-    python benchmarks/ray_throughput.py --mbpo [--steps 9000] [--algo mbpo] [--json out.json]
+    python benchmarks/ray_throughput.py --mbpo [--steps 9000] [--algo mbpo] [--mbpo-model cut|original] [--json out.json]
 """
 
 from __future__ import annotations
@@ -185,9 +187,14 @@ def paint_rates(steps: int, workers: tuple[int, ...] = (2,)) -> dict:
         return local_and_ray(base, Path(tmp), 1200, workers)
 
 
-def mbpo_rates(steps: int, algo: str) -> dict:
-    """MBPO on the CPU cut, local against Ray with one env worker (one env, as the original)."""
-    base = {**_preset(MBPO_PRESET), "algo": algo, "total_steps": steps, "eval_interval": 10 * steps, "eval_episodes": 1,
+# --mbpo-model original: the original MBPO's model side (a fit every 250 env steps to early
+# stopping, 100K rollout start states) with the cut's 2 SAC updates per env step.
+ORIGINAL_MODEL_SIDE = {"model_train_every": 250, "model_max_epochs": None, "rollout_batch_size": 100_000}
+
+
+def mbpo_rates(steps: int, algo: str, model_side: dict) -> dict:
+    """MBPO on the CPU cut (with `model_side` changed), local against Ray with one env worker (one env, as the original)."""
+    base = {**_preset(MBPO_PRESET), **model_side, "algo": algo, "total_steps": steps, "eval_interval": 10 * steps, "eval_episodes": 1,
             "log_interval": 250, "checkpoint_interval": 10 * steps, "progress": False}
     with tempfile.TemporaryDirectory() as tmp:
         return local_and_ray(base, Path(tmp), base["warmup_steps"] + 500, (1,))
@@ -216,13 +223,16 @@ def main() -> None:
     parser.add_argument("--replay", action="store_true", help="only the replay insert/sample rates (1.)")
     parser.add_argument("--mbpo", action="store_true", help="only MBPO's runtimes (5.)")
     parser.add_argument("--algo", default="mbpo", choices=["mbpo", "mbpo-as"], help="with --mbpo: which of the two")
+    parser.add_argument("--mbpo-model", default="cut", choices=["cut", "original"],
+                        help="with --mbpo: the preset's model side, or the original's (a fit every 250 steps to early stopping, 100K rollouts)")
     args = parser.parse_args()
     if args.mbpo:
         torch.set_num_threads(1)
         ray.init(num_cpus=2, include_dashboard=False)
         steps = args.steps if args.steps != parser.get_default("steps") else 9000
-        result = {"date": time.strftime("%Y-%m-%d"), "preset": MBPO_PRESET, "algo": args.algo, "steps": steps,
-                  "mbpo": mbpo_rates(steps, args.algo)}
+        model_side = ORIGINAL_MODEL_SIDE if args.mbpo_model == "original" else {}
+        result = {"date": time.strftime("%Y-%m-%d"), "preset": MBPO_PRESET, "algo": args.algo, "steps": steps, "model_side": model_side,
+                  "mbpo": mbpo_rates(steps, args.algo, model_side)}
         ray.shutdown()
         local, remote = result["mbpo"]["local"], result["mbpo"]["ray"]
         print(f"{args.algo} local: {local['env_steps_per_s']:.1f} env steps/s, {local['updates_per_s']:.1f} policy updates/s")
