@@ -4,6 +4,11 @@ the same objects the local runtime composes:
     EnvWorker ×N (a TaskKind collector) --Chunks--> ReplayActor (a replay) --Batches--> LearnerActor ×2
     model LearnerActor (ModelLearner) --model weights--> policy LearnerActor (PolicyLearner) --actor weights--> EnvWorkers
 
+MBPO replaces the model LearnerActor with an MBPOModelActor (MBPOModelLearner), which reads the
+whole replay at each fit and serves the policy LearnerActor imagined batches from its model buffer:
+
+    ReplayActor --contents--> MBPOModelActor --imagined Batches, ensemble weights--> policy LearnerActor
+
 Weights travel through a WeightStore: a publisher hands it a CPU state dict with a version (the
 publisher's update count), the store `ray.put`s it once (so the store, which outlives learner
 restarts, owns the object) and consumers receive the ref and fetch it only when the version is
