@@ -5,6 +5,10 @@
 # the CPU cut). MBPO + AS: --algo mbpo-as (AS-SAC's afterstate critic on the same mixed buffer,
 # imagining with the ensemble's elite mean; reward_in_actor false is the paper's "Ours" form).
 #   afterstate train --config configs/mbpo-hopper.yaml [--algo mbpo-as --set reward_in_actor=false]
+# On a Ray cluster with a GPU, the model learner fitting and rolling out beside the policy learner
+# (GPU placement not measured here: no GPU was lent):
+#   afterstate train --config configs/mbpo-hopper.yaml --runtime ray --num-workers 1 --set device=cpu \
+#     --set policy_learner_gpus=0.5 --set model_learner_gpus=0.5 [--address auto]
 #
 # Kept from the original: one env; 1000-step episodes; 5000 random-action steps first; 125 epochs
 # of 1000 env steps (125K steps); 7 Gaussian networks of 4 x 200 (SiLU), 5 elites, model lr 1e-3,
