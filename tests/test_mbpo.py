@@ -321,3 +321,29 @@ def test_mbpo_through_the_ray_runtime_fits_beside_the_policy_learner_and_resumes
     after = [r for r in resumed if r["env_step"] > held]
     assert after and after[-1]["env_step"] >= 700
     assert min(r["model_fits"] for r in after) >= ckpt.agent["ensemble_counters"]["fits"]  # the fits went on from the checkpoint's
+
+
+def test_the_ray_learners_take_their_parts_of_an_mbpo_checkpoint():
+    from afterstate_rl.learners import make_policy, make_policy_learner
+    from afterstate_rl.learners.agent_state import merge_states, split_state
+    from afterstate_rl.learners.mbpo import MBPOModelLearner
+
+    torch.manual_seed(0)
+    agent = tiny_agent("mbpo-as")
+    replay = ReplayBuffer(1000, transition_fields(HOPPER_OBS, HOPPER_ACT))
+    replay.add(Chunk(rows(300, reward=0.5), lanes=1))
+    agent.after_collect(replay, env_step=300)
+    agent.update(Batch.from_mapping(rows(200, reward=1.0)))
+    state = agent.state_dict()
+    policy_part, model_part = split_state(state)
+    assert set(model_part) == {"ensemble", "ensemble_opt", "ensemble_counters", "model_buffer", "mbpo", "counters"}
+    assert merge_states(policy_part, model_part).keys() == state.keys()
+    # Each built on its own, as in its Ray actor: the model learner with an acting copy of the actor.
+    task = task_spec("Hopper-v5")
+    model = MBPOModelLearner(agent.config, HOPPER_OBS, HOPPER_ACT, task, make_policy(agent.config, HOPPER_OBS, HOPPER_ACT, task).actor)
+    model.load_state_dict(model_part)
+    policy = make_policy_learner(agent.config, HOPPER_OBS, HOPPER_ACT, task)
+    policy.load_state_dict(policy_part)
+    assert policy.needs == ("model",) and model.updates == agent.model_learner.updates > 0
+    assert torch.equal(model.model_buffer.rows()["reward"], agent.model_learner.model_buffer.rows()["reward"])
+    assert model.trained_at == 300 and model.due(400) and not model.due(399)
