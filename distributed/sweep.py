@@ -77,12 +77,13 @@ STATUS_EVERY_S = 60.0
 @dataclass
 class Grid:
     """What to sweep. algos: algorithm or variant names (VARIANTS, or `variants`' own); envs: task
-    ids, each optionally with its own preset (None: `config`); seeds: the run seeds; steps: total
+    ids, each optionally with its own preset (a path) or its own keys over `config` (a mapping, read
+    as part of the preset: keys the trial's algorithm does not read are dropped); seeds: the run seeds; steps: total
     env steps per run (None: the preset's); config: the base preset; sets: keys for every trial;
     vary: key -> values, one trial per combination; variants: extra named variants (name -> keys)."""
 
     algos: list[str] = field(default_factory=lambda: ["as-sac"])
-    envs: dict[str, Path | None] = field(default_factory=dict)  # empty: the preset's env
+    envs: dict[str, Path | dict[str, Any] | None] = field(default_factory=dict)  # empty: the preset's env
     seeds: list[int] = field(default_factory=lambda: [0])
     steps: int | None = None
     config: Path | None = None
@@ -149,7 +150,8 @@ def load_grid(path: Path) -> Grid:
 
         config: configs/pendulum.yaml      # base preset (paths relative to the working directory)
         algos: [sac, as-sac, as-sac-ar]    # algorithms or variant names
-        envs: [Pendulum-v1]                # or {Hopper-v5: configs/mujoco-cpu.yaml, ...}
+        envs: [Pendulum-v1]                # or {Hopper-v5: configs/mujoco-cpu.yaml, ...}: a preset per env,
+                                           # or {Walker2d-v5: {total_steps: 300000}, ...}: keys over `config` per env
         seeds: 5                           # a count, a list or '0-4'
         steps: 200000
         set: {eval_interval: 5000}         # every trial
@@ -167,7 +169,7 @@ def load_grid(path: Path) -> Grid:
     if "envs" in document:
         envs = document["envs"]
         if isinstance(envs, dict):
-            grid.envs = {str(e): None if p is None else Path(p) for e, p in envs.items()}
+            grid.envs = {str(e): None if p is None else dict(p) if isinstance(p, dict) else Path(p) for e, p in envs.items()}
         else:
             grid.envs = {str(e): None for e in _as_list(envs, "envs", path)}
     if "seeds" in document:
@@ -269,7 +271,7 @@ def plan_sweep(grid: Grid, out: Path) -> list[Trial]:
         fixed = {**_variant_keys(variant, grid), "env": env, "seed": seed, **({"total_steps": grid.steps} if grid.steps else {}),
                  **grid.sets, **varied, "progress": False}
         try:
-            preset = _preset(env_preset, presets) if env_preset is not None else base
+            preset = _preset(env_preset, presets) if isinstance(env_preset, Path) else {**base, **(env_preset or {})}
             flat, _ = compose_preset(preset, fixed)
             config = RunConfig.from_flat(flat)
         except ConfigError as exc:

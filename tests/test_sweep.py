@@ -179,3 +179,21 @@ def test_ray_runtime_trials_each_get_their_placement_group(tmp_path, ray_local):
     spans = sorted((min(e["time"] for e in events if e["trial"] == t.name), max(e["time"] for e in events if e["trial"] == t.name))
                    for t in trials)
     assert spans[0][1] <= spans[1][0] + 1.5  # the second waited for the first's placement group (journal polling: ~1 s)
+
+
+def test_a_grid_gives_each_env_its_own_keys_over_the_preset(tmp_path):
+    from afterstate_rl.distributed.sweep import load_grid
+    from afterstate_rl.learners.mbpo import ROLLOUT_SCHEDULES
+
+    grid = load_grid(ROOT / "configs" / "sweeps" / "mbpo-paper.yaml")
+    grid.config = ROOT / grid.config
+    grid.algos = [*grid.algos, "sac"]  # a trial that reads none of MBPO's keys: the per-env ones are dropped, not refused
+    trials = {t.name: t for t in plan_sweep(grid, tmp_path / "out")}
+    budgets = {"Hopper-v5": 125_000, "Walker2d-v5": 300_000, "HalfCheetah-v5": 400_000, "Ant-v5": 300_000}
+    for env, steps in budgets.items():
+        mbpo = trials[f"mbpo-{env}-s0"].config
+        assert mbpo.task.env == env and mbpo.runtime.total_steps == steps
+        assert tuple(mbpo.algo.rollout_schedule) == ROLLOUT_SCHEDULES[env]  # the original's schedule, as the code's table
+        assert mbpo.runtime.updates_per_step == 20 and mbpo.algo.rollout_batch_size == 100_000  # the preset's, kept
+        sac = trials[f"sac-{env}-s0"].config
+        assert sac.runtime.total_steps == steps and sac.algo.rollout_schedule is None
