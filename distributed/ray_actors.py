@@ -51,7 +51,7 @@ from afterstate_rl.distributed.resources import ResourceError, current_learner_d
 from afterstate_rl.envs import Chunk, task_kind
 from afterstate_rl.learners import Batch, configure_torch, make_model_learner, make_policy, make_policy_learner
 from afterstate_rl.learners.batch import FIELDS
-from afterstate_rl.learners.mbpo import MBPOModelLearner, mixed_batch
+from afterstate_rl.learners.mbpo import MBPOModelLearner, mixed_batch, real_rows
 
 MAX_INFLIGHT = 2  # outstanding calls per producer or consumer: back-pressure, not a full object store
 WEIGHT_POLL_S = 0.2  # consumers ask the WeightStore for a newer version at most this often
@@ -408,8 +408,7 @@ class LearnerActor:
             self.learner.updates = self.restored_updates + self.lost_updates[1]
             replay.rebase.remote(role)
         self.model_weights = Subscription(store, "model") if "model" in self.learner.needs else None
-        self.real_rows = int(config.algo.batch_size * config.algo.real_ratio)
-        self.imagined_rows = config.algo.batch_size - self.real_rows
+        self.real_rows = real_rows(config.algo)  # MBPO's policy batches: the rest are imagined
         self.model_version = -1  # model updates of the model the policy learner imagines with
         self.lag_sum, self.lag_count, self.lag_max = 0, 0, 0
         self.losses: dict[str, float] = {}
@@ -456,7 +455,8 @@ class LearnerActor:
         """A ref to sample_batches stacked batches of imagined rows (MBPO), or None."""
         if self.model_learner is None:
             return None
-        return self.model_learner.sample_imagined.remote(self.imagined_rows, self.config.runtime.sample_batches)
+        imagined_rows = self.config.algo.batch_size - self.real_rows
+        return self.model_learner.sample_imagined.remote(imagined_rows, self.config.runtime.sample_batches)
 
     def _imagined(self, ref: Any) -> list[Batch | None] | None:
         """The imagined batches of `ref` (one None per real batch without MBPO), waiting while the
@@ -590,7 +590,7 @@ class MBPOModelActor:
     def run(self) -> int:
         configure_torch(1)  # this method's thread, not the constructor's, does the work
         if self.learner.trained_at >= 0:  # a resumed or restarted ensemble: mbpo-as's policy learner imagines with it from the start
-            self.store.publish.remote("model", self.learner.updates, to_cpu(self.learner.weights()))
+            self.store.publish.remote("model", self.learner.updates, self.snapshot["ensemble"])
         while not self._stop.is_set():
             start = time.perf_counter()
             self.inserted, contents = ray.get(self.replay.contents.remote(self._next_fit_at()))
@@ -601,9 +601,9 @@ class MBPOModelActor:
             begun, cpu_start = time.perf_counter(), time.thread_time()
             self.clock.blocked += begun - start
             metrics = self.learner.fit_and_rollout(contents, self.inserted)
-            snapshot = to_cpu(self.learner.state_dict())
+            snapshot = to_cpu(self.learner.state_dict())  # its "ensemble" part: the ensemble's weights, scaler and elites
             version = self.learner.updates
-            self.store.publish.remote("model", version, to_cpu(self.learner.weights()))
+            self.store.publish.remote("model", version, snapshot["ensemble"])
             self.store.publish.remote("model_state", version, snapshot)
             with self._lock:
                 self.snapshot, self.losses = snapshot, metrics

@@ -149,11 +149,10 @@ class RayRuntime:
             return {**RESTART, "num_cpus": getattr(rt, f"{role}_learner_cpus"), "num_gpus": getattr(rt, f"{role}_learner_gpus"),
                     **({"scheduling_strategy": placed(f"{role} learner")} if placed else {})}
 
-        self.learners = {}
         if c.algo.mbpo:  # the model learner first: the policy learner samples its model buffer
-            self.learners["model"] = MBPOModelActor.options(**learner_options("model")).remote(flat, self.replay, self.store)
-            self.learners["policy"] = LearnerActor.options(**learner_options("policy")).remote(
-                "policy", flat, self.replay, self.store, self.learners["model"])
+            model = MBPOModelActor.options(**learner_options("model")).remote(flat, self.replay, self.store)
+            self.learners = {"model": model, "policy": LearnerActor.options(**learner_options("policy")).remote(
+                "policy", flat, self.replay, self.store, model)}
         else:
             self.learners = {role: LearnerActor.options(**learner_options(role)).remote(role, flat, self.replay, self.store)
                              for role in self.roles}

@@ -133,6 +133,12 @@ class ModelBuffer:
             self.add(**{f: rows[f].to(self.device) for f in FIELDS})
 
 
+def real_rows(config: AlgoConfig) -> int:
+    """Real rows in each policy batch: int(B · real_ratio), the original's int(256 · 0.05) = 12;
+    the other B − that many are imagined."""
+    return int(config.batch_size * config.real_ratio)
+
+
 def mixed_batch(real: Batch, imagined: Batch | None, real_rows: int) -> Batch:
     """A policy batch: the first `real_rows` rows of `real`, then the rows of `imagined` (the
     model buffer's), all of `real` when there are no imagined rows yet. Both on one device."""
@@ -153,10 +159,8 @@ class RealReplay(Protocol):
 class MBPOModelLearner:
     """MBPO's model side: the Gaussian ensemble and its fits, the rollout-length schedule, and the
     model buffer its branched rollouts fill. It rolls out with `actor` (the policy learner's own
-    in one process; an acting copy that loads the published weights under Ray) and publishes the
-    ensemble's weights as "model" (mbpo-as's policy learner imagines with them)."""
-
-    publishes = "model"
+    in one process; an acting copy that loads the published weights under Ray). Its state's
+    "ensemble" part is what mbpo-as's policy learner imagines with (published as "model" under Ray)."""
 
     def __init__(self, config: AlgoConfig, obs_dim: int, act_dim: int, task: TaskSpec, actor: GaussianActor,
                  device: str | torch.device = "cpu", ensemble: GaussianEnsemble | None = None) -> None:
@@ -242,10 +246,6 @@ class MBPOModelLearner:
         with self.buffer_lock:
             return self.model_buffer.sample(rows) if len(self.model_buffer) else None
 
-    def weights(self) -> dict:
-        """What mbpo-as's policy learner imagines with: the ensemble (scaler and elites included)."""
-        return self.ensemble.state_dict()
-
     def state_dict(self) -> dict:
         """Ensemble (weights, scaler, elites, optimiser), model buffer and counters: tensors and
         plain containers only. The model buffer is saved whole, so a resumed run draws from the
@@ -280,7 +280,7 @@ class MBPOAgent:
         self.policy_learner = PolicyLearner(config, (obs_dim,), act_dim, task, ensemble if config.afterstate else None, self.device)
         self.policy: Policy = self.policy_learner.policy
         self.model_learner = MBPOModelLearner(config, obs_dim, act_dim, task, self.policy.actor, self.device, ensemble)
-        self.real_rows = int(config.batch_size * config.real_ratio)  # the original's int(256 · 0.05) = 12
+        self.real_rows = real_rows(config)
 
     def after_collect(self, replay: RealReplay, env_step: int) -> Metrics:
         """Every `model_train_every` env steps (and the first time it is called): fit the ensemble
@@ -323,4 +323,4 @@ class MBPOAgent:
 
 
 __all__ = ["DEFAULT_ROLLOUT_SCHEDULE", "MBPOAgent", "MBPOModelLearner", "ModelBuffer", "ROLLOUT_SCHEDULES", "make_ensemble",
-           "mixed_batch", "model_buffer_capacity", "rollout_length", "rollout_schedule"]
+           "mixed_batch", "model_buffer_capacity", "real_rows", "rollout_length", "rollout_schedule"]
