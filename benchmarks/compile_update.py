@@ -1,0 +1,62 @@
+"""torch.compile of a whole update against eager, one torch thread, HalfCheetah shapes, batch 256.
+
+The compiled contender wraps `PolicyLearner._update` and `ModelLearner.update` (everything an
+update does after sampling) in torch.compile. The Adam steps stay eager: dynamo cannot trace
+`FusedAdam`'s direct call of the fused kernel. Both contenders run the same replay, and their rounds
+interleave (`throughput.interleaved_medians`), as throughput.py's do.
+
+    python benchmarks/compile_update.py [--algo as-sac] [--updates 200] [--rounds 3] [--mode default]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+from throughput import BATCH, agent_and_replay, interleaved_medians, random_transitions
+
+from afterstate_rl.learners.optim import FusedAdam, configure_torch
+
+
+def contender(algo: str, data: dict, compiled: bool, mode: str):
+    agent, replay = agent_and_replay(algo, data)
+    if compiled:
+        kw = {} if mode == "default" else {"mode": mode}
+        learner = agent.policy_learner
+        learner._update = torch.compile(learner._update, **kw)
+        if agent.model_learner is not None:
+            agent.model_learner.update = torch.compile(agent.model_learner.update, **kw)
+    rng = np.random.default_rng(0)
+
+    def run(n: int) -> float:
+        start = time.perf_counter()
+        for _ in range(n):
+            agent.update(replay.sample(BATCH, rng))
+        return n / (time.perf_counter() - start)
+
+    start = time.perf_counter()
+    run(30)  # compiles here
+    return run, time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", default="as-sac")
+    parser.add_argument("--updates", type=int, default=200)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--mode", default="default", help="torch.compile mode")
+    args = parser.parse_args()
+    configure_torch(1)
+    FusedAdam.step = torch._dynamo.disable(FusedAdam.step)  # eager inside compiled code; the eager contender is unaffected
+    data = random_transitions(20_000)
+    eager, _ = contender(args.algo, data, False, args.mode)
+    compiled, warmup_s = contender(args.algo, data, True, args.mode)
+    rates = interleaved_medians({"eager": eager, "compiled": compiled}, args.updates, args.rounds)
+    print(f"{args.algo}: eager {rates['eager']['median']:.1f} updates/s, compiled ({args.mode}) {rates['compiled']['median']:.1f} "
+          f"({rates['compiled']['median'] / rates['eager']['median']:.2f}x), first 30 compiled updates {warmup_s:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
