@@ -33,17 +33,16 @@ COPIED = ("config.yaml", "metrics.parquet", "checkpoints")
 def probe(run_dir: Path, batches: int, seed: int = 0) -> dict[str, float] | None:
     """Mean of `gradient_stats` over `batches` replayed batches of 32, at the run's last checkpoint;
     None for a run of a plain baseline (no model to imagine with)."""
+    config = RunConfig.from_flat({**read_yaml_config(run_dir / "config.yaml"), "total_steps": 10**9, "progress": False})  # resumable past its end
+    if not config.algo.afterstate:
+        return None
     with tempfile.TemporaryDirectory() as tmp:
         copy = Path(tmp) / run_dir.name
         copy.mkdir()
         for name in COPIED:
             source = run_dir / name
             (shutil.copytree if source.is_dir() else shutil.copy)(source, copy / name)
-        flat = read_yaml_config(copy / "config.yaml")
-        config = RunConfig.from_flat({**flat, "total_steps": 10**9, "progress": False})  # resumable past its end
         runtime = LocalRuntime(config, copy, resume=True)
-        if not config.algo.afterstate:
-            return None
         spec = task_kind(config.task).spec
         learner, rng = runtime.agent.policy_learner, np.random.default_rng(seed)
         rows = [gradient_stats(learner, runtime.replay.sample(32, rng).to(learner.device).obs, spec) for _ in range(batches)]
