@@ -17,17 +17,20 @@ import numpy as np
 import torch
 from throughput import BATCH, agent_and_replay, interleaved_medians, random_transitions
 
-from afterstate_rl.learners.optim import FusedAdam, configure_torch
+from afterstate_rl.learners.optim import configure_torch
 
 
 def contender(algo: str, data: dict, compiled: bool, mode: str):
     agent, replay = agent_and_replay(algo, data)
     if compiled:
         kw = {} if mode == "default" else {"mode": mode}
-        learner = agent.policy_learner
+        learner, model_learner = agent.policy_learner, agent.model_learner
+        optimizers = [*learner.optimizers().values(), *([model_learner.opt] if model_learner is not None else [])]
+        for opt in optimizers:  # eager inside the compiled code: dynamo cannot trace FusedAdam's direct kernel call
+            opt.step = torch._dynamo.disable(opt.step)
         learner._update = torch.compile(learner._update, **kw)
-        if agent.model_learner is not None:
-            agent.model_learner.update = torch.compile(agent.model_learner.update, **kw)
+        if model_learner is not None:
+            model_learner.update = torch.compile(model_learner.update, **kw)
     rng = np.random.default_rng(0)
 
     def run(n: int) -> float:
@@ -49,7 +52,6 @@ def main() -> None:
     parser.add_argument("--mode", default="default", help="torch.compile mode")
     args = parser.parse_args()
     configure_torch(1)
-    FusedAdam.step = torch._dynamo.disable(FusedAdam.step)  # eager inside compiled code; the eager contender is unaffected
     data = random_transitions(20_000)
     eager, _ = contender(args.algo, data, False, args.mode)
     compiled, warmup_s = contender(args.algo, data, True, args.mode)
