@@ -1,12 +1,17 @@
-"""The PaintGym world model (cVAE) on its own: update time and next-canvas error, by decoder.
+"""The PaintGym world model (cVAE) on its own: update time and next-canvas error, by decoder and loss.
 
 Collects transitions of random strokes from PaintGym (64×64, the synthetic targets, 16 envs),
-keeps the last 512 as a held-out set, trains each decoder variant for the same number of ELBO
-updates at batch 32 on one thread, and reports seconds per update and per imagination
-(decoder forward, batch 32), and the held-out next-canvas mean squared error of the
-deterministic prediction (z = 0) — the model quality a faster decoder must not give up.
+keeps the last 512 as a held-out set, trains each decoder (`--variants`) with each loss
+(`--objectives`: the hybrid objective or the ELBO alone) for the same number of updates at
+batch 32 on one thread, and reports seconds per update and per imagination (decoder forward,
+batch 32), and, at each quarter of the updates, on the held-out set:
+  - the next-canvas mean squared error of the deterministic prediction (z = 0), what
+    imagination uses: the model quality a faster decoder must not give up;
+  - the same error decoding the posterior mean (z from q, which sees the next canvas);
+  - the posterior's KL to the prior, in nats: how much of the stroke z carries.
 
-    python benchmarks/paint_model.py --updates 600 --json benchmarks/results/paint_model.json
+    python benchmarks/paint_model.py --updates 2400 --json benchmarks/results/paint_model_objectives.json
+    python benchmarks/paint_model.py --variants full stroke --objectives elbo --updates 600
 """
 
 from __future__ import annotations
@@ -23,14 +28,29 @@ from afterstate_rl.distributed import RunConfig, make_replay
 from afterstate_rl.envs import task_kind
 from afterstate_rl.learners import configure_torch
 from afterstate_rl.learners.model_learner import ModelLearner
-from afterstate_rl.learners.paint_model import PaintWorldModel
+from afterstate_rl.learners.paint_model import MAPS, OBJECTIVES, PaintWorldModel
+
+
+@torch.no_grad()
+def held_out_errors(model: PaintWorldModel, held) -> dict[str, float]:
+    """Next-canvas MSE at z = 0 and at the posterior mean, and the posterior's KL (nats per transition)."""
+    canvas, next_canvas = held.obs[:, :3], held.next_obs[:, :3]
+    stats = model.posterior_head(torch.cat([model.posterior(torch.cat([canvas, next_canvas], 1)), held.action], -1))
+    mean, log_var = stats.chunk(2, -1)
+    log_var = log_var.clamp(-10.0, 10.0)
+    return {
+        "canvas_mse": float((model.next_obs(held.obs, held.action)[:, :3] - next_canvas).pow(2).mean()),
+        "posterior_mean_mse": float((model._decode(mean, canvas, held.action) - next_canvas).pow(2).mean()),
+        "kl_nats": float(0.5 * (mean.pow(2) + log_var.exp() - 1.0 - log_var).sum(1).mean()),
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--updates", type=int, default=600)
     parser.add_argument("--steps", type=int, default=250, help="vector steps of random strokes to collect (16 envs each)")
-    parser.add_argument("--variants", nargs="+", default=["full", "stroke"], choices=["full", "stroke"])
+    parser.add_argument("--variants", nargs="+", default=["stroke"], choices=list(MAPS))
+    parser.add_argument("--objectives", nargs="+", default=["elbo", "hybrid"], choices=list(OBJECTIVES))
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     configure_torch(1)
@@ -46,29 +66,38 @@ def main() -> None:
     test.add(type(chunk)({k: v[n - held:] for k, v in chunk.rows.items()}, chunk.lanes, chunk.source))
     held_batch = test.sample(held, np.random.default_rng(1)).to("cpu")
     results = {"date": time.strftime("%Y-%m-%d"), "transitions": n, "held_out": held, "updates": args.updates, "variants": {}}
+    unchanged = float((held_batch.obs[:, :3] - held_batch.next_obs[:, :3]).pow(2).mean())
+    results["mse_of_predicting_no_change"] = unchanged
     for maps_at in args.variants:
-        torch.manual_seed(0)
-        model = PaintWorldModel(kind.obs_shape, kind.act_dim, config.task.max_episode_steps, maps_at=maps_at)
-        learner = ModelLearner(model, config.algo.model_lr, "cpu")
-        rng = np.random.default_rng(0)
-        batches = [train.sample(32, rng).to("cpu") for _ in range(args.updates)]
-        start = time.perf_counter()
-        for batch in batches:
-            learner.update(batch)
-        per_update = (time.perf_counter() - start) / args.updates
-        with torch.no_grad():
-            predicted = model.next_obs(held_batch.obs, held_batch.action)[:, :3]
-            mse = float((predicted - held_batch.next_obs[:, :3]).pow(2).mean())
-            unchanged = float((held_batch.obs[:, :3] - held_batch.next_obs[:, :3]).pow(2).mean())
-            obs32, act32 = held_batch.obs[:32], held_batch.action[:32]
-            start = time.perf_counter()
-            for _ in range(20):
-                model.next_obs(obs32, act32)
-            imagine = (time.perf_counter() - start) / 20
-        row = {"update_s": per_update, "imagine_s": imagine, "held_out_canvas_mse": mse, "mse_of_predicting_no_change": unchanged}
-        results["variants"][maps_at] = row
-        print(f"decoder {maps_at}: {per_update:.3f} s/update, {imagine:.4f} s/imagination (batch 32), "
-              f"held-out next-canvas MSE {mse:.5f} (predicting no change: {unchanged:.5f})", flush=True)
+        for objective in args.objectives:
+            torch.manual_seed(0)
+            model = PaintWorldModel(kind.obs_shape, kind.act_dim, config.task.max_episode_steps, maps_at=maps_at, objective=objective)
+            learner = ModelLearner(model, config.algo.model_lr, "cpu")
+            rng = np.random.default_rng(0)
+            batches = [train.sample(32, rng).to("cpu") for _ in range(args.updates)]
+            curve, seconds = [], 0.0
+            for quarter in range(4):
+                start = time.perf_counter()
+                for batch in batches[quarter * args.updates // 4 : (quarter + 1) * args.updates // 4]:
+                    learner.update(batch)
+                seconds += time.perf_counter() - start
+                curve.append({"updates": learner.updates, **held_out_errors(model, held_batch)})
+            with torch.no_grad():
+                obs32, act32 = held_batch.obs[:32], held_batch.action[:32]
+                start = time.perf_counter()
+                for _ in range(20):
+                    model.next_obs(obs32, act32)
+                imagine = (time.perf_counter() - start) / 20
+            final = curve[-1]
+            row = {"update_s": seconds / args.updates, "imagine_s": imagine, "held_out_canvas_mse": final["canvas_mse"],
+                   "mse_of_predicting_no_change": unchanged, "curve": curve}
+            results["variants"][f"{maps_at}/{objective}"] = row
+            print(f"decoder {maps_at}, loss {objective}: {row['update_s']:.3f} s/update, {imagine:.4f} s/imagination (batch 32), "
+                  f"held-out next-canvas MSE {final['canvas_mse']:.5f} (posterior mean {final['posterior_mean_mse']:.5f}, "
+                  f"KL {final['kl_nats']:.1f} nats; predicting no change: {unchanged:.5f})", flush=True)
+            for point in curve:
+                print(f"  {point['updates']:6d} updates: z = 0 {point['canvas_mse']:.5f}, posterior mean {point['posterior_mean_mse']:.5f}, "
+                      f"KL {point['kl_nats']:.1f}", flush=True)
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
 

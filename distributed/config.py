@@ -333,7 +333,7 @@ def _unused_settings(task: TaskConfig, algo: AlgoConfig) -> list[tuple[dict[str,
               (_RECSIM_KEYS, task, task.is_recsim, "env afterstate_rl/RecSim-v0"),
               (("fp32_precision",), algo, not algo.discrete,
                "the actor-critics' policy and model learners (sac, td3, ddpg, their as- forms, mbpo's SAC updates)"),
-              (("model_maps", "reward_model"), algo, task.is_paint and algo.learned_models,
+              (("model_maps", "model_objective", "reward_model"), algo, task.is_paint and algo.learned_models,
                "the learned PaintGym world model (as-* algorithms, models=learned, on afterstate_rl/PaintGym-v0)")]
     unused = []
     for keys, section, applies, readers in groups:

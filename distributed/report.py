@@ -19,8 +19,10 @@ What a report folder holds (`write_report`):
 Labels (`variant_label`) come from each run's config.yaml: the algorithm in capitals, and for
 afterstate algorithms a suffix for each setting that differs from the paper's "Ours" (state and
 afterstate input, learned models, no reward term in the actor): -SingleInput / -Latent
-(critic_input), -AR (reward_in_actor), -GT (models), -ValueTerm (imagined_termination=value).
-A key missing from an older config.yaml takes AlgoConfig's default.
+(critic_input), -AR (reward_in_actor), -GT (models), -RewardNet (reward_model=learned), -ELBO
+(PaintGym's cVAE trained on the ELBO alone, model_objective=elbo), -ValueTerm
+(imagined_termination=value). A key missing from an older config.yaml takes AlgoConfig's
+default, except model_objective: a PaintGym run from before the key existed trained on the ELBO.
 
 Standard deviations over seeds are population ones (numpy's ddof=0), as every table of
 BENCHMARKS.md. Bad input is skipped with a note naming the folder, never silently: a folder with
@@ -48,7 +50,7 @@ import torch
 from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, load_agent_state
 from afterstate_rl.distributed.config import ConfigError, read_yaml_config
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, read_run_config
-from afterstate_rl.envs import TASKS, TaskConfig, task_kind
+from afterstate_rl.envs import TASKS, TaskConfig, paint, task_kind
 from afterstate_rl.learners import AlgoConfig, build
 
 FAMILIES = ("sac", "td3", "ddpg", "dqn")  # table column order; other families follow, alphabetically
@@ -90,8 +92,11 @@ def variant_label(flat: dict[str, Any]) -> str:
         suffixes.append("AR")
     if _algo_setting(flat, "models") == "ground-truth":
         suffixes.append("GT")
-    elif _algo_setting(flat, "reward_model") == "learned":  # PaintGym's learned f_rew (D.3); exact, from the predicted canvas, by default
-        suffixes.append("RewardNet")
+    else:
+        if _algo_setting(flat, "reward_model") == "learned":  # PaintGym's learned f_rew (D.3); exact, from the predicted canvas, by default
+            suffixes.append("RewardNet")
+        if flat.get("env") == paint.ENV_ID and flat.get("model_objective", "elbo") == "elbo":
+            suffixes.append("ELBO")
     if _algo_setting(flat, "imagined_termination") == "value":
         suffixes.append("ValueTerm")
     return "-".join([label, *suffixes])

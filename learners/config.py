@@ -12,6 +12,7 @@ MODELS = ("learned", "ground-truth")
 IMAGINED_TERMINATIONS = ("known", "value")
 ENCODERS = ("small", "resnet18")  # conv encoders for image observations (conv_networks)
 MODEL_MAPS = ("stroke", "full")  # PaintWorldModel decoders (learners/paint_model.py)
+MODEL_OBJECTIVES = ("hybrid", "elbo")  # PaintWorldModel losses: Sohn et al.'s hybrid, or the ELBO alone
 FP32_PRECISIONS = ("ieee", "bf16")  # torch's names (torch.backends.mkldnn.matmul.fp32_precision)
 REWARD_MODELS = ("exact", "learned")  # PaintWorldModel f_rew: the task's reward of the predicted canvas, or a learned net
 
@@ -100,6 +101,7 @@ class AlgoConfig:
     model_retain_epochs: int = 1  # the model buffer holds this many epochs of rollouts
     real_ratio: float = 0.05  # share of real transitions in each policy batch
     model_maps: str = "stroke"  # PaintGym's cVAE decoder: "stroke" (opacity by pixel shuffle, one colour) or the first, "full"
+    model_objective: str = "hybrid"  # PaintGym's cVAE loss: "hybrid" (ELBO + the z = 0 prediction's BCE) or "elbo"
     reward_model: str = "exact"  # PaintGym's f_rew: "exact" (the task's reward of the predicted canvas) or "learned" (D.3)
     # How the policy and model learners' float32 matmuls and convolutions compute: "ieee" exactly,
     # or "bf16" (CPU only: oneDNN rounds their inputs to bfloat16 and accumulates in float32, on AMX /
@@ -118,6 +120,7 @@ class AlgoConfig:
         _check_choice("imagined_termination", self.imagined_termination, IMAGINED_TERMINATIONS)
         _check_choice("encoder", self.encoder, ENCODERS)
         _check_choice("model_maps", self.model_maps, MODEL_MAPS)
+        _check_choice("model_objective", self.model_objective, MODEL_OBJECTIVES)
         _check_choice("reward_model", self.reward_model, REWARD_MODELS)
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")

@@ -16,10 +16,16 @@ State planes (B, 7, H, W): canvas C, target I, step plane (envs.paint.observatio
     from (z, a) to the 8×-downsampled map, a convolution and three nearest-upsampling
     convolutions (64, 32, 16, 8 channels), then a 3×3 convolution that also sees C, to an
     opacity map A and a per-pixel colour map k.
-- Loss: BCE(Ĉ₁, C₁) (canvas values in [0, 1]) + β·KL(q ‖ N(0, I)), summed over pixels and
-  averaged over the batch, as a VAE's ELBO.
 - Prediction (imagination) decodes the prior mean z = 0, so f_trans is deterministic and
   differentiable in a. The target plane is copied, the step plane advances one step.
+- Loss (`objective`), each term summed over pixels and averaged over the batch:
+  "hybrid" (default): Sohn et al. (2015)'s hybrid objective, the ELBO plus the reconstruction of
+    the prediction pipeline itself, BCE(Ĉ₁(z = 0), C₁) (their Sec. 4.3: the recognition network
+    q sees C₁, which prediction never has, and a decoder trained on q's samples alone predicts
+    badly from the prior). Measured (benchmarks/paint_model.py): with the ELBO alone z carries
+    ~16 nats of the stroke, and the z = 0 prediction's error stops falling at half the
+    no-change error, while the posterior's reconstruction keeps improving.
+  "elbo": BCE(Ĉ₁(z ~ q), C₁) + β·KL(q ‖ N(0, I)) alone, the earlier objective.
 - f_rew (`reward_model`):
   "exact" (default): the task's reward of the predicted canvas (exact L2, or the current WGAN
     discriminator's). The reward is a known function of (C, C₁, I), so only the dynamics are
@@ -40,19 +46,22 @@ from afterstate_rl.envs.paint import STROKE_DIM, next_planes, planes_transition_
 
 
 MAPS = ("stroke", "full")  # the decoders (module docstring)
+OBJECTIVES = ("hybrid", "elbo")  # the losses (module docstring)
 
 
 class PaintWorldModel(nn.Module):
     def __init__(self, obs_shape: tuple[int, ...], act_dim: int, episode_steps: int | None, latent: int = 32,
                  width: int = 32, kl_weight: float = 1.0, transition_reward=None, maps_at: str = "stroke",
-                 reward_net: nn.Module | None = None) -> None:
+                 reward_net: nn.Module | None = None, objective: str = "hybrid") -> None:
         super().__init__()
         channels, size, _ = obs_shape
         if channels != 7 or size % 8:
             raise ValueError(f"PaintWorldModel needs PaintGym planes (7, S, S) with S a multiple of 8, got {obs_shape}")
         if episode_steps is None:
             raise ValueError("PaintWorldModel needs the task's episode length (TaskSpec.episode_steps)")
-        self.episode_steps = episode_steps
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+        self.episode_steps, self.objective = episode_steps, objective
         # (obs, next obs) -> reward: the exact L2 reward, or the task's learned one (PaintGym's WGAN)
         self.transition_reward = transition_reward or planes_transition_reward
         # (obs, action) -> (1, B): the learned f_rew of reward_model="learned", else None
@@ -122,16 +131,30 @@ class PaintWorldModel(nn.Module):
         mean, log_var = stats.chunk(2, -1)
         log_var = log_var.clamp(-10.0, 10.0)
         z = mean + torch.randn_like(mean) * (0.5 * log_var).exp()
-        predicted = self._decode(z, canvas, action).clamp(1e-6, 1 - 1e-6)
         batch = obs.shape[0]
-        reconstruction = F.binary_cross_entropy(predicted, next_canvas, reduction="sum") / batch
         kl = 0.5 * (mean.pow(2) + log_var.exp() - 1.0 - log_var).sum() / batch
-        with torch.no_grad():
-            mse = (self.next_obs(obs, action)[:, :3] - next_canvas).pow(2).mean()
-        metrics = {"dynamics_loss": reconstruction.detach(), "kl": kl.detach(), "canvas_mse": mse}
+        if self.objective == "hybrid":  # the posterior sample and the prediction (z = 0, what imagination decodes) in one pass
+            decoded = self._decode(torch.cat([z, torch.zeros_like(z)]), canvas.repeat(2, 1, 1, 1), action.repeat(2, 1))
+            reconstructed, predicted = decoded[:batch], decoded[batch:]
+            prediction_loss = self._bce(predicted, next_canvas)
+        else:
+            reconstructed, prediction_loss = self._decode(z, canvas, action), None
+            with torch.no_grad():
+                predicted = self._decode(torch.zeros_like(z), canvas, action)
+        reconstruction = self._bce(reconstructed, next_canvas)
         loss = reconstruction + self.kl_weight * kl
+        metrics = {"dynamics_loss": reconstruction.detach(), "kl": kl.detach()}
+        if prediction_loss is not None:
+            loss = loss + prediction_loss
+            metrics["prediction_loss"] = prediction_loss.detach()
+        metrics["canvas_mse"] = (predicted.detach() - next_canvas).pow(2).mean()
         if self.reward_net is not None:
             reward_loss = F.mse_loss(self.reward_net(obs, action)[0], reward)
             metrics["reward_loss"] = reward_loss.detach()
             loss = loss + reward_loss
         return loss, metrics
+
+    @staticmethod
+    def _bce(predicted: torch.Tensor, canvas: torch.Tensor) -> torch.Tensor:
+        """BCE(Ĉ₁, C₁) summed over pixels, averaged over the batch."""
+        return F.binary_cross_entropy(predicted.clamp(1e-6, 1 - 1e-6), canvas, reduction="sum") / canvas.shape[0]

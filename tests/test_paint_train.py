@@ -320,6 +320,69 @@ def test_stroke_decoder_paints_one_colour_through_its_opacity_onto_the_canvas():
     assert torch.allclose(model.next_obs(planes, action)[:, :3], expected, atol=1e-5)
 
 
+def test_hybrid_cvae_loss_is_the_elbo_plus_the_reconstruction_of_what_imagination_predicts():
+    from torch.nn import functional as F
+
+    from afterstate_rl.learners.paint_model import PaintWorldModel
+
+    torch.manual_seed(0)
+    hybrid = PaintWorldModel((7, 16, 16), 13, episode_steps=10)
+    elbo = PaintWorldModel((7, 16, 16), 13, episode_steps=10, objective="elbo")
+    elbo.load_state_dict(hybrid.state_dict())
+    planes, action = torch.rand(4, 7, 16, 16), torch.rand(4, 13) * 2 - 1
+    after = planes.clone()
+    after[:, :3] = torch.rand(4, 3, 16, 16)
+    torch.manual_seed(1)
+    loss, metrics = hybrid.loss(planes, action, torch.zeros(4), after)
+    torch.manual_seed(1)  # the same posterior sample
+    elbo_loss, elbo_metrics = elbo.loss(planes, action, torch.zeros(4), after)
+    predicted = hybrid.next_obs(planes, action)[:, :3].clamp(1e-6, 1 - 1e-6)
+    prediction_bce = F.binary_cross_entropy(predicted, after[:, :3], reduction="sum") / 4
+    assert torch.allclose(loss, elbo_loss + prediction_bce, rtol=1e-5)
+    assert torch.allclose(metrics["prediction_loss"], prediction_bce, rtol=1e-5) and "prediction_loss" not in elbo_metrics
+    assert torch.allclose(metrics["canvas_mse"], elbo_metrics["canvas_mse"])
+    assert torch.allclose(metrics["canvas_mse"], (hybrid.next_obs(planes, action)[:, :3] - after[:, :3]).pow(2).mean())
+    with pytest.raises(ValueError, match="objective must be one of hybrid, elbo, got 'mse'"):
+        PaintWorldModel((7, 16, 16), 13, episode_steps=10, objective="mse")
+
+
+def test_hybrid_cvae_predicts_the_next_canvas_better_than_the_elbo_alone():
+    """With the ELBO alone the decoder learns to read the stroke from z, which prediction (z = 0)
+    does not have; the hybrid objective trains the prediction itself (benchmarks/paint_model.py)."""
+    from afterstate_rl.distributed import make_replay
+    from afterstate_rl.envs import task_kind
+    from afterstate_rl.learners.model_learner import ModelLearner
+    from afterstate_rl.learners.paint_model import PaintWorldModel
+
+    config = _config(algo="as-ddpg", canvas_size=16)
+    kind = task_kind(config.task)
+    chunk = kind.collector(kind.make_vector(8, 0), 0).collect(None, 40)
+    replay = make_replay(kind.storage(8), len(chunk))
+    replay.add(chunk)
+    held = replay.sample(128, np.random.default_rng(1)).to("cpu")
+    errors = {}
+    for objective in ("elbo", "hybrid"):
+        torch.manual_seed(0)
+        model = PaintWorldModel(kind.obs_shape, kind.act_dim, config.task.max_episode_steps, objective=objective)
+        learner, rng = ModelLearner(model, 1e-3), np.random.default_rng(0)
+        for _ in range(150):
+            learner.update(replay.sample(32, rng).to("cpu"))
+        with torch.no_grad():
+            errors[objective] = float((model.next_obs(held.obs, held.action)[:, :3] - held.next_obs[:, :3]).pow(2).mean())
+    assert errors["hybrid"] < 0.8 * errors["elbo"], errors
+
+
+def test_report_labels_elbo_trained_paint_models_and_reads_older_runs_as_elbo():
+    from afterstate_rl.distributed.report import variant_label
+
+    paint = {"algo": "as-ddpg", "env": "afterstate_rl/PaintGym-v0", "reward_in_actor": False}
+    assert variant_label({**paint, "model_objective": "hybrid"}) == "AS-DDPG"
+    assert variant_label({**paint, "model_objective": "elbo"}) == "AS-DDPG-ELBO"
+    assert variant_label(paint) == "AS-DDPG-ELBO"  # a config.yaml from before model_objective existed
+    assert variant_label({**paint, "models": "ground-truth"}) == "AS-DDPG-GT"  # no cVAE to train
+    assert variant_label({"algo": "as-sac", "env": "Hopper-v5", "reward_in_actor": False}) == "AS-SAC"
+
+
 def test_learned_reward_model_regresses_the_replayed_reward_and_is_what_imagination_returns(tmp_path):
     from afterstate_rl.distributed.report import variant_label
     from afterstate_rl.learners.model_learner import ModelLearner
