@@ -5,6 +5,11 @@ warm-up) the whole `Agent.update`, the model update (cVAE ELBO step), the policy
 actor + targets) and their parts, on the same batch. `--set` changes preset keys (e.g.
 model_maps=full, the first decoder), so variants are measured in one process, side by side.
 
+Beside the times, the floating-point work of one whole update (torch.utils.flop_counter: the
+convolutions, their backward passes and the matmuls) and the rate of a 2048×2048 float32 matmul
+on the same thread: the update's work divided by that rate is what the update would take if
+every operator ran at this core's matmul speed, a floor no exact float32 change can beat.
+
     python benchmarks/paint_update.py --json benchmarks/results/paint_update.json
     python benchmarks/paint_update.py --set model_maps=full
 """
@@ -73,7 +78,11 @@ def timings(overrides: dict[str, str], n: int, repeats: int) -> dict[str, float]
     }
     if model is None:
         parts = {k: v for k, v in parts.items() if not k.startswith("model")}
-    result = {}
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        agent.update(batch)
+    result = {"gflop per whole update": counter.get_total_flops() / 1e9}
     for name, fn in parts.items():
         fn()
         best = float("inf")
@@ -84,6 +93,19 @@ def timings(overrides: dict[str, str], n: int, repeats: int) -> dict[str, float]
             best = min(best, (time.perf_counter() - start) / n)
         result[name] = best
     return result
+
+
+def sgemm_gflops(side: int = 2048, calls: int = 10) -> float:
+    """GFLOP/s of a float32 side × side matmul, best of 3 rounds of `calls`."""
+    a, b = torch.randn(side, side), torch.randn(side, side)
+    a @ b
+    best = float("inf")
+    for _ in range(3):
+        start = time.perf_counter()
+        for _ in range(calls):
+            a @ b
+        best = min(best, (time.perf_counter() - start) / calls)
+    return 2 * side**3 / best / 1e9
 
 
 def main() -> None:
@@ -97,13 +119,20 @@ def main() -> None:
 
     configure_torch(1)
     variants = [dict(item.split("=", 1) for item in group) for group in (args.set or [[]])]
-    results = {"date": time.strftime("%Y-%m-%d"), "threads": 1, "variants": []}
+    results = {"date": time.strftime("%Y-%m-%d"), "threads": 1, "sgemm_gflops": sgemm_gflops(), "variants": []}
+    print(f"float32 matmul 2048x2048 on this thread: {results['sgemm_gflops']:.0f} GFLOP/s")
     for overrides in variants:
         parts = timings(overrides, args.n, args.repeats)
         results["variants"].append({"overrides": overrides, "seconds": parts})
         print(f"overrides {overrides or 'none (the preset)'}")
+        gflop = parts.pop("gflop per whole update")
         for name, seconds in parts.items():
             print(f"  {name:52s} {seconds:.4f} s")
+        whole = parts["whole update (model + policy)"]
+        floor = gflop / results["sgemm_gflops"]
+        results["variants"][-1].update(gflop_per_update=gflop, achieved_gflops=gflop / whole, floor_s_at_sgemm_rate=floor)
+        print(f"  work: {gflop:.2f} GFLOP per whole update, {gflop / whole:.0f} GFLOP/s achieved; "
+              f"at the matmul rate it would take {floor:.3f} s")
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
 

@@ -13,7 +13,7 @@ IMAGINED_TERMINATIONS = ("known", "value")
 ENCODERS = ("small", "resnet18")  # conv encoders for image observations (conv_networks)
 MODEL_MAPS = ("stroke", "full")  # PaintWorldModel decoders (learners/paint_model.py)
 MODEL_OBJECTIVES = ("hybrid", "elbo")  # PaintWorldModel losses: Sohn et al.'s hybrid, or the ELBO alone
-FP32_PRECISIONS = ("ieee", "bf16")  # torch's names (torch.backends.mkldnn.matmul.fp32_precision)
+FP32_PRECISIONS = ("ieee", "bf16", "autocast-bf16")  # torch's names (torch.backends.mkldnn.matmul.fp32_precision), and autocast
 REWARD_MODELS = ("exact", "learned")  # PaintWorldModel f_rew: the task's reward of the predicted canvas, or a learned net
 
 
@@ -106,7 +106,9 @@ class AlgoConfig:
     # How the policy and model learners' float32 matmuls and convolutions compute: "ieee" exactly,
     # or "bf16" (CPU only: oneDNN rounds their inputs to bfloat16 and accumulates in float32, on AMX /
     # AVX512-BF16; the CPU counterpart of a GPU's TF32). Weights, optimizer state and every other op
-    # stay float32. MBPO's ensemble fits and rollouts and the DQN family compute in ieee.
+    # stay float32. "autocast-bf16" (CPU only, the same instructions): torch.autocast, whose matmul
+    # and convolution outputs and the activations between them are bfloat16 (learners.optim).
+    # MBPO's ensemble fits and rollouts and the DQN family compute in ieee.
     fp32_precision: str = "ieee"
 
     def __post_init__(self) -> None:
@@ -114,8 +116,8 @@ class AlgoConfig:
         _check_choice("critic_input", self.critic_input, CRITIC_INPUTS)
         _check_choice("models", self.models, MODELS)
         _check_choice("fp32_precision", self.fp32_precision, FP32_PRECISIONS)
-        if self.fp32_precision == "bf16" and not cpu_has_bf16():
-            raise ValueError("fp32_precision='bf16' needs a CPU with bfloat16 matrix instructions (AMX or AVX512-BF16), "
+        if self.fp32_precision != "ieee" and not cpu_has_bf16():
+            raise ValueError(f"fp32_precision={self.fp32_precision!r} needs a CPU with bfloat16 matrix instructions (AMX or AVX512-BF16), "
                              "which this one lacks; use 'ieee'")
         _check_choice("imagined_termination", self.imagined_termination, IMAGINED_TERMINATIONS)
         _check_choice("encoder", self.encoder, ENCODERS)

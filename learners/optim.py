@@ -101,9 +101,17 @@ def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
 def fp32_precision(precision: str) -> Iterator[None]:
     """float32 matmuls and convolutions at `precision` inside (AlgoConfig.fp32_precision): "ieee"
     leaves torch as it is; "bf16" lets oneDNN round their inputs to bfloat16, accumulating in
-    float32 (3-4x the sgemm rate on this machine's AMX), and restores the previous setting after."""
+    float32 (3-4x the sgemm rate on this machine's AMX), and restores the previous setting after;
+    "autocast-bf16" runs them under torch.autocast: their outputs, and the activations between
+    them, are bfloat16, while weights, gradients, optimizer state and the ops autocast keeps in
+    float32 (losses, and what is computed from float32 inputs, such as PaintGym's canvases and
+    rewards) stay float32."""
     if precision == "ieee":
         yield
+        return
+    if precision == "autocast-bf16":
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            yield
         return
     backends = (torch.backends.mkldnn.matmul, torch.backends.mkldnn.conv)
     before = [b.fp32_precision for b in backends]

@@ -63,7 +63,7 @@ def test_preset_and_overrides(tmp_path, tiny):
         (["--algo", "td3", "--set", "init_alpha=0.5"], "init_alpha=0.5 would be ignored: it applies to sac, as-sac, mbpo and mbpo-as only"),
         (["--steps", "1000"], "warmup_steps=1000 must be < total_steps=1000"),
         (["--set", "hidden_sizes=[64,"], "the value is not valid YAML"),
-        (["--set", "fp32_precision=tf32"], "fp32_precision='tf32' is not one of ieee, bf16"),
+        (["--set", "fp32_precision=tf32"], "fp32_precision='tf32' is not one of ieee, bf16, autocast-bf16"),
         *([(["--set", "fp32_precision=bf16", "--set", "device=cuda"], "fp32_precision='bf16' is oneDNN's CPU path"),
            (["--algo", "dqn", "--env", "afterstate_rl/RecSim-v0", "--set", "fp32_precision=bf16"], "fp32_precision='bf16' would be ignored")]
           if cpu_has_bf16() else

@@ -115,3 +115,39 @@ def test_bf16_precision_rounds_matmul_inputs_inside_only_and_the_learners_use_it
     assert not torch.equal(ieee_params, bf16_params)
     torch.testing.assert_close(bf16_params, ieee_params, atol=5e-3, rtol=0)  # one Adam step of lr 1e-3 apart at most
     assert torch.backends.mkldnn.matmul.fp32_precision != "bf16"
+
+
+@pytest.mark.skipif(not cpu_has_bf16(), reason="this CPU has no bfloat16 matrix instructions")
+def test_autocast_bf16_computes_convolutions_in_bfloat16_and_keeps_paint_canvases_rewards_and_weights_float32():
+    from afterstate_rl.distributed import RunConfig
+    from afterstate_rl.envs import task_kind
+
+    a = torch.randn(8, 16)
+    with fp32_precision("autocast-bf16"):
+        assert (a @ a.T).dtype == torch.bfloat16
+    assert (a @ a.T).dtype == torch.float32  # and not after the block
+
+    def updated(precision: str):
+        config = RunConfig.from_flat({"env": "afterstate_rl/PaintGym-v0", "algo": "as-ddpg", "canvas_size": 16, "num_envs": 2,
+                                      "max_episode_steps": 4, "batch_size": 8, "hidden_sizes": [16], "fp32_precision": precision})
+        kind = task_kind(config.task)
+        torch.manual_seed(0)
+        agent = build(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
+        gen = torch.Generator().manual_seed(1)
+        obs = torch.rand(8, *kind.obs_shape, generator=gen)
+        next_obs = obs.clone()
+        next_obs[:, :3] = torch.rand(8, 3, 16, 16, generator=gen)
+        batch = Batch(obs=obs, action=torch.rand(8, kind.act_dim, generator=gen) * 2 - 1, reward=torch.randn(8, generator=gen),
+                      next_obs=next_obs, terminated=torch.zeros(8))
+        with fp32_precision(precision):
+            imagined, reward = agent.policy_learner.model.step(batch.obs, batch.action)
+        assert imagined.dtype == reward.dtype == torch.float32  # the canvas is composited, and its L2 reward taken, in float32
+        agent.update(batch)
+        agent.update(batch)
+        params = [*agent.policy_learner.critic.parameters(), *agent.policy_learner.actor.parameters(), *agent.model_learner.model.parameters()]
+        assert all(p.dtype == torch.float32 for p in params)
+        return torch.cat([p.detach().flatten() for p in params])
+
+    ieee, autocast = updated("ieee"), updated("autocast-bf16")
+    assert not torch.equal(ieee, autocast)
+    torch.testing.assert_close(autocast, ieee, atol=5e-3, rtol=0)  # two Adam steps of lr ≤ 1e-3 apart at most
