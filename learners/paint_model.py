@@ -19,12 +19,15 @@ State planes (B, 7, H, W): canvas C, target I, step plane (envs.paint.observatio
 - Prediction (imagination) decodes the prior mean z = 0, so f_trans is deterministic and
   differentiable in a. The target plane is copied, the step plane advances one step.
 - Loss (`objective`), each term summed over pixels and averaged over the batch:
-  "hybrid" (default): Sohn et al. (2015)'s hybrid objective, the ELBO plus the reconstruction of
-    the prediction pipeline itself, BCE(Ĉ₁(z = 0), C₁) (their Sec. 4.3: the recognition network
-    q sees C₁, which prediction never has, and a decoder trained on q's samples alone predicts
-    badly from the prior). Measured (benchmarks/paint_model.py): with the ELBO alone z carries
-    ~16 nats of the stroke, and the z = 0 prediction's error stops falling at half the
-    no-change error, while the posterior's reconstruction keeps improving.
+  "hybrid" (default): the ELBO plus the reconstruction of the prediction itself,
+    BCE(Ĉ₁(z = 0), C₁), with equal weights. This is Sohn et al. (2015)'s hybrid objective
+    (Sec. 4.3) in its deterministic form: its second term trains the decoder through the
+    pipeline used at test time, here the prior mean z = 0 that imagination decodes. The reason
+    is the one they give: the recognition network q sees C₁, which prediction never has, and a
+    decoder trained on q's samples alone predicts badly from the prior. Measured
+    (benchmarks/paint_model.py): with the ELBO alone z carries ~16 nats of the stroke, and the
+    z = 0 prediction's held-out error stops falling at half the no-change error, while the
+    posterior's reconstruction keeps improving; the hybrid objective halves that error.
   "elbo": BCE(Ĉ₁(z ~ q), C₁) + β·KL(q ‖ N(0, I)) alone, the earlier objective.
 - f_rew (`reward_model`):
   "exact" (default): the task's reward of the predicted canvas (exact L2, or the current WGAN
