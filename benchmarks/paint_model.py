@@ -73,14 +73,14 @@ def main() -> None:
             torch.manual_seed(0)
             model = PaintWorldModel(kind.obs_shape, kind.act_dim, config.task.max_episode_steps, maps_at=maps_at, objective=objective)
             learner = ModelLearner(model, config.algo.model_lr, "cpu")
-            rng = np.random.default_rng(0)
-            batches = [train.sample(32, rng).to("cpu") for _ in range(args.updates)]
+            rng = np.random.default_rng(0)  # the same batches for every variant, sampled outside the timing
             curve, seconds = [], 0.0
             for quarter in range(4):
-                start = time.perf_counter()
-                for batch in batches[quarter * args.updates // 4 : (quarter + 1) * args.updates // 4]:
+                for _ in range((quarter + 1) * args.updates // 4 - quarter * args.updates // 4):
+                    batch = train.sample(32, rng).to("cpu")  # one at a time: 2,400 batches of 64×64 planes would be 18 GB
+                    start = time.perf_counter()
                     learner.update(batch)
-                seconds += time.perf_counter() - start
+                    seconds += time.perf_counter() - start
                 curve.append({"updates": learner.updates, **held_out_errors(model, held_batch)})
             with torch.no_grad():
                 obs32, act32 = held_batch.obs[:32], held_batch.action[:32]
