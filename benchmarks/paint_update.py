@@ -4,6 +4,8 @@ Fills a canvas replay with random strokes, then times (best of --repeats rounds 
 warm-up) the whole `Agent.update`, the model update (cVAE ELBO step), the policy update (critic +
 actor + targets) and their parts, on the same batch. `--set` changes preset keys (e.g.
 model_maps=full, the first decoder), so variants are measured in one process, side by side.
+Under `fp32_precision` (e.g. autocast-bf16) only the whole, model and policy updates run at that
+precision: the finer parts call the learner's pieces directly, in float32.
 
 Beside the times, the floating-point work of one whole update (torch.utils.flop_counter: the
 convolutions, their backward passes and the matmuls) and the rate of a 2048×2048 float32 matmul
@@ -67,7 +69,7 @@ def timings(overrides: dict[str, str], n: int, repeats: int) -> dict[str, float]
 
     parts = {
         "whole update (model + policy)": lambda: agent.update(batch),
-        "model update (cVAE ELBO step)": lambda: model.update(batch),
+        "model update (cVAE step)": lambda: model.update(batch),
         "policy update (critic + actor + targets)": lambda: policy.update(batch),
         "critic step with its target (fwd + bwd)": critic_step,
         "of which the target (imagination + target critic)": no_grad(lambda: policy.td_target(batch)),
