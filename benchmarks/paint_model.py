@@ -35,13 +35,11 @@ from afterstate_rl.learners.paint_model import MAPS, OBJECTIVES, PaintWorldModel
 def held_out_errors(model: PaintWorldModel, held) -> dict[str, float]:
     """Next-canvas MSE at z = 0 and at the posterior mean, and the posterior's KL (nats per transition)."""
     canvas, next_canvas = held.obs[:, :3], held.next_obs[:, :3]
-    stats = model.posterior_head(torch.cat([model.posterior(torch.cat([canvas, next_canvas], 1)), held.action], -1))
-    mean, log_var = stats.chunk(2, -1)
-    log_var = log_var.clamp(-10.0, 10.0)
+    mean, log_var = model.posterior_params(canvas, next_canvas, held.action)
     return {
         "canvas_mse": float((model.next_obs(held.obs, held.action)[:, :3] - next_canvas).pow(2).mean()),
         "posterior_mean_mse": float((model._decode(mean, canvas, held.action) - next_canvas).pow(2).mean()),
-        "kl_nats": float(0.5 * (mean.pow(2) + log_var.exp() - 1.0 - log_var).sum(1).mean()),
+        "kl_nats": float(model.kl_to_prior(mean, log_var)),
     }
 
 

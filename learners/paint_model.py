@@ -130,12 +130,10 @@ class PaintWorldModel(nn.Module):
 
     def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         canvas, next_canvas = obs[:, :3], next_obs[:, :3]
-        stats = self.posterior_head(torch.cat([self.posterior(torch.cat([canvas, next_canvas], 1)), action], -1))
-        mean, log_var = stats.chunk(2, -1)
-        log_var = log_var.clamp(-10.0, 10.0)
+        mean, log_var = self.posterior_params(canvas, next_canvas, action)
         z = mean + torch.randn_like(mean) * (0.5 * log_var).exp()
         batch = obs.shape[0]
-        kl = 0.5 * (mean.pow(2) + log_var.exp() - 1.0 - log_var).sum() / batch
+        kl = self.kl_to_prior(mean, log_var)
         if self.objective == "hybrid":  # the posterior sample and the prediction (z = 0, what imagination decodes) in one pass
             decoded = self._decode(torch.cat([z, torch.zeros_like(z)]), canvas.repeat(2, 1, 1, 1), action.repeat(2, 1))
             reconstructed, predicted = decoded[:batch], decoded[batch:]
@@ -156,6 +154,17 @@ class PaintWorldModel(nn.Module):
             metrics["reward_loss"] = reward_loss.detach()
             loss = loss + reward_loss
         return loss, metrics
+
+    def posterior_params(self, canvas: torch.Tensor, next_canvas: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """q(z | C, C₁, a): its mean and log-variance (B, latent), the log-variance clamped to [−10, 10]."""
+        stats = self.posterior_head(torch.cat([self.posterior(torch.cat([canvas, next_canvas], 1)), action], -1))
+        mean, log_var = stats.chunk(2, -1)
+        return mean, log_var.clamp(-10.0, 10.0)
+
+    @staticmethod
+    def kl_to_prior(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
+        """KL(q ‖ N(0, I)) in nats, summed over z and averaged over the batch."""
+        return 0.5 * (mean.pow(2) + log_var.exp() - 1.0 - log_var).sum() / mean.shape[0]
 
     @staticmethod
     def _bce(predicted: torch.Tensor, canvas: torch.Tensor) -> torch.Tensor:
