@@ -5,12 +5,17 @@ update does after sampling) in torch.compile. The Adam steps stay eager: dynamo 
 `FusedAdam`'s direct call of the fused kernel. Both contenders run the same replay, and their rounds
 interleave (`throughput.interleaved_medians`), as throughput.py's do.
 
-    python benchmarks/compile_update.py [--algo as-sac] [--updates 200] [--rounds 3] [--mode default]
+    python benchmarks/compile_update.py [--algo as-sac] [--updates 200] [--rounds 3] [--mode default] \
+        [--out benchmarks/results/compile_update.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import json
+import os
+import sys
 import time
 
 import numpy as np
@@ -50,14 +55,22 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=200)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--mode", default="default", help="torch.compile mode")
+    parser.add_argument("--out", default="benchmarks/results/compile_update.json", help="the result file")
     args = parser.parse_args()
     configure_torch(1)
     data = random_transitions(20_000)
     eager, _ = contender(args.algo, data, False, args.mode)
     compiled, warmup_s = contender(args.algo, data, True, args.mode)
     rates = interleaved_medians({"eager": eager, "compiled": compiled}, args.updates, args.rounds)
+    ratio = rates["compiled"]["median"] / rates["eager"]["median"]
     print(f"{args.algo}: eager {rates['eager']['median']:.1f} updates/s, compiled ({args.mode}) {rates['compiled']['median']:.1f} "
-          f"({rates['compiled']['median'] / rates['eager']['median']:.2f}x), first 30 compiled updates {warmup_s:.1f} s")
+          f"({ratio:.2f}x), first 30 compiled updates {warmup_s:.1f} s")
+    result = {"date": datetime.date.today().isoformat(), "command": " ".join(["python", *sys.argv]), "torch": torch.__version__,
+              "cpu_affinity": sorted(os.sched_getaffinity(0)), "algo": args.algo, "mode": args.mode, "updates": args.updates,
+              "rounds": args.rounds, "rates": rates, "compiled_over_eager": ratio, "first_30_compiled_updates_s": warmup_s}
+    with open(args.out, "w") as f:
+        json.dump(result, f, indent=2)
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

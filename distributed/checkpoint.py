@@ -17,7 +17,7 @@ from typing import Any, Callable
 
 import torch
 
-from afterstate_rl.distributed.replay import ReplayBuffer, ReplayError
+from afterstate_rl.distributed.replay import REPLAY_FILE, ReplayBuffer, ReplayError
 
 FORMAT_VERSION = 1
 _STEP_DIR = re.compile(r"^step_(\d+)$")
@@ -54,7 +54,7 @@ def save_checkpoint(run_dir: Path, env_step: int, meta: dict, agent: dict, runti
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     torch.save({"meta": {**meta, "format": FORMAT_VERSION}, "agent": agent, "runtime": runtime}, tmp / "state.pt")
-    write_replay(tmp / "replay.arrow")
+    write_replay(tmp / REPLAY_FILE)
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
@@ -85,7 +85,7 @@ def load_checkpoint(path: Path, expect: dict[str, Any], load_replay: Callable[[P
     if load_replay is None:
         return Checkpoint(meta, state["agent"], state["runtime"], None, path)
     try:
-        replay = load_replay(path / "replay.arrow")
+        replay = load_replay(path / REPLAY_FILE)
     except ReplayError as exc:
         raise CheckpointError(str(exc)) from exc
     return Checkpoint(meta, state["agent"], state["runtime"], replay, path)

@@ -45,8 +45,8 @@ import torch
 from afterstate_rl.distributed.checkpoint import list_checkpoints
 from afterstate_rl.distributed.config import RunConfig
 from afterstate_rl.distributed.rate_limiter import SampleToInsertRatio
-from afterstate_rl.distributed.replay import ReplayError, load_replay, make_replay
-from afterstate_rl.distributed.replay_log import SOURCES_FILE, ChunkId, ReplayLog, Sources
+from afterstate_rl.distributed.replay import load_replay, make_replay
+from afterstate_rl.distributed.replay_log import ChunkId, LoggedReplay, ReplayLog
 from afterstate_rl.distributed.resources import ResourceError, current_learner_device
 from afterstate_rl.envs import Chunk, task_kind
 from afterstate_rl.learners import Batch, configure_torch, make_model_learner, make_policy, make_policy_learner
@@ -174,21 +174,9 @@ class ReplayActor:
                                 f"folder {run_dir} ({exc}); give a run folder every node of the cluster reaches") from None
         # A fresh start, a restart after a crash or a resume: the newest snapshot that loads,
         # then every logged chunk inserted after it.
-        self.buffer, self.sources = make_replay(storage, config.runtime.buffer_size), Sources()
-        for snapshot in reversed(list_checkpoints(self.run_dir)):
-            try:
-                self.buffer = load_replay(snapshot / "replay.arrow", storage)
-            except (ReplayError, OSError):
-                continue
-            self.sources = Sources.load(snapshot / SOURCES_FILE)
-            break
-        self.restored_snapshot = self.buffer.inserted
-        if self.log is not None:
-            for cid, chunk in self.log.read_after(self.buffer.inserted):
-                if self.sources.is_new(cid):
-                    self._apply(cid, chunk)
-            self.log.start_segment(self.buffer.inserted)
-        self.restored_inserted = self.buffer.inserted
+        self.replay = LoggedReplay.restore(list_checkpoints(self.run_dir), lambda: make_replay(storage, config.runtime.buffer_size),
+                                           lambda path: load_replay(path, storage), self.log)
+        self.buffer = self.replay.buffer
         self.min_size = config.min_replay_size
         self.limiter = None
         self.spi = 0.0
@@ -198,7 +186,6 @@ class ReplayActor:
             self.limiter.samples = {c: self._balanced() for c in consumers}  # a restored buffer owes nothing
         self.samples = {c: 0 for c in consumers}
         self.consumer_updates: dict[str, int] = {}  # each learner's update count at its latest sample call
-        self.duplicates = 0  # re-sent chunks dropped (already applied)
         self.rng = np.random.default_rng(config.runtime.seed + (os.getpid() if _reconstructed() else 0))
         self.waited = {"insert": 0.0, "sample": 0.0}
         self.clock = Clock()
@@ -207,10 +194,6 @@ class ReplayActor:
     def _balanced(self) -> int:
         return int(max(0, self.buffer.inserted - self.min_size) * self.spi)
 
-    def _apply(self, cid: ChunkId, chunk: Chunk) -> None:
-        self.buffer.add(chunk)
-        self.sources.applied(cid, len(chunk))
-
     def _condition(self) -> asyncio.Condition:
         if self._cond is None:  # created lazily: it must belong to the actor's event loop
             self._cond = asyncio.Condition()
@@ -218,8 +201,9 @@ class ReplayActor:
 
     def register(self, source: int) -> dict[str, int]:
         """A (re)started env worker's new epoch for its chunk ids, and what the replay holds from it."""
-        return {"epoch": self.sources.next_epoch(source), "inserted": self.buffer.inserted,
-                "inserted_from_source": self.sources.counts.get(source, 0)}
+        sources = self.replay.sources
+        return {"epoch": sources.next_epoch(source), "inserted": self.buffer.inserted,
+                "inserted_from_source": sources.counts.get(source, 0)}
 
     def rebase(self, consumer: str) -> None:
         """A restarted learner resumes from an older state: its sample count restarts from what
@@ -238,12 +222,8 @@ class ReplayActor:
             await cond.wait_for(lambda: self.limiter is None or self.limiter.can_insert(n, len(self.buffer)))
             begun = time.perf_counter()
             self.waited["insert"] += begun - start
-            if not self.sources.is_new(cid):
-                self.duplicates += 1
+            if not self.replay.insert(cid, chunk):
                 return self.buffer.inserted
-            if self.log is not None:
-                self.log.append(self.buffer.inserted, cid, chunk)
-            self._apply(cid, chunk)
             if self.limiter is not None:
                 self.limiter.inserts += n
             cond.notify_all()
@@ -281,23 +261,16 @@ class ReplayActor:
         """Snapshot to `path` (Arrow IPC) with the chunk ids it holds beside it, start a new log
         segment, and drop the segments every kept checkpoint already holds. Returns the
         transitions ever inserted the snapshot holds."""
-        path = Path(path)
-        self.buffer.save(path)
-        self.sources.save(path.parent / SOURCES_FILE, self.buffer.inserted)
-        if self.log is not None:
-            self.log.start_segment(self.buffer.inserted)
-            kept = [Sources.snapshot_inserted(p / SOURCES_FILE) for p in list_checkpoints(self.run_dir)]
-            self.log.prune(min(kept) if kept else 0)
-        return self.buffer.inserted
+        return self.replay.snapshot(Path(path), list_checkpoints(self.run_dir))
 
     def stats(self) -> dict[str, Any]:
         counted = max(0, self.buffer.inserted - self.min_size)
         return {"size": len(self.buffer), "inserted": self.buffer.inserted, "samples": dict(self.samples),
                 "samples_per_insert": {c: (s / counted if counted else None) for c, s in self.samples.items()},
-                "inserted_by_source": dict(self.sources.counts), "consumer_updates": dict(self.consumer_updates),
-                "duplicates_dropped": self.duplicates,
+                "inserted_by_source": dict(self.replay.sources.counts), "consumer_updates": dict(self.consumer_updates),
+                "duplicates_dropped": self.replay.duplicates,
                 "blocked_insert_s": self.waited["insert"], "blocked_sample_s": self.waited["sample"],
-                "pid": os.getpid(), "restored_inserted": self.restored_inserted, "restored_snapshot": self.restored_snapshot,
+                "pid": os.getpid(), "restored_inserted": self.replay.restored_inserted, "restored_snapshot": self.replay.restored_snapshot,
                 **self.clock.fractions()}
 
 

@@ -22,9 +22,9 @@ from afterstate_rl.envs import CanvasStorage, Chunk, VectorStorage
 from afterstate_rl.envs.kinds import FieldSpec, transition_fields
 from afterstate_rl.learners import Batch
 
-__all__ = ["CanvasReplay", "FieldSpec", "ReplayBuffer", "ReplayError", "load_replay", "make_replay", "transition_fields"]
+__all__ = ["REPLAY_FILE", "CanvasReplay", "FieldSpec", "ReplayBuffer", "ReplayError", "load_replay", "make_replay", "transition_fields"]
 
-
+REPLAY_FILE = "replay.arrow"  # a checkpoint's replay snapshot, beside its state.pt
 
 
 class ReplayBuffer:

@@ -21,11 +21,12 @@ import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 import pyarrow as pa
 
+from afterstate_rl.distributed.replay import REPLAY_FILE, ReplayError
 from afterstate_rl.envs import Chunk
 
 _SEGMENT = re.compile(r"^from_(\d+)\.arrow$")
@@ -183,3 +184,67 @@ class ReplayLog:
             self._writer.close()
             self._sink.close()
         self._writer, self._sink = None, None
+
+
+class LoggedReplay:
+    """A replay buffer with the ids of the chunks it applied and its write-ahead log (None: off):
+    the replay actor's bookkeeping, apart from Ray and the rate limiter.
+
+    `restore` rebuilds it after a start, a crash or a resume; `insert` logs a chunk before it is
+    applied, and applies each chunk id once; `snapshot` writes the buffer and its ids into a
+    checkpoint and starts a new log segment.
+    """
+
+    def __init__(self, buffer: Any, sources: Sources | None = None, log: ReplayLog | None = None) -> None:
+        self.buffer, self.sources, self.log = buffer, sources or Sources(), log
+        self.duplicates = 0  # re-sent chunks dropped (already applied)
+        self.restored_snapshot = self.restored_inserted = buffer.inserted
+
+    @classmethod
+    def restore(cls, checkpoints: Sequence[Path], empty: Callable[[], Any], load: Callable[[Path], Any],
+                log: ReplayLog | None) -> "LoggedReplay":
+        """The replay of the newest of `checkpoints` (oldest first) whose snapshot `load`s, or
+        `empty()`, then every logged chunk inserted after it that it does not hold yet."""
+        buffer, sources = None, Sources()
+        for folder in reversed(checkpoints):
+            try:
+                buffer = load(folder / REPLAY_FILE)
+            except (ReplayError, OSError):
+                continue
+            sources = Sources.load(folder / SOURCES_FILE)
+            break
+        replay = cls(empty() if buffer is None else buffer, sources, log)
+        if log is not None:
+            for cid, chunk in log.read_after(replay.buffer.inserted):
+                if replay.sources.is_new(cid):
+                    replay._apply(cid, chunk)
+            log.start_segment(replay.buffer.inserted)
+        replay.restored_inserted = replay.buffer.inserted
+        return replay
+
+    def _apply(self, cid: ChunkId, chunk: Chunk) -> None:
+        self.buffer.add(chunk)
+        self.sources.applied(cid, len(chunk))
+
+    def insert(self, cid: ChunkId, chunk: Chunk) -> bool:
+        """Log, then store, a chunk not applied before; False (counted in `duplicates`) for one
+        that was, which is dropped."""
+        if not self.sources.is_new(cid):
+            self.duplicates += 1
+            return False
+        if self.log is not None:
+            self.log.append(self.buffer.inserted, cid, chunk)
+        self._apply(cid, chunk)
+        return True
+
+    def snapshot(self, path: Path, kept: Sequence[Path]) -> int:
+        """The buffer to `path` with its chunk ids beside it; a new log segment; the segments that
+        every checkpoint in `kept` (those still on disk) already holds are deleted. Returns the
+        transitions ever inserted that the snapshot holds."""
+        self.buffer.save(path)
+        self.sources.save(path.parent / SOURCES_FILE, self.buffer.inserted)
+        if self.log is not None:
+            self.log.start_segment(self.buffer.inserted)
+            covered = [Sources.snapshot_inserted(folder / SOURCES_FILE) for folder in kept]
+            self.log.prune(min(covered) if covered else 0)
+        return self.buffer.inserted

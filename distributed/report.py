@@ -3,9 +3,11 @@
 What a report folder holds (`write_report`):
   - table.md / table.csv: the final evaluation return, mean ± std over seeds, one row per task
     and one column per algorithm label (Tables 1-3 are this table with other columns), the best
-    of each algorithm family in bold where the family has two or more columns in the row;
-  - curves/<task>.png: evaluation return against env steps, mean line and ± std band over seeds,
-    every label on the task's figure;
+    of each algorithm family in bold where the family has two or more columns in the row. Runs
+    of one task at different budgets (the env step of the evaluation used) are never averaged
+    together: each budget is a row of its own, `<task> @ <N> steps`;
+  - curves/<row>.png: evaluation return against env steps, mean line and ± std band over seeds,
+    every label of the table's row on its figure;
   - fig4_q_landscape.png: Q(s₀, a) on Pendulum-v1 for 200 torques evenly spaced in [−2, 2] at the
     initial state of the run's evaluation, AS-SAC beside SAC, from their final checkpoints;
   - fig6_learned_vs_gt.png: AS-SAC against AS-SAC-GT learning curves on Pendulum-v1;
@@ -39,7 +41,7 @@ import json
 import re
 import shutil
 from collections import Counter
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -124,7 +126,10 @@ class Run:
     """One run folder as the report reads it.
 
     steps: (E,) env steps of its training evaluations (eval/step_<N>.json), increasing;
-    returns: (E,) the mean evaluation return at each (undiscounted, per episode).
+    returns: (E,) the mean evaluation return at each (undiscounted, per episode);
+    budget: the env steps its final return measures (total_steps, or the last evaluation's
+    step for an unfinished run); row: the table row it belongs to (its task, or its task and
+    budget where the task's runs have several budgets).
     """
 
     path: Path
@@ -136,6 +141,8 @@ class Run:
     steps: np.ndarray
     returns: np.ndarray
     task_settings: tuple[tuple[str, Any], ...] = field(default=())
+    budget: int = 0
+    row: str = ""
 
     @property
     def final_step(self) -> int:
@@ -203,10 +210,14 @@ def load_run(run_dir: Path, notes: list[str]) -> Run | None:
         notes.append(f"{run_dir} skipped: no evaluations (no eval/step_<N>.json)")
         return None
     total = flat.get("total_steps")
+    budget = int(steps[-1])
     if isinstance(total, int) and steps[-1] < total:
         notes.append(f"{run_dir} is unfinished: last evaluation at env step {steps[-1]} of total_steps={total}; that one is used")
-    return Run(run_dir, flat, variant_label(flat), algo_family(str(flat["algo"])), str(flat["env"]), int(flat.get("seed", 0)),
-               steps, returns, _task_settings(flat))
+    elif isinstance(total, int):
+        budget = total
+    task = str(flat["env"])
+    return Run(run_dir, flat, variant_label(flat), algo_family(str(flat["algo"])), task, int(flat.get("seed", 0)),
+               steps, returns, _task_settings(flat), budget, task)
 
 
 def _keep_one_task_per_row(runs: list[Run], notes: list[str]) -> list[Run]:
@@ -229,21 +240,35 @@ def _keep_one_task_per_row(runs: list[Run], notes: list[str]) -> list[Run]:
     return kept
 
 
+def _budget_rows(runs: list[Run], notes: list[str]) -> list[Run]:
+    """Each run with its table row: its task, or `<task> @ <budget> steps` where the task's runs
+    have several budgets (noted), so that no cell averages final returns of different budgets."""
+    rows = []
+    for task in dict.fromkeys(r.task for r in runs):
+        group = [r for r in runs if r.task == task]
+        budgets = sorted({r.budget for r in group})
+        if len(budgets) > 1:
+            notes.append(f"{task}: runs at {', '.join(f'{b:,}' for b in budgets)} env steps; one table row and one figure per "
+                         "budget, none averaged across budgets")
+        rows += [replace(r, row=task if len(budgets) == 1 else f"{task} @ {r.budget:,} steps") for r in group]
+    return rows
+
+
 def _drop_duplicate_seeds(runs: list[Run], notes: list[str]) -> list[Run]:
     kept: dict[tuple[str, str, int], Run] = {}
     for r in runs:
-        key = (r.task, r.label, r.seed)
+        key = (r.row, r.label, r.seed)
         if key in kept:
-            notes.append(f"{r.path} skipped: {kept[key].path} is already the {r.label} run of {r.task} with seed {r.seed}")
+            notes.append(f"{r.path} skipped: {kept[key].path} is already the {r.label} run of {r.row} with seed {r.seed}")
         else:
             kept[key] = r
     return list(kept.values())
 
 
 def collect_runs(paths: Iterable[str | Path], notes: list[str]) -> list[Run]:
-    """Every usable run at or under `paths`; what is skipped is noted in `notes`."""
+    """Every usable run at or under `paths`, with its table row; what is skipped is noted in `notes`."""
     runs = [r for p in find_run_folders(paths, notes) if (r := load_run(p, notes)) is not None]
-    return _drop_duplicate_seeds(_keep_one_task_per_row(runs, notes), notes)
+    return _drop_duplicate_seeds(_budget_rows(_keep_one_task_per_row(runs, notes), notes), notes)
 
 
 # ----- the table -----------------------------------------------------------------------------
@@ -271,10 +296,10 @@ class Cell:
 
 @dataclass(frozen=True)
 class Table:
-    tasks: tuple[str, ...]
+    tasks: tuple[str, ...]  # the rows: task ids, or `<task> @ <N> steps` where a task has several budgets
     labels: tuple[str, ...]
     families: dict[str, str]  # label -> family
-    cells: dict[tuple[str, str], Cell]  # (task, label) -> cell; absent where no run
+    cells: dict[tuple[str, str], Cell]  # (row, label) -> cell; absent where no run
 
 
 def build_table(runs: Sequence[Run], columns: Sequence[str] | None = None) -> Table:
@@ -283,13 +308,13 @@ def build_table(runs: Sequence[Run], columns: Sequence[str] | None = None) -> Ta
     tasks in the order of the task registry (envs.TASKS)."""
     families = {r.label: r.family for r in runs}
     labels = tuple(columns) if columns is not None else tuple(sorted(families, key=lambda lb: _label_order(lb, families[lb])))
-    found = dict.fromkeys(r.task for r in runs if r.label in labels)
-    tasks = tuple(sorted(found, key=lambda t: (list(TASKS).index(t) if t in TASKS else len(TASKS), t)))
+    found = {r.row: (r.task, r.budget) for r in runs if r.label in labels}
+    tasks = tuple(sorted(found, key=lambda t: (list(TASKS).index(found[t][0]) if found[t][0] in TASKS else len(TASKS), found[t])))
     cells: dict[tuple[str, str], Cell] = {}
     for task in tasks:
         row = {}
         for label in labels:
-            members = tuple(sorted((r for r in runs if r.task == task and r.label == label), key=lambda r: r.seed))
+            members = tuple(sorted((r for r in runs if r.row == task and r.label == label), key=lambda r: r.seed))
             if members:
                 row[label] = Cell(tuple(r.final_return for r in members), members)
         for family in dict.fromkeys(families[lb] for lb in row):
@@ -438,8 +463,15 @@ def plot_fig7(groups: dict[str, Sequence[Run]], path: Path, colors: dict[str, st
     figure.savefig(path, dpi=120)
 
 
-def _groups(runs: Sequence[Run], task: str, labels: Sequence[str]) -> dict[str, list[Run]]:
-    return {lb: members for lb in labels if (members := [r for r in runs if r.task == task and r.label == lb])}
+def _groups(runs: Sequence[Run], row: str, labels: Sequence[str]) -> dict[str, list[Run]]:
+    """The runs of one table row, by label."""
+    return {lb: members for lb in labels if (members := [r for r in runs if r.row == row and r.label == lb])}
+
+
+def _rows_of(runs: Sequence[Run], task: str) -> list[str]:
+    """The table rows of a task, largest budget first (a paper figure is drawn from one of them)."""
+    budgets = {r.row: r.budget for r in runs if r.task == task}
+    return sorted(budgets, key=lambda row: -budgets[row])
 
 
 # ----- Fig. 4: the Q landscape ----------------------------------------------------------------
@@ -513,9 +545,14 @@ class Report:
     notes: list[str]
 
 
-def _first_present(candidates: Sequence[Sequence[str]], runs: Sequence[Run], task: str) -> tuple[str, ...] | None:
-    present = {r.label for r in runs if r.task == task}
-    return next((tuple(c) for c in candidates if set(c) <= present), None)
+def _first_present(candidates: Sequence[Sequence[str]], runs: Sequence[Run], task: str) -> tuple[str, tuple[str, ...]] | None:
+    """(row, labels): the first candidate pair of labels with runs in one row of `task`."""
+    for row in _rows_of(runs, task):
+        present = {r.label for r in runs if r.row == row}
+        pair = next((tuple(c) for c in candidates if set(c) <= present), None)
+        if pair is not None:
+            return row, pair
+    return None
 
 
 def write_report(paths: Iterable[str | Path], out: str | Path, columns: Sequence[str] | None = None) -> Report:
@@ -558,25 +595,27 @@ def write_report(paths: Iterable[str | Path], out: str | Path, columns: Sequence
         page += [f"![{task}](curves/{path.name})", ""]
 
     page += ["## Fig. 4: Q landscape on Pendulum-v1", ""]
-    pair = _first_present([(OURS, "SAC"), (f"{OURS}-AR", "SAC")], runs, FIG4_TASK)
-    if pair is None:
+    found = _first_present([(OURS, "SAC"), (f"{OURS}-AR", "SAC")], runs, FIG4_TASK)
+    if found is None:
         notes.append(f"Fig. 4 not drawn: it needs {FIG4_TASK} runs of {OURS} (or {OURS}-AR) and SAC")
-    elif plot_q_landscape(_groups(runs, FIG4_TASK, pair), out / "fig4_q_landscape.png", notes):
+    elif plot_q_landscape(_groups(runs, found[0], found[1]), out / "fig4_q_landscape.png", notes):
         written.append(out / "fig4_q_landscape.png")
         page += ["![Fig. 4](fig4_q_landscape.png)", ""]
     else:
         notes.append("Fig. 4 not drawn: no checkpoint of its runs could be read")
 
     page += ["## Fig. 6: learned against ground-truth models on Pendulum-v1", ""]
-    pair = _first_present([(OURS, f"{OURS}-GT"), (f"{OURS}-AR", f"{OURS}-AR-GT")], runs, FIG4_TASK)
-    if pair is None:
+    found = _first_present([(OURS, f"{OURS}-GT"), (f"{OURS}-AR", f"{OURS}-AR-GT")], runs, FIG4_TASK)
+    if found is None:
         notes.append(f"Fig. 6 not drawn: it needs {FIG4_TASK} runs of {OURS} and {OURS}-GT (or {OURS}-AR and {OURS}-AR-GT)")
     else:
-        plot_curves(_groups(runs, FIG4_TASK, pair), out / "fig6_learned_vs_gt.png", f"{FIG4_TASK}: {pair[0]} vs {pair[1]}", colors)
+        (row, pair) = found
+        plot_curves(_groups(runs, row, pair), out / "fig6_learned_vs_gt.png", f"{row}: {pair[0]} vs {pair[1]}", colors)
         written.append(out / "fig6_learned_vs_gt.png")
         page += ["![Fig. 6](fig6_learned_vs_gt.png)", ""]
 
-    recsim = _groups(runs, FIG7_TASK, table.labels)
+    recsim_rows = _rows_of(runs, FIG7_TASK)
+    recsim = _groups(runs, recsim_rows[0], table.labels) if recsim_rows else {}
     if recsim:
         page += ["## Fig. 7: the DQN family on RecSim", ""]
         plot_fig7(recsim, out / "fig7.png", colors)

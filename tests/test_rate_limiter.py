@@ -104,3 +104,29 @@ def test_replay_actor_holds_the_ratio_when_one_side_is_slow(ray_local, tmp_path,
     blocked = stats["blocked_insert_s"] if slow_side == "sampler" else stats["blocked_sample_s"]
     assert blocked > 1.0, stats  # the fast side was held back, not the slow one
     ray.kill(replay)
+
+
+def test_the_band_is_inclusive_at_exactly_the_tolerance_and_counts_the_request():
+    """Sampling n: owed − (sampled + n) ≥ −tolerance; inserting n: owed after it − sampled ≤
+    tolerance for every consumer; nothing is owed for the first min_size inserts."""
+    limiter = SampleToInsertRatio(samples_per_insert=2.0, min_size=10, tolerance=8.0, consumers=("a", "b"))
+    assert limiter.can_insert(1000, size=9) and not limiter.can_sample("a", 1, size=9)  # below min_size
+    limiter.inserts = 20  # 10 counted: 20 sampled transitions owed to each consumer
+    assert limiter.ratio("a") == 0.0 and limiter.can_sample("a", 1, size=10)
+    assert limiter.can_sample("a", 28, size=20) and not limiter.can_sample("a", 29, size=20)  # 20 − 28 = −8; 20 − 29 = −9
+    limiter.samples["a"] = 10
+    assert limiter.can_sample("a", 18, size=20) and not limiter.can_sample("a", 19, size=20)
+    assert limiter.can_sample("b", 28, size=20)  # each consumer has its own count
+    limiter.samples = {"a": 20, "b": 22}
+    assert not limiter.can_insert(5, size=20)  # (20 + 5 − 10)·2 − 20 = 10 > 8: consumer a is too far behind
+    limiter.samples["a"] = 22
+    assert limiter.can_insert(5, size=20) and not limiter.can_insert(6, size=20)  # 30 − 22 = 8; 32 − 22 = 10
+    assert limiter.ratio("a") == pytest.approx(2.2)
+    warm = SampleToInsertRatio(2.0, 10, 8.0, ("a",), inserts=10)
+    assert warm.ratio("a") is None and not warm.can_sample("a", 9, size=10) and warm.can_sample("a", 8, size=10)
+
+
+def test_a_limiter_that_cannot_work_is_refused():
+    with pytest.raises(RateLimiterConfigError, match="samples_per_insert must be > 0, got 0"):
+        SampleToInsertRatio.check(0, 1e9, 10, 100, 1, 1)
+    SampleToInsertRatio.check(1, 1e9, 100, 100, 1, 1)  # sampling starts when the replay is exactly full

@@ -29,13 +29,12 @@ def test_as_sac_through_the_ray_runtime(env, tiny, ray_local, tmp_path):
     # The limiter keeps both learners near 1 update (batch_size sampled transitions) per env step.
     for role in ("policy", "model"):
         assert last[f"{role}_samples_per_insert"] == pytest.approx(tiny["batch_size"], rel=0.5)
-    # Model freshness: no policy update before a model with model_warmup updates was published, and
-    # the model in use is never more than max_model_lag policy updates behind (the lag is logged).
+    # No policy update before a model with model_warmup updates was published; the lag is logged
+    # (both bounds, reached with a model learner held back: the test after this one).
     config = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "as-sac"})
     assert config.model_warmup > 0
     assert all(r["model_updates"] >= config.model_warmup for r in rows if r["policy_updates"])
-    lags = [r["model_lag_max"] for r in rows if r.get("model_lag_max") is not None]
-    assert lags and max(lags) <= config.runtime.max_model_lag
+    assert any(r.get("model_lag_max") is not None for r in rows)
     assert all(0.0 <= last[k] <= 1.0 for k in ("policy_learner_busy_fraction", "workers_busy_fraction", "replay_busy_fraction"))
     events = read_scalars(run)  # the driver's metrics as TensorBoard events too, same names and steps
     for column in ("critic_loss", "model_lag_max", "replay_size", "eval_return"):
@@ -83,3 +82,53 @@ def test_paintgym_through_the_ray_runtime(ray_local, tmp_path):
     record = json.loads(sorted((run / "eval").glob("step_*.json"))[-1].read_text())
     assert "relative_l2" in record and sorted((run / "eval").glob("step_*.png"))
     assert main(["eval", str(run), "--episodes", "2"]) == 0  # the checkpoint (canvas replay included) reads back
+
+
+def test_the_policy_learner_waits_for_the_model_warmup_and_never_outruns_the_lag_bound(ray_local, tmp_path):
+    """A model learner slowed to a stop: the test publishes the models, so the policy learner's
+    waits are reached. Before update p it needs a model of max(model_warmup, p − max_model_lag)
+    updates: with model version v published it stops at exactly v + max_model_lag updates."""
+    import time
+
+    import numpy as np
+    import ray
+
+    from afterstate_rl.distributed.ray_actors import LearnerActor, ReplayActor, WeightStore
+    from afterstate_rl.envs import Chunk, task_kind
+    from afterstate_rl.learners import make_model_learner
+
+    config = RunConfig.from_flat({"runtime": "ray", "algo": "as-sac", "env": "Pendulum-v1", "samples_per_insert": 0,
+                                  "warmup_steps": 16, "batch_size": 16, "hidden_sizes": [16], "model_hidden": 16,
+                                  "sample_batches": 1, "max_model_lag": 8, "model_warmup_updates": 20, "publish_every": 1000})
+    flat = config.to_flat()
+    replay = ReplayActor.remote(flat, ("policy",), str(tmp_path))
+    rng = np.random.default_rng(0)
+    rows = {"obs": rng.normal(size=(64, 3)).astype(np.float32), "action": rng.uniform(-1, 1, (64, 1)).astype(np.float32),
+            "reward": rng.normal(size=64).astype(np.float32), "next_obs": rng.normal(size=(64, 3)).astype(np.float32),
+            "terminated": np.zeros(64, np.float32)}
+    ray.get(replay.insert.remote(Chunk(rows, lanes=1), (0, 0, 0)))
+    store = WeightStore.remote()
+    policy = LearnerActor.remote("policy", flat, replay, store)
+    running = policy.run.remote()
+    kind = task_kind(config.task, 0)
+    weights = make_model_learner(config.algo, kind.obs_shape, kind.act_dim, kind.spec).model.state_dict()
+
+    def updates_after(expected: int, hold: float = 0.5) -> int:
+        """The policy learner's update count `hold` seconds after it reached `expected` (60 s at most)."""
+        deadline = time.monotonic() + 60
+        while ray.get(policy.stats.remote())["updates"] < expected and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(hold)  # an unbounded learner makes hundreds of updates in this time
+        return ray.get(policy.stats.remote())["updates"]
+
+    assert updates_after(0) == 0  # no model published (the actor is up: stats answered)
+    ray.get(store.publish.remote("model", 19, weights))
+    assert updates_after(0) == 0  # one update short of the warm-up
+    ray.get(store.publish.remote("model", 20, weights))
+    assert updates_after(28) == 28  # 20 + max_model_lag
+    ray.get(store.publish.remote("model", 30, weights))
+    assert updates_after(38) == 38
+    ray.get(policy.stop.remote())
+    assert ray.get(running) == 38
+    for actor in (policy, replay, store):
+        ray.kill(actor, no_restart=True)

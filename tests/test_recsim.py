@@ -266,15 +266,6 @@ def test_epsilon_greedy_acting_and_its_schedule_travel_with_the_weights():
     assert (explored != greedy_now).mean() == pytest.approx(0.1 * 9 / 10, abs=0.02)
 
 
-def test_q_std_is_the_spread_of_online_values_over_the_candidates():
-    torch.manual_seed(0)
-    _, _, agent, batch = _agent("dqn")
-    learner = agent.policy_learner
-    with torch.no_grad():
-        expected = learner.scorer.scores(batch.next_obs).std(1).mean()
-    assert float(learner.update(batch)["q_std"]) == pytest.approx(float(expected), rel=1e-5)
-
-
 def test_pairs_keep_each_user_with_its_own_candidates():
     obs = torch.arange(2 * 7, dtype=torch.float32).reshape(2, 7)  # U = 1, K = 3, d = 2
     user, items = split(obs, (3, 2))

@@ -78,3 +78,18 @@ def test_bad_rows_are_rejected():
     with pytest.raises(ReplayError, match="fields"):
         buf.add(Chunk({"obs": np.zeros((2, 3), np.float32)}, lanes=1))
     assert len(buf) == 0
+
+
+@pytest.mark.parametrize("added", [5, 10])
+def test_sampling_reaches_every_stored_row_and_no_other(added):
+    """Partly filled (5 rows of 8) or wrapped (10 inserted, rows 2-9 kept): the first and last
+    stored rows are drawn, empty and overwritten ones never are."""
+    buf = ReplayBuffer(8, transition_fields(3, 1))
+    for start in range(0, added, 5):
+        buf.add(Chunk(rows(5, start), lanes=1))
+    kept = set(range(max(0, added - 8), added))
+    drawn = set(buf.sample(2000, np.random.default_rng(0)).reward.astype(int).tolist())
+    assert drawn == kept
+    stacked = buf.sample(500, np.random.default_rng(1), num_batches=4)
+    assert set(stacked.reward.astype(int).ravel().tolist()) == kept
+    assert sorted(buf.contents()["reward"].astype(int).tolist()) == sorted(kept)

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from afterstate_rl.distributed.replay import make_replay
-from afterstate_rl.distributed.replay_log import SOURCES_FILE, ChunkId, ReplayLog, Sources
+from afterstate_rl.distributed.replay import REPLAY_FILE, load_replay, make_replay
+from afterstate_rl.distributed.replay_log import SOURCES_FILE, ChunkId, LoggedReplay, ReplayLog, Sources
 from afterstate_rl.envs import Chunk, VectorStorage, transition_fields
 
 
@@ -40,33 +40,47 @@ def test_a_torn_last_record_ends_the_log_without_error(tmp_path):
     assert [cid.seq for cid, _ in ReplayLog(tmp_path / "log").read_after(0)] == [0, 1]
 
 
-def test_snapshot_plus_log_rebuilds_the_buffer_exactly(tmp_path):
-    spec = VectorStorage(transition_fields(3, 1))
-    live, log, sources = make_replay(spec, 10), ReplayLog(tmp_path / "log"), Sources()
-    log.start_segment(0)
+SPEC = VectorStorage(transition_fields(3, 1))
+
+
+def restore(checkpoints, log_folder, capacity=10, with_log=True):
+    """What a (re)started replay actor holds: the newest snapshot that loads, then the log."""
+    log = ReplayLog(log_folder) if with_log else None
+    return LoggedReplay.restore(checkpoints, lambda: make_replay(SPEC, capacity), lambda p: load_replay(p, SPEC), log)
+
+
+def test_snapshot_plus_log_rebuilds_the_buffer_exactly_and_drops_a_resent_chunk(tmp_path):
+    checkpoints = [tmp_path / "checkpoints" / f"step_{k}" for k in (1, 2)]
+    live = restore([], tmp_path / "log")
+    assert live.buffer.inserted == 0 and live.restored_snapshot == 0
     for i in range(2):
-        cid = ChunkId(0, 0, i)
-        log.append(live.inserted, cid, chunk(4 * i))
-        live.add(chunk(4 * i))
-        sources.applied(cid, 4)
-    live.save(tmp_path / "snap.arrow")
-    sources.save(tmp_path / SOURCES_FILE, live.inserted)
-    log.start_segment(live.inserted)
-    for i in range(2, 6):  # wraps the 10-row ring
-        cid = ChunkId(1 if i % 2 else 0, 0, i)
-        log.append(live.inserted, cid, chunk(4 * i, source=cid.source))
-        live.add(chunk(4 * i, source=cid.source))
-        sources.applied(cid, 4)
-    restored = make_replay(spec, 10).load(tmp_path / "snap.arrow", spec)
-    restored_sources = Sources.load(tmp_path / SOURCES_FILE)
-    for cid, c in ReplayLog(tmp_path / "log").read_after(restored.inserted):
-        if restored_sources.is_new(cid):
-            restored.add(c)
-            restored_sources.applied(cid, len(c))
-    assert restored.inserted == live.inserted == 24
-    for name in live._data:
-        np.testing.assert_array_equal(restored._data[name], live._data[name])
-    assert restored_sources.counts == sources.counts == {0: 16, 1: 8}
+        assert live.insert(ChunkId(0, 0, i), chunk(4 * i))
+    checkpoints[0].mkdir(parents=True)
+    assert live.snapshot(checkpoints[0] / REPLAY_FILE, checkpoints[:1]) == 8
+    for i in range(2, 6):  # after the snapshot, from two sources; wraps the 10-row ring
+        source = i % 2
+        assert live.insert(ChunkId(source, 0, i), chunk(4 * i, source=source))
+    assert not live.insert(ChunkId(1, 0, 3), chunk(12, source=1)) and live.duplicates == 1  # re-sent: dropped
+    assert live.buffer.inserted == 24
+
+    back = restore(checkpoints[:1], tmp_path / "log")  # the actor was killed: snapshot + log
+    assert back.restored_snapshot == 8 and back.restored_inserted == 24
+    assert back.buffer.same_contents(live.buffer) and back.buffer.inserted == live.buffer.inserted
+    assert back.sources.applied_ids == live.sources.applied_ids and back.sources.counts == {0: 16, 1: 8}
+    assert not back.insert(ChunkId(0, 0, 4), chunk(16)) and back.buffer.inserted == 24  # Ray re-sends an unanswered insert
+    without_log = restore(checkpoints[:1], tmp_path / "log", with_log=False)
+    assert without_log.buffer.inserted == 8  # the snapshot alone: the log is what keeps the rest
+
+    # After the restart it goes on logging; a newer snapshot that is corrupt is skipped for the older one.
+    assert back.insert(ChunkId(0, 1, 0), chunk(100))
+    checkpoints[1].mkdir()
+    back.snapshot(checkpoints[1] / REPLAY_FILE, checkpoints)
+    assert back.insert(ChunkId(0, 1, 1), chunk(104))
+    (checkpoints[1] / REPLAY_FILE).write_bytes(b"torn")
+    again = restore(checkpoints, tmp_path / "log")
+    assert again.restored_snapshot == 8 and again.buffer.same_contents(back.buffer) and again.buffer.inserted == 32
+    for name in live.buffer.fields:
+        np.testing.assert_array_equal(again.buffer.contents()[name], back.buffer.contents()[name])
 
 
 def test_chunk_ids_are_applied_once_in_any_order_and_a_new_epoch_starts_over(tmp_path):
@@ -98,3 +112,31 @@ def test_prune_keeps_every_segment_a_kept_snapshot_still_needs(tmp_path):
     assert [s for s, _ in log.segments()] == [8, 16]  # 8..15 is not all in it
     log.prune(covered=16)
     assert [s for s, _ in log.segments()] == [16]  # the newest segment is never pruned
+
+
+def test_a_replay_actor_restarted_on_its_folder_holds_every_insert_once(ray_local, tmp_path):
+    """Through the actor itself: inserts, a kill, a new actor on the same folder."""
+    import ray
+
+    from afterstate_rl.distributed.config import RunConfig
+    from afterstate_rl.distributed.ray_actors import ReplayActor
+
+    flat = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "samples_per_insert": 0, "buffer_size": 12,
+                                "batch_size": 4, "warmup_steps": 4}).to_flat()
+    first = ReplayActor.remote(flat, ("policy",), str(tmp_path))
+    epoch = ray.get(first.register.remote(0))["epoch"]
+    for i in range(4):  # 16 transitions into a 12-row ring
+        assert ray.get(first.insert.remote(chunk(4 * i), (0, epoch, i))) == 4 * (i + 1)
+    _, held = ray.get(first.contents.remote(0))
+    ray.kill(first, no_restart=True)
+
+    second = ReplayActor.remote(flat, ("policy",), str(tmp_path))
+    stats = ray.get(second.stats.remote())
+    assert stats["restored_inserted"] == 16 and stats["size"] == 12 and stats["inserted_by_source"] == {0: 16}
+    _, rows = ray.get(second.contents.remote(0))
+    for name in held:
+        np.testing.assert_array_equal(rows[name], held[name])
+    assert ray.get(second.insert.remote(chunk(12), (0, epoch, 3))) == 16  # a re-sent chunk is dropped
+    assert ray.get(second.stats.remote())["duplicates_dropped"] == 1
+    assert ray.get(second.register.remote(0))["epoch"] == epoch + 1  # a restarted worker numbers afresh
+    ray.kill(second, no_restart=True)

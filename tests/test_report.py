@@ -15,7 +15,7 @@ import torch
 
 from afterstate_rl.cli import main
 from afterstate_rl.distributed import LocalRuntime, RunConfig
-from afterstate_rl.distributed.report import (FIG4_ACTIONS, ReportError, collect_runs, learning_curve, q_landscape, variant_label,
+from afterstate_rl.distributed.report import (FIG4_ACTIONS, ReportError, collect_runs, learning_curve, q_landscape, slug, variant_label,
                                               write_report)
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, write_run_config
 from afterstate_rl.distributed.checkpoint import latest_checkpoint
@@ -259,3 +259,35 @@ def test_fig7_draws_the_dqn_family_on_recsim_from_metrics(tmp_path):
     assert np.allclose(curve.mean, [0.94, 0.895, 0.87]) and np.allclose(curve.std, [0.01, 0.005, 0.01])
     assert metric_curve([r for r in collect_runs([root], []) if r.label == "DQN"], "reward_loss") is None
     assert any(p.name == "fig7.png" for p in report.written)
+
+
+def test_the_table_holds_the_final_evaluation_not_the_best(tmp_path):
+    for seed, returns in ((0, (-300.0, -100.0, -250.0)), (1, (-200.0, -120.0, -350.0))):
+        write_run(tmp_path / "runs" / f"s{seed}", "Pendulum-v1", "sac", seed, returns)
+    report = write_report([tmp_path / "runs"], tmp_path / "out")
+    cell = report.table.cells[("Pendulum-v1", "SAC")]
+    assert cell.finals == (-250.0, -350.0) and cell.mean == -300.0 and cell.std == 50.0
+
+
+def test_runs_of_different_budgets_are_never_averaged_in_a_cell_or_a_curve(tmp_path):
+    root = tmp_path / "runs"
+    write_run(root / "long-s0", "Pendulum-v1", "sac", 0, (-400.0, -200.0, -140.0), steps=(4000, 8000, 12000))
+    write_run(root / "long-s1", "Pendulum-v1", "sac", 1, (-420.0, -220.0, -150.0), steps=(4000, 8000, 12000))
+    write_run(root / "short-s0", "Pendulum-v1", "sac", 0, (-600.0, -256.0), steps=(1504, 3008))
+    write_run(root / "short-s0-td3", "Pendulum-v1", "td3", 0, (-700.0, -300.0), steps=(1504, 3008))
+    unfinished = write_run(root / "unfinished-s2", "Pendulum-v1", "sac", 2, (-500.0, -230.0), steps=(4000, 8000))
+    (unfinished / "config.yaml").write_text((unfinished / "config.yaml").read_text().replace("total_steps: 8000", "total_steps: 12000"))
+    report = write_report([root], tmp_path / "out")
+    table = report.table
+    assert table.tasks == ("Pendulum-v1 @ 3,008 steps", "Pendulum-v1 @ 8,000 steps", "Pendulum-v1 @ 12,000 steps")
+    cells = {row: table.cells[(row, "SAC")].finals for row in table.tasks}
+    assert cells == {"Pendulum-v1 @ 12,000 steps": (-140.0, -150.0), "Pendulum-v1 @ 8,000 steps": (-230.0,),
+                     "Pendulum-v1 @ 3,008 steps": (-256.0,)}
+    assert table.cells[("Pendulum-v1 @ 3,008 steps", "TD3")].finals == (-300.0,) and ("Pendulum-v1 @ 12,000 steps", "TD3") not in table.cells
+    assert any("runs at 3,008, 8,000, 12,000 env steps" in n for n in report.notes)
+    assert any(f"{unfinished} is unfinished" in n for n in report.notes)
+    # one figure per row, from the same runs as its cells
+    for row in table.tasks:
+        assert_png(tmp_path / "out" / "curves" / f"{slug(row)}.png")
+    long_runs = [r for r in collect_runs([root], []) if r.row == "Pendulum-v1 @ 12,000 steps"]
+    assert learning_curve(long_runs).steps.tolist() == [4000, 8000, 12000]

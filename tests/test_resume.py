@@ -124,3 +124,50 @@ def test_a_run_stopped_and_resumed_is_the_run_never_stopped(env, tiny, tmp_path)
     losses = [[(r["env_step"], r["critic_loss"], r["train_return"]) for r in pq.read_table(run / "metrics.parquet").to_pylist()
                if r["env_step"] > 200] for run in (whole, parts)]
     assert losses[0] == losses[1]
+
+
+def flatten(tree, prefix: str = "") -> dict:
+    """Every leaf of a nested state (dicts, lists, tensors, numbers) by its path."""
+    if isinstance(tree, dict):
+        return {k: v for key, sub in tree.items() for k, v in flatten(sub, f"{prefix}{key}.").items()}
+    if isinstance(tree, (list, tuple)):
+        return {k: v for i, sub in enumerate(tree) for k, v in flatten(sub, f"{prefix}{i}.").items()}
+    return {prefix.rstrip("."): tree}
+
+
+def same_leaf(a, b) -> bool:
+    import numpy as np
+    import torch
+
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b)
+    if isinstance(a, np.ndarray):
+        return np.array_equal(a, b)
+    return a == b
+
+
+@pytest.mark.parametrize("algo", ["as-sac", "as-td3", "as-ddpg"])
+def test_an_afterstate_run_resumed_ends_in_the_state_of_the_run_never_stopped(algo, tiny, tmp_path):
+    """Every tensor of the final checkpoint: both learners' networks and optimisers (the model's
+    included), α and its optimiser, the counters, the RNG states; and the replay."""
+    from afterstate_rl.distributed import LocalRuntime, RunConfig
+    from afterstate_rl.distributed.checkpoint import load_checkpoint
+
+    def config(steps):
+        return RunConfig.from_flat({**tiny, "algo": algo, "total_steps": steps, "max_episode_steps": 70, "checkpoint_interval": 200})
+
+    LocalRuntime(config(400), tmp_path / "whole").run()
+    LocalRuntime(config(200), tmp_path / "parts").run()
+    LocalRuntime(config(400), tmp_path / "parts", resume=True).run()
+    whole, parts = (load_checkpoint(list_checkpoints(tmp_path / r)[-1], {}) for r in ("whole", "parts"))
+    assert whole.path.name == parts.path.name == "step_000000000400"
+    agent_whole, agent_parts = flatten(whole.agent), flatten(parts.agent)
+    assert agent_whole.keys() == agent_parts.keys()
+    assert any(k.startswith("model_opt.state.") and k.endswith(".step") for k in agent_whole), sorted(agent_whole)[:20]
+    differ = [k for k in agent_whole if not same_leaf(agent_whole[k], agent_parts[k])]
+    assert not differ, differ[:10]
+    runtime_whole, runtime_parts = flatten(whole.runtime), flatten(parts.runtime)
+    timing = {k for k in runtime_whole if "wall" in k or "time" in k}
+    differ = [k for k in runtime_whole.keys() - timing if not same_leaf(runtime_whole[k], runtime_parts.get(k))]
+    assert not differ, differ[:10]
+    assert whole.replay.same_contents(parts.replay)

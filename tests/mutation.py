@@ -1,0 +1,167 @@
+"""Mutation testing of the core maths and bookkeeping with mutmut: does the default suite catch a
+small planted bug in each of them?
+
+    pip install -e '.[mutation]'
+    python tests/mutation.py                   # every target below; scores per target at the end
+    python tests/mutation.py losses replay     # some targets
+    python tests/mutation.py --list            # the targets, their functions and their tests
+
+mutmut derives a module's import name from its file path, and this repository installs its
+folders under one import root (`learners/` is `afterstate_rl.learners`), so the run happens in a
+staged copy (`--work`, default /tmp/afterstate-mutation) laid out by import name:
+`src/afterstate_rl/{learners,distributed,envs}`. Each mutant is a forked pytest run of the
+target's default-suite test files that reach the mutated function. The score counts killed
+mutants among those not judged equivalent (EQUIVALENT below, each with the reason); BENCHMARKS.md
+records the scores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import json
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+# The staged tree: top-level folder of this repository -> its place under src/ (its import name).
+PACKAGES = {"afterstate_rl": "afterstate_rl", "learners": "afterstate_rl/learners",
+            "distributed": "afterstate_rl/distributed", "envs": "afterstate_rl/envs"}
+
+
+@dataclass(frozen=True)
+class Target:
+    """What is mutated (a file, optionally only some functions: fnmatch patterns of mutmut's
+    mangled names, `x_name` for a function, `xǁClassǁname` for a method) and which test files
+    of the default suite are run against it."""
+
+    file: str  # repository path
+    tests: tuple[str, ...]
+    functions: tuple[str, ...] = ("*",)
+
+    @property
+    def module(self) -> str:
+        top, _, rest = self.file.partition("/")
+        return ".".join([PACKAGES[top].replace("/", "."), *Path(rest).with_suffix("").parts])
+
+    @property
+    def staged(self) -> str:
+        top, _, rest = self.file.partition("/")
+        return f"src/{PACKAGES[top]}/{rest}"
+
+
+TARGETS = {
+    "losses": Target("learners/losses.py", ("tests/test_losses.py", "tests/test_mbpo.py", "tests/test_learner_rules.py")),
+    "rules": Target("learners/policy_learner.py", ("tests/test_losses.py", "tests/test_learner_rules.py"),
+                    ("*SACRule*", "*DeterministicRule*", "*QValue*", "*AfterstateValue*", "*PolicyLearner*td_target*",
+                     "*PolicyLearner*actor_loss*", "*PolicyLearner*_update*", "*make_rule*")),
+    "dqn": Target("learners/candidate_learner.py", ("tests/test_recsim.py", "tests/test_learner_rules.py"),
+                  ("*CandidateLearner*td_target*", "*CandidateLearner*predicted*", "*CandidateLearner*epsilon*",
+                   "*AfterstateScorer*", "*DQNScorer*", "x_split*", "x_pairs*")),
+    "replay": Target("distributed/replay.py", ("tests/test_replay.py",),
+                     ("*ReplayBuffer*add*", "*ReplayBuffer*sample_rows*", "*ReplayBuffer*contents*", "*ReplayBuffer*_write*",
+                      "*ReplayBuffer*load*", "*ReplayBuffer*same_contents*")),
+    "rate_limiter": Target("distributed/rate_limiter.py", ("tests/test_rate_limiter.py",)),
+    "replay_log": Target("distributed/replay_log.py", ("tests/test_replay_log.py",)),
+    "report": Target("distributed/report.py", ("tests/test_report.py",),
+                     ("x_read_evaluations*", "x_load_run*", "x_collect_runs*", "x__keep_one_task_per_row*",
+                      "x__drop_duplicate_seeds*", "x_build_table*", "*Cell*", "*Run*final*", "x_mean_band*",
+                      "x_learning_curve*", "x__budget_groups*")),
+}
+
+# Surviving mutants judged equivalent (no behaviour can tell them from the original), by name.
+EQUIVALENT: dict[str, str] = {}
+
+
+def stage(work: Path) -> None:
+    """A fresh staged copy of the package (by import name), the tests, configs and pyproject."""
+    if work.exists():
+        shutil.rmtree(work)
+    for top, place in PACKAGES.items():
+        shutil.copytree(REPO / top, work / "src" / place, ignore=shutil.ignore_patterns("__pycache__"), dirs_exist_ok=True)
+    shutil.copytree(REPO / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(REPO / "configs", work / "configs")
+    # Present before mutmut starts, so that PYTHONPATH's entry for it is not cached as missing.
+    (work / "mutants" / "src").mkdir(parents=True)
+
+
+def write_config(work: Path, targets: list[Target]) -> None:
+    tests = sorted({t for target in targets for t in target.tests if (REPO / t).is_file()})
+    lines = ["[tool.mutmut]", 'source_paths = ["src"]',
+             f"only_mutate = {json.dumps([t.staged for t in targets])}",
+             f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
+             'also_copy = ["configs"]',
+             'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-x"]',
+             "timeout_multiplier = 5.0", "",
+             "[tool.pytest.ini_options]", 'testpaths = ["tests"]',
+             'markers = ["slow: long learning or cluster runs, excluded by default (run with -m slow)"]',
+             "addopts = \"-m 'not slow'\""]
+    (work / "pyproject.toml").write_text("\n".join(lines) + "\n")
+
+
+def scores(work: Path, chosen: dict[str, Target]) -> dict[str, dict]:
+    """Per target: killed, survived (named), equivalent, other (no tests, timeout...), score."""
+    out = {}
+    for name, target in chosen.items():
+        meta = work / "mutants" / (target.staged + ".meta")
+        codes = json.loads(meta.read_text())["exit_code_by_key"] if meta.is_file() else {}
+        prefix = target.module + "."
+        mine = {k: c for k, c in codes.items()
+                if any(fnmatch.fnmatch(k.removeprefix(prefix).partition("__mutmut_")[0], f) for f in target.functions)}
+        killed = [k for k, c in mine.items() if c in (1, 3, 36, -24, 24, 152, 255)]  # a timeout is a kill (an infinite loop)
+        survived = [k for k, c in mine.items() if c == 0 and k not in EQUIVALENT]
+        equivalent = [k for k, c in mine.items() if c == 0 and k in EQUIVALENT]
+        other = {k: c for k, c in mine.items() if k not in killed and c != 0}
+        judged = len(killed) + len(survived) + len(other)
+        out[name] = {"file": target.file, "mutants": len(mine), "killed": len(killed), "survived": sorted(survived),
+                     "equivalent": sorted(equivalent), "other": other,
+                     "score": round(len(killed) / judged, 4) if judged else None}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("targets", nargs="*", help=f"targets to mutate (default: all): {', '.join(TARGETS)}")
+    parser.add_argument("--work", default="/tmp/afterstate-mutation", help="the staged copy (recreated)")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 2, help="mutants tested at once")
+    parser.add_argument("--out", help="write the scores as JSON here too")
+    parser.add_argument("--list", action="store_true", help="print the targets and exit")
+    args = parser.parse_args(argv)
+    unknown = [t for t in args.targets if t not in TARGETS]
+    if unknown:
+        parser.error(f"unknown target(s) {', '.join(unknown)}; known: {', '.join(TARGETS)}")
+    chosen = {n: TARGETS[n] for n in (args.targets or TARGETS)}
+    if args.list:
+        for name, t in chosen.items():
+            print(f"{name}: {t.file} [{', '.join(t.functions)}] <- {', '.join(t.tests)}")
+        return 0
+    if shutil.which("mutmut") is None and not (Path(sys.executable).parent / "mutmut").is_file():
+        print("mutmut is not installed: pip install -e '.[mutation]'", file=sys.stderr)
+        return 2
+    work = Path(args.work).resolve()
+    stage(work)
+    write_config(work, list(chosen.values()))
+    globs = [f"{t.module}.{f}__mutmut_*" if f != "*" else f"{t.module}.*" for t in chosen.values() for f in t.functions]
+    env = {**os.environ, "PYTHONPATH": str(work / "mutants" / "src")}  # subprocesses and Ray workers import the mutants too
+    mutmut = shutil.which("mutmut") or str(Path(sys.executable).parent / "mutmut")
+    rc = subprocess.call([mutmut, "run", "--max-children", str(args.jobs), *globs], cwd=work, env=env)
+    result = scores(work, chosen)
+    for name, s in result.items():
+        score = "n/a" if s["score"] is None else f"{100 * s['score']:.1f}%"
+        print(f"{name:13s} {s['file']:32s} mutants {s['mutants']:4d}  killed {s['killed']:4d}  survived {len(s['survived']):3d}"
+              f"  equivalent {len(s['equivalent']):3d}  other {len(s['other']):3d}  score {score}")
+        for k in s["survived"]:
+            print(f"    survived: {k}")
+        for k, code in s["other"].items():
+            print(f"    {code}: {k}")
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
