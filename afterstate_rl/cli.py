@@ -18,13 +18,15 @@ from afterstate_rl.distributed.interrupts import RunInterrupted
 from afterstate_rl.distributed.metrics import MetricsError
 from afterstate_rl.distributed.report import ReportError, write_report
 from afterstate_rl.distributed.resources import ResourceError
-from afterstate_rl.distributed.sweep import GRID_KEYS, VARIANTS, Grid, load_grid, parse_seeds, plan_sweep, run_sweep
+from afterstate_rl.distributed.sweep import GRID_KEYS, Grid, load_grid, parse_seeds, plan_sweep, run_sweep
 from afterstate_rl.envs import TASKS, TaskConfig
 from afterstate_rl.envs.paint import DatasetError
 from afterstate_rl.learners import ALGOS, AlgoConfig
+from afterstate_rl.learners.variants import VARIANTS, UnknownVariantError, variant_keys
 
 DEFAULT_VIDEO = Path("<run folder>")  # --video without a path: beside the evaluation's JSON
-EPILOG = f"algorithms: {', '.join(ALGOS)}\ntasks: {', '.join(TASKS)}"
+EPILOG = (f"algorithms: {', '.join(ALGOS)}\nvariants: {', '.join(v for v in VARIANTS if v not in ALGOS)}\n"
+          f"tasks: {', '.join(TASKS)}")
 
 
 def run_folder_name(algo: str, env: str, seed: int, stamp: str) -> str:
@@ -41,7 +43,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     train = sub.add_parser("train", help="train an agent (AS-SAC on Pendulum-v1 by default)", epilog=EPILOG,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
-    train.add_argument("--algo", help=f"one of {', '.join(ALGOS)} (default {algo.algo})")
+    train.add_argument("--algo", help=f"an algorithm or variant name, listed below; a bare as- name is the paper's base form (default {algo.algo})")
     train.add_argument("--env", help=f"a task id, see the list below (default {task.env})")
     train.add_argument("--steps", type=int, help=f"total env steps, summed over parallel envs (default {rt.total_steps}, or the preset's)")
     train.add_argument("--seed", type=int, help=f"run seed, >= 0 (default {rt.seed})")
@@ -116,7 +118,12 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
         if not args.config.is_file():
             raise ConfigError(f"--config {args.config}: no such file")
         preset = read_yaml_config(args.config)
-    for name, key in (("algo", "algo"), ("env", "env"), ("steps", "total_steps"), ("seed", "seed"), ("runtime", "runtime"),
+    if args.algo is not None:  # a name means the keys of its variant, as in `afterstate sweep`
+        try:
+            flat.update(variant_keys(args.algo))
+        except UnknownVariantError as exc:
+            raise ConfigError(str(exc)) from None
+    for name, key in (("env", "env"), ("steps", "total_steps"), ("seed", "seed"), ("runtime", "runtime"),
                       ("address", "address"), ("num_workers", "num_workers"), ("envs_per_worker", "envs_per_worker"),
                       ("samples_per_insert", "samples_per_insert")):
         if getattr(args, name) is not None:
@@ -136,7 +143,7 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
         print(f"afterstate: note: left out {', '.join(dropped)} of {args.config}: {flat.get('algo')} on {flat.get('env', preset.get('env'))} "
               "does not read them", file=sys.stderr)
     config = RunConfig.from_flat(flat)
-    run_dir = args.run_dir or Path("runs") / run_folder_name(config.algo.algo, config.task.env, config.runtime.seed,
+    run_dir = args.run_dir or Path("runs") / run_folder_name(args.algo or config.algo.algo, config.task.env, config.runtime.seed,
                                                              time.strftime("%Y%m%d-%H%M%S"))
     if (run_dir / "config.yaml").exists():
         raise ConfigError(f"run folder {run_dir} already holds a run; continue it with --resume {run_dir} or choose another --run-dir")

@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 from sweep import missing_runs, run_all, sweep_parser
 
-# The as-* variants here keep reward_in_actor=True (the AR form, the code default) explicitly: the
-# results in BENCHMARKS.md were recorded with it, before configs/pendulum.yaml became the paper's
-# "Ours" (reward_in_actor: false). For the paper's names and new sweeps use `afterstate sweep`.
+# The as-* variants here are the AR forms (reward_in_actor=True, written out): the results in
+# BENCHMARKS.md were recorded with them, and label them AS-SAC-AR etc. The paper's base form is
+# the code default; for the paper's names and new sweeps use `afterstate sweep`.
 AR = {"reward_in_actor": True}
 VARIANTS = {
     "sac": {"algo": "sac"},

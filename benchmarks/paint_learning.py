@@ -31,6 +31,7 @@ SMALL = {"canvas_size": 32, "max_episode_steps": 10, "updates_per_step": 0.5, "w
          "buffer_size": 20_000, "dataset_limit": 500, "eval_interval": 800}
 VARIANTS = {"as-ddpg": {"algo": "as-ddpg"}, "ddpg": {"algo": "ddpg"}, "as-ddpg-gt": {"algo": "as-ddpg", "models": "ground-truth"},
             "as-td3": {"algo": "as-td3"}}  # as-td3: an ablation (twin critics), not the paper's PaintGym agent
+# The as-* entries take the preset's reward_in_actor (true: the AR form, labelled -AR in reports).
 
 
 def run_config(variant: str, seed: int, out: str, steps: int, overrides: dict | None = None):

@@ -30,7 +30,7 @@ import torch
 
 from afterstate_rl.distributed import LocalRuntime, RunConfig
 from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
-from afterstate_rl.distributed.sweep import VARIANTS
+from afterstate_rl.learners.variants import VARIANTS
 from afterstate_rl.envs import Chunk, make_vector, real_next_obs
 from afterstate_rl.learners import AlgoConfig, build
 

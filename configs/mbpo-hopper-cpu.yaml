@@ -3,7 +3,7 @@
 # original's and the work per env step is cut. benchmarks/mbpo.py measured the parts on one
 # thread of a loaded 2-core box: SAC ~70 updates/s (mbpo) and ~30/s (mbpo-as), one model-fit
 # epoch ~0.16 s per 1000 training rows, rollouts ~25K transitions/s.
-#   afterstate train --config configs/mbpo-hopper-cpu.yaml [--algo mbpo-as --set reward_in_actor=false]
+#   afterstate train --config configs/mbpo-hopper-cpu.yaml [--algo mbpo-as | --algo mbpo-as-ar]
 #
 # Kept: one env, 1000-step episodes, 5000 random-action warm-up steps, the 7 x 4 x 200 ensemble
 # with 5 elites and its held-out early stopping, the Hopper rollout schedule (k = 1 until epoch 20

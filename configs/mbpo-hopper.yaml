@@ -3,8 +3,8 @@
 # FOR A GPU MACHINE: 20 SAC updates per env step and rollouts of 100K states every 250 steps are
 # hours of GPU time per seed and far too slow on a few CPU cores (configs/mbpo-hopper-cpu.yaml is
 # the CPU cut). MBPO + AS: --algo mbpo-as (AS-SAC's afterstate critic on the same mixed buffer,
-# imagining with the ensemble's elite mean; reward_in_actor false is the paper's "Ours" form).
-#   afterstate train --config configs/mbpo-hopper.yaml [--algo mbpo-as --set reward_in_actor=false]
+# imagining with the ensemble's elite mean, the paper's "Ours" form; mbpo-as-ar adds the AR term).
+#   afterstate train --config configs/mbpo-hopper.yaml [--algo mbpo-as | --algo mbpo-as-ar]
 # On a Ray cluster with a GPU, the model learner fitting and rolling out beside the policy learner
 # (GPU placement not measured here: no GPU was lent):
 #   afterstate train --config configs/mbpo-hopper.yaml --runtime ray --num-workers 1 --set device=cpu \

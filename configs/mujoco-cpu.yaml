@@ -1,6 +1,6 @@
 # The MuJoCo v5 suite on a CPU budget (issue 13's runs on a 2-core machine): the paper's method
-# ("Ours": AS-SAC, state + afterstate input, learned models, reward_in_actor: false; the code
-# default is true, the AR form) at the paper's update ratio. Variants as in configs/mujoco.yaml,
+# ("Ours": AS-SAC, state + afterstate input, learned models, reward_in_actor: false, the
+# code default too) at the paper's update ratio. Variants as in configs/mujoco.yaml,
 # or by name with `afterstate sweep --algo sac as-sac as-sac-ar ...`.
 #
 # Table 4 values kept: 16 parallel envs, 1000-step episodes, one update per vector step of the

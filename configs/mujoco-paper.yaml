@@ -1,6 +1,6 @@
 # The MuJoCo v5 suite at the paper's full budget (Table 4), for a GPU cluster: the paper's method
-# ("Ours": AS-SAC, state + afterstate input, learned models, reward_in_actor: false; the code
-# default is true, the AR form). Variants as in configs/mujoco.yaml, or by name with
+# ("Ours": AS-SAC, state + afterstate input, learned models, reward_in_actor: false, the
+# code default too). Variants as in configs/mujoco.yaml, or by name with
 # `afterstate sweep --algo sac as-sac as-sac-ar ...`.
 #
 # Table 4 values kept: 10M env steps, 16 parallel envs, 1000-step episodes, one update per vector

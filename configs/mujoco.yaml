@@ -1,6 +1,6 @@
 # The MuJoCo v5 suite, the paper's method ("Ours", Table 2's first column): AS-SAC with state +
-# afterstate input, learned models, and NO reward in the actor (reward_in_actor: false; the code
-# default in learners/config.py is true, the AR form). Choose the task with --env (Hopper-v5,
+# afterstate input, learned models, and NO reward in the actor (reward_in_actor: false, the code
+# default too, written out). Choose the task with --env (Hopper-v5,
 # Walker2d-v5, ...). Variants as in configs/pendulum.yaml: --set reward_in_actor=true (AR),
 # critic_input=afterstate (SingleInput), critic_input=state-latent (Latent); GT has no MuJoCo
 # models. `--algo sac` / `--algo td3` leave this preset's afterstate-only keys out.

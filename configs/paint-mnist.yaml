@@ -11,6 +11,9 @@ task:
   data_path: data/mnist
 algo:
   algo: as-ddpg
+  # The AR form (reported as AS-DDPG-AR): the actor ascends f_rew + γV, as every PaintGym result in
+  # BENCHMARKS.md was measured; the paper's base form is `--algo as-ddpg` over this preset (or false here).
+  reward_in_actor: true
   encoder: resnet18
   gamma: 0.99  # the paper's (Table 4)
   action_penalty: 0.01  # not the paper's: keeps the DDPG actor off tanh's bounds (see paint-synthetic.yaml)

@@ -11,6 +11,9 @@ task:
   dataset: synthetic
 algo:
   algo: as-ddpg
+  # The AR form (reported as AS-DDPG-AR): the actor ascends f_rew + γV, as every PaintGym result in
+  # BENCHMARKS.md was measured; the paper's base form is `--algo as-ddpg` over this preset (or false here).
+  reward_in_actor: true
   encoder: small
   # The paper's γ (Table 4). The earlier γ = 0 CPU setting (a greedy painter, the afterstate
   # critic unused) is kept in BENCHMARKS.md only as a labelled ablation; it predates the terminal

@@ -1,6 +1,6 @@
 # Pendulum-v1 at the paper's full budget (Table 4), for a cluster: the paper's method ("Ours":
-# AS-SAC, state + afterstate input, learned models, reward_in_actor: false; the code default is
-# true, the AR form). Variants as in configs/pendulum.yaml (--set reward_in_actor=true for AR,
+# AS-SAC, state + afterstate input, learned models, reward_in_actor: false, the code default
+# too). Variants as in configs/pendulum.yaml (--set reward_in_actor=true for AR,
 # critic_input=afterstate for SingleInput, critic_input=state-latent for Latent,
 # models=ground-truth for GT), or by name with `afterstate sweep --algo as-sac-ar ...`.
 #

@@ -1,8 +1,8 @@
 # Pendulum-v1, the paper's method ("Ours", Table 2's first column): AS-SAC with state +
 # afterstate input V(s, s₁), learned models, and NO reward in the actor (reward_in_actor: false
-# below; the code default in learners/config.py is true, the AR form, so this preset sets it).
-# Variants, named as the paper and `afterstate report` name them (or `afterstate sweep --algo
-# as-sac-ar ...`, see distributed/sweep.py VARIANTS):
+# below, the code default too, written out).
+# Variants, named as the paper and `afterstate report` name them (or by name, `afterstate train
+# --algo as-sac-ar` or `afterstate sweep --algo as-sac-ar ...`, see learners/variants.py):
 #   AS-SAC-AR:           --set reward_in_actor=true
 #   AS-SAC-SingleInput:  --set critic_input=afterstate
 #   AS-SAC-Latent:       --set critic_input=state-latent

@@ -37,6 +37,11 @@ _DQN_KEYS = ("epsilon_start", "epsilon_final", "epsilon_decay_updates", "double_
 _ACTOR_KEYS = ("actor_lr",)
 _AFTERSTATE_ACTOR_KEYS = ("reward_in_actor", "imagined_termination")  # AS-DQN has no actor, and masks by the task's termination
 DEFAULT_MODEL_WARMUP = 50
+# RuntimeConfig's keys that only the Ray runtime reads (refused under runtime: local when changed).
+RAY_ONLY_KEYS = ("address", "num_workers", "envs_per_worker", "samples_per_insert", "limiter_tolerance", "chunk_size",
+                 "sample_batches", "publish_every", "model_publish_every", "model_warmup_updates", "max_model_lag",
+                 "worker_resource", "policy_learner_gpus", "policy_learner_cpus", "model_learner_gpus", "model_learner_cpus",
+                 "resource_wait_s", "replay_log")
 
 
 class ConfigError(ValueError):
@@ -240,6 +245,13 @@ class RunConfig:
 
     def _refuse_keys_that_do_not_apply(self) -> None:
         algo = self.algo.algo
+        if self.runtime.runtime == "local":
+            defaults = RuntimeConfig()
+            changed = {k: getattr(self.runtime, k) for k in RAY_ONLY_KEYS if getattr(self.runtime, k) != getattr(defaults, k)}
+            if changed:
+                what = ", ".join(f"{k}={v!r}" for k, v in changed.items())
+                raise ConfigError(f"{what} would be ignored: {'it applies' if len(changed) == 1 else 'they apply'} to runtime: ray "
+                                  "only, and this run is runtime='local'; remove it or add --runtime ray")
         for changed, readers in _unused_settings(self.task, self.algo):
             what = ", ".join(f"{k}={v!r}" for k, v in changed.items())
             one = len(changed) == 1

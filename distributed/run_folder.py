@@ -11,7 +11,7 @@ import numpy as np
 import yaml
 
 from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state
-from afterstate_rl.distributed.config import KEY_SECTION, SECTIONS, ConfigError, RunConfig, read_yaml_config
+from afterstate_rl.distributed.config import KEY_SECTION, RAY_ONLY_KEYS, SECTIONS, ConfigError, RunConfig, read_yaml_config
 from afterstate_rl.distributed.metrics import MetricsLog
 from afterstate_rl.envs import Evaluation, TaskKind, task_kind
 from afterstate_rl.learners import build
@@ -23,7 +23,10 @@ def read_run_config(run_dir: Path) -> RunConfig:
     path = run_dir / "config.yaml"
     if not path.is_file():
         raise ConfigError(f"{run_dir} is not a run folder: it has no config.yaml")
-    return RunConfig.from_flat(read_yaml_config(path))
+    flat = read_yaml_config(path)
+    if flat.get("runtime", "local") == "local":  # keys a local run never read: a folder may hold another version's defaults
+        flat = {k: v for k, v in flat.items() if k not in RAY_ONLY_KEYS}
+    return RunConfig.from_flat(flat)
 
 
 def write_run_config(run_dir: Path, config: RunConfig) -> None:

@@ -46,26 +46,11 @@ from afterstate_rl.distributed.checkpoint import CheckpointError, list_checkpoin
 from afterstate_rl.distributed.config import ConfigError, RunConfig, compose_preset, read_yaml_config
 from afterstate_rl.distributed.resources import actor_requests, check_resources, placement_bundles
 from afterstate_rl.distributed.run_folder import read_run_config
-from afterstate_rl.learners import ALGOS
+from afterstate_rl.learners.variants import UnknownVariantError, variant_keys
 
 # Named variants: the paper's names (Table 2, Table 3, appendix C.2), lower case, as `afterstate
 # report` labels them. "as-sac" is the paper's "Ours": state + afterstate input, learned models,
 # no reward in the actor (reward_in_actor defaults to true in AlgoConfig: the AR form).
-VARIANTS: dict[str, dict[str, Any]] = {
-    **{a: {"algo": a} for a in ("sac", "td3", "ddpg", "dqn")},
-    **{k: v for a in ("as-sac", "as-td3", "as-ddpg") for k, v in {
-        a: {"algo": a, "reward_in_actor": False},
-        f"{a}-ar": {"algo": a, "reward_in_actor": True},
-        f"{a}-singleinput": {"algo": a, "reward_in_actor": False, "critic_input": "afterstate"},
-        f"{a}-latent": {"algo": a, "reward_in_actor": False, "critic_input": "state-latent"},
-        f"{a}-gt": {"algo": a, "reward_in_actor": False, "models": "ground-truth"},
-    }.items()},
-    "mbpo": {"algo": "mbpo"},
-    "mbpo-as": {"algo": "mbpo-as", "reward_in_actor": False},  # as as-sac: the paper's base form, without the AR term
-    "mbpo-as-ar": {"algo": "mbpo-as", "reward_in_actor": True},
-    "as-dqn": {"algo": "as-dqn", "critic_input": "afterstate"},
-    "as-dqn-latent": {"algo": "as-dqn", "critic_input": "latent"},
-}
 GRID_KEYS = ("algos", "envs", "seeds", "steps", "config", "set", "vary", "variants")
 # Keys a trial may change in a run folder's config without it being another run.
 _RUN_ONLY_KEYS = ("total_steps", "progress", "address")
@@ -240,10 +225,10 @@ def _variant_keys(name: str, grid: Grid) -> dict[str, Any]:
         if not isinstance(keys, dict) or "algo" not in keys:
             raise ConfigError(f"variant {name!r}: expected a mapping of config keys with an algo, got {keys!r}")
         return dict(keys)
-    if name in VARIANTS:
-        return dict(VARIANTS[name])
-    raise ConfigError(f"unknown algorithm or variant {name!r}; algorithms: {', '.join(ALGOS)}; variants: "
-                      f"{', '.join(v for v in [*VARIANTS, *grid.variants] if v not in ALGOS)} (or define one under variants: in a grid file)")
+    try:
+        return variant_keys(name)
+    except UnknownVariantError as exc:
+        raise ConfigError(f"{exc}; or define one under variants: in a grid file") from None
 
 
 def _preset(path: Path | None, cache: dict[Path, dict[str, Any]]) -> dict[str, Any]:

@@ -41,9 +41,10 @@ class AlgoConfig:
       critic_input: "state-afterstate" V(s, s₁) (default); "afterstate" V(s₁) (SingleInput);
           "state-latent" V(s, z) with z = enc_trans(s, a), the dynamics encoder's 32-d latent (Latent);
           "latent" V(z) alone (RecSim's AS-DQN-Latent, appendix C.2).
-      reward_in_actor: the AR flag. On by default: the actor then ascends exactly the
+      reward_in_actor: the AR flag (variant names `-ar`). Off by default, the paper's base
+          variant ("Ours" in Table 2); on, the actor ascends exactly the
           Q(s, a) = f_rew(s, a) + γ·V(s, f_trans(s, a)) that Eq. 3 writes and whose next-step value
-          the critic target (Eq. 2) already contains; off gives the paper's base variant of Table 2.
+          the critic target (Eq. 2) already contains.
       models: "learned" (dynamics and reward trained on replay) or "ground-truth" (GT; needs a task
           with exact models, e.g. Pendulum-v1).
       imagined_termination: "known" masks V' at imagined next states that the task's known
@@ -78,7 +79,7 @@ class AlgoConfig:
     target_noise_clip: float = 0.5
     policy_delay: int = 2  # TD3; SAC and DDPG update the actor every step
     critic_input: str = "state-afterstate"
-    reward_in_actor: bool = True
+    reward_in_actor: bool = False
     models: str = "learned"
     imagined_termination: str = "known"
     model_hidden: int = 256

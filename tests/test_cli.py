@@ -43,7 +43,7 @@ def test_preset_and_overrides(tmp_path, tiny):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--algo", "ppo"], "algo='ppo' is not one of sac, td3, ddpg, as-sac, as-td3, as-ddpg"),
+        (["--algo", "ppo"], "unknown algorithm or variant 'ppo'; algorithms: sac, td3, ddpg, as-sac, as-td3, as-ddpg"),
         (["--env", "CartPole-v1"], "unknown task 'CartPole-v1'; known tasks: Pendulum-v1"),
         (["--set", "batch_sz=64"], "unknown config key 'batch_sz'; known keys:"),
         (["--set", "batch_size=big"], "batch_size='big' is not an integer"),

@@ -403,6 +403,6 @@ def test_learned_reward_model_regresses_the_replayed_reward_and_is_what_imaginat
     for _ in range(30):
         last = float(learner.update(batch)["reward_loss"])
     assert last < 0.5 * first
-    assert variant_label({"algo": "as-ddpg", "reward_model": "learned"}) == "AS-DDPG-AR-RewardNet"
+    assert variant_label({"algo": "as-ddpg", "reward_model": "learned", "reward_in_actor": True}) == "AS-DDPG-AR-RewardNet"
     with pytest.raises(Exception, match="reward_model='learned' would be ignored"):
         RunConfig.from_flat({**PAINT, "algo": "ddpg", "reward_model": "learned"})

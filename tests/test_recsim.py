@@ -285,7 +285,7 @@ def test_pairs_keep_each_user_with_its_own_candidates():
     ({"env": ENV, "algo": "as-dqn", "models": "ground-truth"}, "needs exact models"),
     ({"env": ENV, "algo": "dqn", "max_episode_steps": 50}, "RecSim episodes are 20 steps"),
     ({"env": ENV, "algo": "dqn", "epsilon_start": 1.5}, "epsilon_start must be in"),
-    ({"env": ENV, "algo": "as-dqn", "reward_in_actor": False}, "reward_in_actor=False would be ignored"),
+    ({"env": ENV, "algo": "as-dqn", "reward_in_actor": True}, "reward_in_actor=True would be ignored"),
 ])
 def test_run_configs_that_do_not_fit_recsim_are_refused(flat, message):
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):

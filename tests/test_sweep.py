@@ -149,7 +149,9 @@ def test_presets_name_the_papers_method_and_its_variants():
     assert RunConfig.from_flat(read_yaml_config(ROOT / "configs" / "pendulum-paper.yaml")).runtime.total_steps == 1_000_000
     # Another algorithm over the preset: its afterstate-only keys are left out, keys given on top are kept
     flat, dropped = compose_preset(read_yaml_config(ROOT / "configs" / "pendulum.yaml"), {"algo": "sac"})
-    assert dropped == ["reward_in_actor"] and RunConfig.from_flat(flat).algo.algo == "sac"
+    assert dropped == [] and RunConfig.from_flat(flat).algo.algo == "sac"  # reward_in_actor: false is the default
+    flat, dropped = compose_preset(read_yaml_config(ROOT / "configs" / "paint-synthetic.yaml"), {"algo": "ddpg"})
+    assert dropped == ["reward_in_actor"] and RunConfig.from_flat(flat).algo.algo == "ddpg"
     assert compose_preset({"algo": "as-sac", "reward_in_actor": False}, {"algo": "sac", "reward_in_actor": False})[1] == []
 
 

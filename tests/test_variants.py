@@ -1,0 +1,55 @@
+"""One name, one agent: an algorithm or variant name means the same config in `afterstate train`,
+`afterstate sweep` and the report's label; keys a run would ignore are refused."""
+
+import dataclasses
+
+import pytest
+
+from afterstate_rl.cli import _parser, _train_config
+from afterstate_rl.distributed.config import RAY_ONLY_KEYS, ConfigError, RunConfig, RuntimeConfig
+from afterstate_rl.distributed.report import variant_label
+from afterstate_rl.distributed.sweep import Grid, plan_sweep
+from afterstate_rl.learners import ALGOS
+from afterstate_rl.learners.variants import VARIANTS, UnknownVariantError, variant_keys
+
+RECSIM = "afterstate_rl/RecSim-v0"
+
+
+def env_of(name: str) -> str:
+    return RECSIM if VARIANTS[name]["algo"] in ("dqn", "as-dqn") else "Pendulum-v1"
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_train_and_sweep_build_the_same_config_for_every_name(name, tmp_path):
+    env = env_of(name)
+    args = _parser().parse_args(["train", "--algo", name, "--env", env, "--seed", "3", "--no-progress", "--run-dir", str(tmp_path / "t")])
+    trained, _, _ = _train_config(args)
+    (trial,) = plan_sweep(Grid(algos=[name], envs={env: None}, seeds=[3]), tmp_path / "sweep")
+    assert trained.to_flat() == trial.config.to_flat()
+    # and the report labels the run by its name
+    assert variant_label(trained.to_flat()).lower() == name
+
+
+def test_a_bare_afterstate_name_is_the_papers_base_form_and_ar_is_named():
+    assert RunConfig.from_flat({"algo": "as-sac"}).algo.reward_in_actor is False
+    assert variant_keys("as-sac-ar")["reward_in_actor"] is True
+    assert {VARIANTS[n]["algo"] for n in VARIANTS} == set(ALGOS)
+
+
+def test_an_unknown_name_suggests_the_close_ones(tmp_path):
+    with pytest.raises(UnknownVariantError, match=r"unknown algorithm or variant 'SAC' \(did you mean sac"):
+        variant_keys("SAC")
+    args = _parser().parse_args(["train", "--algo", "as-sac-ra", "--run-dir", str(tmp_path / "t")])
+    with pytest.raises(ConfigError, match=r"unknown algorithm or variant 'as-sac-ra' \(did you mean as-sac-ar"):
+        _train_config(args)
+
+
+def test_ray_only_keys_under_the_local_runtime_are_refused_by_name():
+    with pytest.raises(ConfigError, match=r"max_model_lag=16 would be ignored: it applies to runtime: ray only"):
+        RunConfig.from_flat({"runtime": "local", "max_model_lag": 16})
+    with pytest.raises(ConfigError, match=r"num_workers=4, chunk_size=32 would be ignored: they apply to runtime: ray only"):
+        RunConfig.from_flat({"num_workers": 4, "chunk_size": 32})
+    assert RunConfig.from_flat({"runtime": "ray", "max_model_lag": 8, "num_workers": 4}).runtime.num_workers == 4
+    # every key declared after `address` in RuntimeConfig is the Ray runtime's, and listed
+    names = [f.name for f in dataclasses.fields(RuntimeConfig)]
+    assert tuple(names[names.index("address"):]) == RAY_ONLY_KEYS
