@@ -98,9 +98,8 @@ class Sources:
 
 
 def _to_batch(start: int, cid: ChunkId, chunk: Chunk) -> pa.RecordBatch:
-    columns = {"start": pa.array([start], pa.int64()), "lanes": pa.array([chunk.lanes], pa.int32()),
-               "source": pa.array([cid.source], pa.int32()), "epoch": pa.array([cid.epoch], pa.int32()),
-               "seq": pa.array([cid.seq], pa.int64())}
+    header = {"start": start, "lanes": chunk.lanes, "source": cid.source, "epoch": cid.epoch, "seq": cid.seq}
+    columns = {name: pa.array([value]) for name, value in header.items()}
     layout = {}
     for name, values in chunk.rows.items():
         values = np.ascontiguousarray(values)
@@ -108,7 +107,7 @@ def _to_batch(start: int, cid: ChunkId, chunk: Chunk) -> pa.RecordBatch:
         offsets = pa.py_buffer(np.array([0, values.nbytes], np.int64))
         columns[f"field.{name}"] = pa.LargeBinaryArray.from_buffers(pa.large_binary(), 1, [None, offsets, pa.py_buffer(values)])
         layout[name] = [values.dtype.str, list(values.shape)]
-    columns["layout"] = pa.array([json.dumps(layout)], pa.string())
+    columns["layout"] = pa.array([json.dumps(layout)])
     return pa.RecordBatch.from_pydict(columns)
 
 
@@ -128,26 +127,23 @@ class ReplayLog:
         self.folder.mkdir(parents=True, exist_ok=True)
         self._writer: pa.ipc.RecordBatchStreamWriter | None = None
         self._sink: pa.OSFile | None = None
-        self._segment_start: int | None = None
 
     def segments(self) -> list[tuple[int, Path]]:
         found = [(int(m.group(1)), p) for p in self.folder.iterdir() if (m := _SEGMENT.match(p.name))]
         return sorted(found)
 
-    def start_segment(self, inserted: int) -> None:
-        """Close the current segment and log what follows into from_<inserted>.arrow."""
+    def start_segment(self) -> None:
+        """Close the current segment: the next chunk starts a new one, named by the buffer's
+        `inserted` count before it (at a snapshot, or where a restored replay ends)."""
         self.close()
-        self._segment_start = inserted
 
     def append(self, start: int, cid: ChunkId, chunk: Chunk) -> None:
-        """Log a chunk before it is applied; `start` is the buffer's `inserted` count before it."""
+        """Log a chunk before it is applied; `start` is the buffer's `inserted` count before it.
+        A segment file of that name already there holds no complete record (else the restored
+        replay would have applied it and be past `start`), so it is written over."""
         batch = _to_batch(start, cid, chunk)
         if self._writer is None:
-            first = start if self._segment_start is None else self._segment_start
-            path = self.folder / f"from_{first:012d}.arrow"
-            if path.exists():  # a restarted replay resumes logging where the restored state ends
-                path = self.folder / f"from_{start:012d}.arrow"
-            self._sink = pa.OSFile(str(path), "wb")
+            self._sink = pa.OSFile(str(self.folder / f"from_{start:012d}.arrow"), "wb")
             self._writer = pa.ipc.new_stream(self._sink, batch.schema)
         self._writer.write_batch(batch)
         self._sink.flush()  # in the OS's hands: survives the process being killed
@@ -218,7 +214,7 @@ class LoggedReplay:
             for cid, chunk in log.read_after(replay.buffer.inserted):
                 if replay.sources.is_new(cid):
                     replay._apply(cid, chunk)
-            log.start_segment(replay.buffer.inserted)
+            log.start_segment()
         replay.restored_inserted = replay.buffer.inserted
         return replay
 
@@ -244,7 +240,6 @@ class LoggedReplay:
         self.buffer.save(path)
         self.sources.save(path.parent / SOURCES_FILE, self.buffer.inserted)
         if self.log is not None:
-            self.log.start_segment(self.buffer.inserted)
-            covered = [Sources.snapshot_inserted(folder / SOURCES_FILE) for folder in kept]
-            self.log.prune(min(covered) if covered else 0)
+            self.log.start_segment()
+            self.log.prune(min((Sources.snapshot_inserted(folder / SOURCES_FILE) for folder in kept), default=0))
         return self.buffer.inserted

@@ -190,8 +190,8 @@ def read_evaluations(run_dir: Path, notes: list[str]) -> tuple[np.ndarray, np.nd
             points[int(record.get("env_step", match.group(1)))] = float(record["mean"])
         except (OSError, ValueError, KeyError, TypeError) as exc:
             notes.append(f"{path} is not an evaluation record ({type(exc).__name__}: {exc}), left out")
-    steps = np.array(sorted(points), dtype=np.int64)
-    return steps, np.array([points[s] for s in steps], dtype=np.float64)
+    steps = np.array(sorted(points), np.int64)
+    return steps, np.array([points[s] for s in steps], float)
 
 
 def load_run(run_dir: Path, notes: list[str]) -> Run | None:
@@ -217,7 +217,7 @@ def load_run(run_dir: Path, notes: list[str]) -> Run | None:
         budget = total
     task = str(flat["env"])
     return Run(run_dir, flat, variant_label(flat), algo_family(str(flat["algo"])), task, int(flat.get("seed", 0)),
-               steps, returns, _task_settings(flat), budget, task)
+               steps, returns, _task_settings(flat), budget)
 
 
 def _keep_one_task_per_row(runs: list[Run], notes: list[str]) -> list[Run]:
@@ -278,7 +278,6 @@ class Cell:
     population std, and whether it is the best of its family in the row (`best`)."""
 
     finals: tuple[float, ...]
-    runs: tuple[Run, ...]
     best: bool = False
 
     @property
@@ -316,14 +315,14 @@ def build_table(runs: Sequence[Run], columns: Sequence[str] | None = None) -> Ta
         for label in labels:
             members = tuple(sorted((r for r in runs if r.row == task and r.label == label), key=lambda r: r.seed))
             if members:
-                row[label] = Cell(tuple(r.final_return for r in members), members)
+                row[label] = Cell(tuple(r.final_return for r in members))
         for family in dict.fromkeys(families[lb] for lb in row):
             group = [lb for lb in row if families[lb] == family]
             if len(group) >= 2:
                 top = max(row[lb].mean for lb in group)
                 for lb in group:
                     if row[lb].mean == top:
-                        row[lb] = Cell(row[lb].finals, row[lb].runs, best=True)
+                        row[lb] = Cell(row[lb].finals, best=True)
         cells.update({(task, lb): c for lb, c in row.items()})
     return Table(tasks, labels, {lb: families[lb] for lb in labels if lb in families}, cells)
 

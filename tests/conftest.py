@@ -36,8 +36,15 @@ def tiny() -> dict:
 
 @pytest.fixture(scope="module")
 def ray_local():
-    """A local Ray instance for one test module, as the brief asks: 2 CPUs, no dashboard."""
+    """A local Ray instance for one test module: 2 CPUs, no dashboard. Under mutation testing
+    (tests/mutation.py sets AFTERSTATE_MUTATION) these tests are skipped: each mutant's tests run
+    in a forked process, and Ray's actors would run the code in processes of their own."""
+    import os
+
     import ray
+
+    if os.environ.get("AFTERSTATE_MUTATION"):
+        pytest.skip("Ray-backed test: not run under mutation testing")
 
     ray.init(num_cpus=2, include_dashboard=False)
     yield

@@ -10,7 +10,9 @@ mutmut derives a module's import name from its file path, and this repository in
 folders under one import root (`learners/` is `afterstate_rl.learners`), so the run happens in a
 staged copy (`--work`, default /tmp/afterstate-mutation) laid out by import name:
 `src/afterstate_rl/{learners,distributed,envs}`. Each mutant is a forked pytest run of the
-target's default-suite test files that reach the mutated function. The score counts killed
+target's default-suite test files that reach the mutated function (the Ray-backed ones are
+skipped: their actors run in processes of their own, where no mutant is switched on). A timeout
+counts as killed (the suite would hang, which CI reports). The score counts killed
 mutants among those not judged equivalent (EQUIVALENT below, each with the reason); BENCHMARKS.md
 records the scores.
 """
@@ -70,11 +72,60 @@ TARGETS = {
     "report": Target("distributed/report.py", ("tests/test_report.py",),
                      ("x_read_evaluations*", "x_load_run*", "x_collect_runs*", "x__keep_one_task_per_row*",
                       "x__drop_duplicate_seeds*", "x_build_table*", "*Cell*", "*Run*final*", "x_mean_band*",
-                      "x_learning_curve*", "x__budget_groups*")),
+                      "x_learning_curve*", "x__budget_rows*")),
 }
 
 # Surviving mutants judged equivalent (no behaviour can tell them from the original), by name.
-EQUIVALENT: dict[str, str] = {}
+_M = "afterstate_rl.learners."
+_D = "afterstate_rl.distributed."
+_ALL_SAME_SHAPE = "every member has the same (B, D): summing a mean over all members equals summing the members' means"
+_INT64 = "NumPy's default integer (and float) dtype is the one given, on the 64-bit platforms the project runs on"
+_NEGATIVE = "NumPy infers a dimension given as any negative number, not only -1"
+_ZERO_TERM = "a deterministic rule's term is alpha * log pi with alpha = 0 and log pi = 0: a 1 in either is multiplied by 0"
+_GRADS = "gradients zeroed instead of freed: the same update"
+_COPY = "the slice assignment into the typed ring copies and casts whatever this call returns"
+EQUIVALENT: dict[str, str] = {
+    f"{_M}losses.x_gaussian_ensemble_nll__mutmut_2": _ALL_SAME_SHAPE,
+    f"{_M}losses.x_gaussian_ensemble_nll__mutmut_11": _ALL_SAME_SHAPE,
+    f"{_M}policy_learner.x_make_rule__mutmut_32": "DDPG's target noise None or 0.0: both falsy, no noise is drawn",
+    f"{_M}policy_learner.xǁAfterstateValueǁimagine__mutmut_28": "f_rew without AR is multiplied by reward_in_actor = 0",
+    f"{_M}policy_learner.xǁDeterministicRuleǁ__init____mutmut_6": "targets are computed under no_grad: the target actor's requires_grad is never read",
+    f"{_M}policy_learner.xǁDeterministicRuleǁactor_action__mutmut_8": _ZERO_TERM,
+    f"{_M}policy_learner.xǁDeterministicRuleǁalpha__mutmut_1": _ZERO_TERM,
+    f"{_M}policy_learner.xǁDeterministicRuleǁnext_action__mutmut_16": "the smoothing noise is symmetric: μ′ − ε and μ′ + ε have one distribution",
+    f"{_M}policy_learner.xǁPolicyLearnerǁ_update__mutmut_9": _GRADS,
+    f"{_M}policy_learner.xǁPolicyLearnerǁ_update__mutmut_10": _GRADS,
+    f"{_M}policy_learner.xǁPolicyLearnerǁ_update__mutmut_20": _GRADS,
+    f"{_M}policy_learner.xǁPolicyLearnerǁ_update__mutmut_21": _GRADS,
+    f"{_M}policy_learner.xǁSACRuleǁ__init____mutmut_3": "log α's gradient is set directly and Adam steps it whatever requires_grad says",
+    f"{_M}candidate_learner.xǁCandidateLearnerǁpredicted__mutmut_17": "latent is overwritten before it is read",
+    f"{_D}replay.xǁReplayBufferǁ_write__mutmut_6": _NEGATIVE,
+    f"{_D}replay.xǁReplayBufferǁ_write__mutmut_10": _INT64,
+    f"{_D}replay.xǁReplayBufferǁ_write__mutmut_12": _INT64,
+    f"{_D}replay.xǁReplayBufferǁadd__mutmut_11": "a chunk of exactly capacity rows: slicing its last capacity rows keeps them all",
+    f"{_D}replay.xǁReplayBufferǁadd__mutmut_27": "first == n: the second slice written is empty",
+    f"{_D}replay.xǁReplayBufferǁload__mutmut_4": "pa.memory_map's default mode is 'r'",
+    f"{_D}replay.xǁReplayBufferǁload__mutmut_50": _COPY,
+    f"{_D}replay.xǁReplayBufferǁload__mutmut_51": _COPY,
+    f"{_D}replay.xǁReplayBufferǁload__mutmut_53": _COPY,
+    f"{_D}replay.xǁReplayBufferǁload__mutmut_54": "numeric Arrow arrays without nulls convert to NumPy without a copy either way",
+    f"{_D}replay.xǁReplayBufferǁload__mutmut_55": "numeric Arrow arrays without nulls convert to NumPy without a copy either way",
+    f"{_D}replay.xǁReplayBufferǁload__mutmut_56": _COPY,
+    f"{_D}replay.xǁReplayBufferǁload__mutmut_58": _NEGATIVE,
+    f"{_D}replay.xǁReplayBufferǁsample_rows__mutmut_14": "rng.integers(n) draws exactly what rng.integers(0, n) draws",
+    f"{_D}replay_log.x__from_batch__mutmut_14": "the data buffer of a one-value binary array read back holds exactly that value's bytes",
+    f"{_D}replay_log.x__to_batch__mutmut_20": _INT64,
+    f"{_D}replay_log.x__to_batch__mutmut_22": _INT64,
+    f"{_D}replay_log.xǁReplayLogǁ__init____mutmut_10": "_sink is read only while _writer is set",
+    f"{_D}replay_log.xǁReplayLogǁprune__mutmut_8": "a listed segment is there when it is unlinked: one replay writes its log",
+    f"{_D}replay_log.xǁReplayLogǁprune__mutmut_9": "a listed segment is there when it is unlinked: one replay writes its log",
+    f"{_D}replay_log.xǁSourcesǁapplied__mutmut_36": "epochs are >= 0: max(default, epoch) is the epoch for any default below 0",
+    f"{_D}replay_log.xǁSourcesǁis_new__mutmut_7": "seqs are >= 0: seq > default holds for any default below 0",
+    f"{_D}report.x_read_evaluations__mutmut_32": _INT64,
+    f"{_D}report.x_read_evaluations__mutmut_34": _INT64,
+    f"{_D}report.x_read_evaluations__mutmut_37": _INT64,
+    f"{_D}report.x_read_evaluations__mutmut_39": _INT64,
+}
 
 
 def stage(work: Path) -> None:
@@ -146,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     stage(work)
     write_config(work, list(chosen.values()))
     globs = [f"{t.module}.{f}__mutmut_*" if f != "*" else f"{t.module}.*" for t in chosen.values() for f in t.functions]
-    env = {**os.environ, "PYTHONPATH": str(work / "mutants" / "src")}  # subprocesses and Ray workers import the mutants too
+    # Subprocesses import the mutants too; Ray-backed tests are skipped (conftest.ray_local).
+    env = {**os.environ, "PYTHONPATH": str(work / "mutants" / "src"), "AFTERSTATE_MUTATION": "1"}
     mutmut = shutil.which("mutmut") or str(Path(sys.executable).parent / "mutmut")
     rc = subprocess.call([mutmut, "run", "--max-children", str(args.jobs), *globs], cwd=work, env=env)
     result = scores(work, chosen)

@@ -104,6 +104,46 @@ def test_each_actor_ascends_its_own_head(algo, ascended):
     assert (torch.equal(log_prob, sampler.log_prob) if algo == "sac" else log_prob == 0.0)
 
 
+class NormalisedCritic(TwinCritic):
+    """TwinCritic behind a BatchNorm: the identity in eval mode (fresh running statistics), a
+    per-batch normalisation in train mode."""
+
+    def __init__(self, width: int) -> None:
+        super().__init__()
+        self.norm = nn.BatchNorm1d(width)
+
+    def forward(self, x, extra=None):
+        return super().forward(self.norm(x), extra)
+
+
+class NormalisedModel(nn.Module):
+    """f_trans(s, a) = BN(s) + a, f_rew = 0: BN(s) = s in eval mode."""
+
+    def __init__(self, width: int) -> None:
+        super().__init__()
+        self.norm = nn.BatchNorm1d(width)
+
+    def step(self, s, a):
+        return self.norm(s) + a, torch.zeros(len(s))
+
+
+def test_the_actor_loss_reads_critic_and_model_in_eval_mode():
+    """Each observation's term is its own, whatever the batch: no batch statistics in the critic or
+    the model while the actor's loss is built (the numbers of the test above and below hold)."""
+    plain = learner("sac", 2, 1)
+    plain.critic = NormalisedCritic(2)
+    plain.rule.actor = FixedSampler([[0.3], [0.5]], [-2.0, 1.0])
+    loss, _ = plain.actor_loss(torch.tensor([[0.1, 0.2], [1.0, 2.0]]))
+    assert loss.item() == pytest.approx(ALPHA * (-2.0 + 1.0) / 2 - (1.2 + 4.5) / 2, rel=1e-4)
+    assert plain.critic.training  # put back afterwards
+    afterstate = learner("as-td3", 2, 2, reward_in_actor=False)
+    afterstate.value.model = NormalisedModel(2)
+    afterstate.critic = NormalisedCritic(4)
+    afterstate.rule.actor = FixedSampler([[0.1, -0.1], [0.5, 0.5]], [0.0, 0.0])
+    loss, _ = afterstate.actor_loss(torch.tensor([[0.1, 0.2], [1.0, 1.0]]))
+    assert loss.item() == pytest.approx(-GAMMA * (1.6 + 6.0) / 2, rel=1e-4)
+
+
 @pytest.mark.parametrize("algo", ["as-sac", "as-td3"])
 def test_afterstate_actors_ascend_their_head_of_v_through_the_model(algo):
     agent = learner(algo, 2, 2, reward_in_actor=False)
@@ -114,6 +154,51 @@ def test_afterstate_actors_ascend_their_head_of_v_through_the_model(algo):
     entropy = ALPHA * (-2.0 + 1.0) / 2 if algo == "as-sac" else 0.0
     loss, _ = agent.actor_loss(obs)
     assert loss.item() == pytest.approx(entropy - GAMMA * sum(value) / 2)
+
+
+class LatentModel(nn.Module):
+    """f_trans(s, a) = s + a, f_rew(s, a) = Σs − Σa², and the latent z(s, a) = 2(s + a); no
+    `transition`, so imagination without AR goes through step() and multiplies f_rew by 0."""
+
+    def step(self, s, a):
+        return s + a, s.sum(-1) - a.pow(2).sum(-1)
+
+    def latent(self, s, a):
+        return 2.0 * (s + a)
+
+    def latent_step(self, s, a):
+        return s + a, s.sum(-1) - a.pow(2).sum(-1), 2.0 * (s + a)
+
+
+@pytest.mark.parametrize("critic_input", ["state-latent", "latent"])
+def test_latent_critics_read_the_model_latent_in_targets_replayed_inputs_and_the_actor(critic_input):
+    config = AlgoConfig(algo="as-ddpg", gamma=GAMMA, hidden_sizes=(8,), critic_input=critic_input, model_latent=2, reward_in_actor=False)
+    agent = make_policy_learner(config, 2, 2, task_spec("Pendulum-v1"), model=LatentModel())
+    agent.critic, agent.target_critic = TwinCritic(), TwinCritic()
+    agent.rule.actor_target = agent.rule.actor = FixedSampler([[0.1, 0.2]], [0.0])
+    s, a, s1 = torch.tensor([[1.0, 0.0]]), torch.tensor([[0.5, 0.5]]), torch.tensor([[0.2, 0.1]])
+    replayed = Batch(obs=s, action=a, reward=torch.zeros(1), next_obs=s1, terminated=torch.zeros(1))
+    # target: z₂ = 2(s₁ + a′) = (0.6, 0.6); f_rew(s₁, a′) = 0.3 − 0.05 = 0.25; V′ (one head: DDPG's min) of
+    # [s₁, z₂] (Σ 1.5) or z₂ (Σ 1.2): heads 2.5 and 3 → 2.5, or 2.2 and 2.4 → 2.2.
+    value = {"state-latent": 2.5, "latent": 2.2}[critic_input]
+    assert agent.td_target(replayed).item() == pytest.approx(0.25 + GAMMA * value)
+    # the replayed input: the latent of (s, a) = (3, 1), after s for state-latent
+    x, extra = agent.value.real_input(replayed)
+    if critic_input == "state-latent":
+        assert torch.equal(x, s) and torch.equal(extra, torch.tensor([[3.0, 1.0]]))
+    else:
+        assert torch.equal(x, torch.tensor([[3.0, 1.0]])) and extra is None
+    # the actor: z₁ = 2(s + μ(s)) = (2.2, 0.4); V of [s, z₁] (Σ 3.6: heads 4.6, 7.2) or z₁ (Σ 2.6: 3.6, 5.2), head 1
+    loss, _ = agent.actor_loss(s)
+    assert loss.item() == pytest.approx(-GAMMA * {"state-latent": 4.6, "latent": 3.6}[critic_input])
+
+
+def test_an_actor_without_ar_on_a_model_without_transition_gets_no_reward_term():
+    agent = learner("as-ddpg", 2, 2, reward_in_actor=False)
+    agent.value.model = LatentModel()
+    agent.rule.actor = FixedSampler([[0.1, -0.1]], [0.0])
+    loss, _ = agent.actor_loss(torch.tensor([[0.1, 0.2]]))
+    assert loss.item() == pytest.approx(-GAMMA * 1.6)  # V(s, s + a): Σ 0.6 → head 1 = 1.6, no f_rew
 
 
 # ----- SAC's temperature ------------------------------------------------------------------------
@@ -155,6 +240,9 @@ def test_td3_target_noise_is_clipped_and_the_action_kept_in_bounds():
     assert log_prob == 0.0
     assert action.min().item() == pytest.approx(0.4) and action.max().item() == 1.0  # 0.9 ± 0.5, clamped to [−1, 1]
     assert (action == 1.0).float().mean() > 0.3 and (action.sub(0.4).abs() < 1e-6).float().mean() > 0.3
+    agent.rule.actor_target = FixedSampler([[-0.9]] * 4000, [0.0] * 4000)
+    low, _ = agent.rule.next_action(torch.zeros(4000, 2))
+    assert low.min().item() == -1.0 and low.max().item() == pytest.approx(-0.4)  # −0.9 ± 0.5, clamped below
     ddpg = learner("ddpg", 2, 1)
     ddpg.rule.actor_target = FixedSampler([[0.9]] * 8, [0.0] * 8)
     assert torch.equal(ddpg.rule.next_action(torch.zeros(8, 2))[0], torch.full((8, 1), 0.9))
@@ -256,3 +344,24 @@ def test_q_std_is_the_spread_of_the_online_values_over_the_next_candidates():
     agent.net = agent.scorer.q = Sum(-1.0)
     # online values at s₁: (−1.5, −3.0) and (−1.0, 1.0); sample stds 0.75·√2 and √2
     assert float(agent.update(CANDIDATE_BATCH)["q_std"]) == pytest.approx((0.75 * math.sqrt(2) + math.sqrt(2)) / 2)
+
+
+# ----- what each algorithm builds and keeps -----------------------------------------------------
+@pytest.mark.parametrize("algo, heads, extra", [("sac", 2, {"alpha_opt"}), ("td3", 2, {"actor_target", "alpha_opt"} - {"alpha_opt"}),
+                                                ("ddpg", 1, {"actor_target"})])
+def test_each_rule_builds_its_heads_and_checkpoints_its_own_parts(algo, heads, extra):
+    """Twin critics for SAC and TD3, one for DDPG; the state layout is the checkpoint format (old
+    run folders load by these names)."""
+    agent = real_learner(algo)
+    assert agent.critic(torch.zeros(5, 3), torch.zeros(5, 1)).shape == (heads, 5)
+    assert set(agent.state_dict()) == {"actor", "critic", "critic_target", "actor_opt", "critic_opt", "log_alpha", "counters", *extra}
+
+
+@pytest.mark.parametrize("critic_input", ["state-afterstate", "afterstate", "state-latent", "latent"])
+def test_every_critic_input_builds_a_critic_of_the_right_width_and_updates(critic_input):
+    from afterstate_rl.learners import build
+
+    config = AlgoConfig(algo="as-sac", hidden_sizes=(8,), model_hidden=8, model_latent=4, critic_input=critic_input)
+    agent = build(config, 3, 1, task_spec("Pendulum-v1"))
+    metrics = agent.update(random_batch())
+    assert all(math.isfinite(float(v)) for v in metrics.values())

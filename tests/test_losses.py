@@ -200,3 +200,27 @@ def test_action_penalty_is_refused_for_sac_and_negative():
         AlgoConfig(algo="as-sac", action_penalty=0.1)
     with pytest.raises(ValueError, match="action_penalty=-1"):
         AlgoConfig(algo="ddpg", action_penalty=-1.0)
+
+
+def test_mbpo_ensemble_losses_by_hand():
+    # Two members, one row, one target dimension. Member 0: μ 1, y 0, log σ² 0 → 1·e⁰ + 0 = 1;
+    # member 1: μ 3, y 1, log σ² log 2 → 4/2 + log 2. Summed over members.
+    mean = torch.tensor([[[1.0]], [[3.0]]])
+    log_var = torch.tensor([[[0.0]], [[math.log(2.0)]]])
+    target = torch.tensor([[[0.0]], [[1.0]]])
+    assert losses.gaussian_ensemble_nll(mean, log_var, target).item() == pytest.approx(1.0 + 2.0 + math.log(2.0))
+    # means over rows and dimensions, not sums: two identical rows give the same loss
+    two = losses.gaussian_ensemble_nll(mean.repeat(1, 2, 3), log_var.repeat(1, 2, 3), target.repeat(1, 2, 3))
+    assert two.item() == pytest.approx(1.0 + 2.0 + math.log(2.0))
+    assert losses.log_var_bound_penalty(torch.tensor([1.0, 2.0]), torch.tensor([-3.0, -1.0])).item() == pytest.approx(0.01 * 7.0)
+    assert losses.log_var_bound_penalty(torch.tensor([1.0]), torch.tensor([-1.0]), weight=0.5).item() == pytest.approx(1.0)
+
+
+def test_soft_bounds_pass_values_inside_and_squash_values_outside():
+    high, low = torch.tensor([0.5]), torch.tensor([-10.0])
+    inside = losses.soft_bound_log_var(torch.tensor([-2.0]), high, low)
+    # l ← 0.5 − softplus(0.5 − (−2)) = 0.5 − softplus(2.5); then −10 + softplus(l + 10)
+    first = 0.5 - math.log1p(math.exp(2.5))
+    assert inside.item() == pytest.approx(-10.0 + math.log1p(math.exp(first + 10.0)), rel=1e-5)
+    assert losses.soft_bound_log_var(torch.tensor([50.0]), high, low).item() == pytest.approx(0.5, abs=1e-4)
+    assert losses.soft_bound_log_var(torch.tensor([-50.0]), high, low).item() == pytest.approx(-10.0, abs=1e-4)

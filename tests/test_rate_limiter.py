@@ -44,6 +44,8 @@ def test_deadlocking_settings_are_refused_with_their_numbers():
     with pytest.raises(RateLimiterConfigError, match=r"minimum replay size to sample \(20000\) is above the replay capacity \(10000\)"):
         SampleToInsertRatio.check(64, 1e9, 20_000, 10_000, 256, 1024)
     SampleToInsertRatio.check(64, (256 * 64 + 1024) / 2, 1000, 10_000, 256, 1024)  # the boundary is fine
+    with pytest.raises(RateLimiterConfigError, match=r"must be at least \(256·64 \+ 1024\)/2 = 8704"):
+        SampleToInsertRatio.check(64, 8703, 1000, 10_000, 256, 1024)  # one below it is not
 
 
 def test_run_config_refuses_a_deadlocking_ray_run_before_any_work():
@@ -124,6 +126,9 @@ def test_the_band_is_inclusive_at_exactly_the_tolerance_and_counts_the_request()
     assert limiter.ratio("a") == pytest.approx(2.2)
     warm = SampleToInsertRatio(2.0, 10, 8.0, ("a",), inserts=10)
     assert warm.ratio("a") is None and not warm.can_sample("a", 9, size=10) and warm.can_sample("a", 8, size=10)
+    assert warm.can_insert(4, size=10) and not warm.can_insert(5, size=10)  # at min_size the band holds: (5·2 − 0) > 8
+    restored = SampleToInsertRatio(2.0, 10, 8.0, ("a", "b"), inserts=30, samples={"a": 40})
+    assert restored.samples == {"a": 40, "b": 0}
 
 
 def test_a_limiter_that_cannot_work_is_refused():

@@ -93,3 +93,54 @@ def test_sampling_reaches_every_stored_row_and_no_other(added):
     stacked = buf.sample(500, np.random.default_rng(1), num_batches=4)
     assert set(stacked.reward.astype(int).ravel().tolist()) == kept
     assert sorted(buf.contents()["reward"].astype(int).tolist()) == sorted(kept)
+
+
+def test_same_contents_tells_apart_data_size_ring_position_and_capacity():
+    def filled(capacity=8, n=6, start=0):
+        buf = ReplayBuffer(capacity, transition_fields(3, 1))
+        buf.add(Chunk(rows(n, start), lanes=1))
+        return buf
+
+    assert filled().same_contents(filled())
+    assert not filled().same_contents(filled(start=1))  # same shape, other rows
+    assert not filled().same_contents(filled(n=5))
+    assert not filled().same_contents(filled(capacity=9))
+    wrapped, other = filled(n=8), filled(n=8)
+    other._next = 3  # same rows and size, another ring position
+    assert not wrapped.same_contents(other)
+    narrow = ReplayBuffer(8, transition_fields(2, 1))
+    narrow.add(Chunk(rows(6, 0, obs_dim=2), lanes=1))
+    assert not filled().same_contents(narrow)
+
+
+def test_a_one_row_replay_samples_it_and_an_empty_one_says_so():
+    buf = ReplayBuffer(4, transition_fields(3, 1))
+    with pytest.raises(ReplayError, match="^cannot sample from an empty replay buffer$"):
+        buf.sample(2, np.random.default_rng(0))
+    buf.add(Chunk(rows(1, 7), lanes=1))
+    assert buf.sample(3, np.random.default_rng(0)).reward.tolist() == [7.0, 7.0, 7.0]
+
+
+def test_a_snapshot_of_other_fields_or_a_wrong_header_is_refused_naming_it(tmp_path):
+    import json
+
+    import pyarrow as pa
+
+    buf = ReplayBuffer(8, transition_fields(3, 1))
+    buf.add(Chunk(rows(6, 0), lanes=1))
+    path = tmp_path / "r.arrow"
+    buf.save(path)
+    from afterstate_rl.envs import VectorStorage
+
+    with pytest.raises(ReplayError, match=r"r.arrow stores the fields .* this task stores"):
+        ReplayBuffer.load(path, VectorStorage(transition_fields(4, 1)))
+    with pa.memory_map(str(path), "r") as source:
+        table = pa.ipc.open_file(source).read_all()
+    meta = json.loads(table.schema.metadata[b"afterstate_replay"])
+    meta["size"] = 5
+    bad = tmp_path / "bad.arrow"
+    table = table.replace_schema_metadata({"afterstate_replay": json.dumps(meta)})
+    with pa.OSFile(str(bad), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+        writer.write_table(table)
+    with pytest.raises(ReplayError, match=r"bad.arrow holds 6 rows, its header says 5"):
+        ReplayBuffer.load(bad)

@@ -275,7 +275,7 @@ def test_runs_of_different_budgets_are_never_averaged_in_a_cell_or_a_curve(tmp_p
     write_run(root / "long-s1", "Pendulum-v1", "sac", 1, (-420.0, -220.0, -150.0), steps=(4000, 8000, 12000))
     write_run(root / "short-s0", "Pendulum-v1", "sac", 0, (-600.0, -256.0), steps=(1504, 3008))
     write_run(root / "short-s0-td3", "Pendulum-v1", "td3", 0, (-700.0, -300.0), steps=(1504, 3008))
-    unfinished = write_run(root / "unfinished-s2", "Pendulum-v1", "sac", 2, (-500.0, -230.0), steps=(4000, 8000))
+    unfinished = write_run(root / "unfinished-s2", "Pendulum-v1", "sac", 2, (-600.0, -500.0, -230.0), steps=(2000, 4000, 8000))
     (unfinished / "config.yaml").write_text((unfinished / "config.yaml").read_text().replace("total_steps: 8000", "total_steps: 12000"))
     report = write_report([root], tmp_path / "out")
     table = report.table
@@ -285,9 +285,65 @@ def test_runs_of_different_budgets_are_never_averaged_in_a_cell_or_a_curve(tmp_p
                      "Pendulum-v1 @ 3,008 steps": (-256.0,)}
     assert table.cells[("Pendulum-v1 @ 3,008 steps", "TD3")].finals == (-300.0,) and ("Pendulum-v1 @ 12,000 steps", "TD3") not in table.cells
     assert any("runs at 3,008, 8,000, 12,000 env steps" in n for n in report.notes)
-    assert any(f"{unfinished} is unfinished" in n for n in report.notes)
+    assert (f"{unfinished} is unfinished: last evaluation at env step 8000 of total_steps=12000; that one is used"
+            in report.notes)
+    assert report.table.families == {"SAC": "sac", "TD3": "td3"}
     # one figure per row, from the same runs as its cells
     for row in table.tasks:
         assert_png(tmp_path / "out" / "curves" / f"{slug(row)}.png")
     long_runs = [r for r in collect_runs([root], []) if r.row == "Pendulum-v1 @ 12,000 steps"]
     assert learning_curve(long_runs).steps.tolist() == [4000, 8000, 12000]
+
+
+def test_evaluation_records_are_read_by_their_own_step_and_other_files_are_passed_over(tmp_path):
+    run = write_run(tmp_path / "r", "Pendulum-v1", "sac", 0, (-300.0, -200.0, -100.0))
+    (run / "eval" / "step_000000001000.png").write_bytes(PNG)  # sorts between two records
+    (run / "eval" / "step_000000002000.json").write_text(json.dumps({"mean": -200.0}))  # no env_step: the file's
+    (run / "eval" / "step_000000003000.json").write_text(json.dumps({"env_step": 3008, "mean": -100.0}))
+    notes = []
+    (loaded,) = collect_runs([run], notes)
+    assert loaded.steps.tolist() == [1000, 2000, 3008] and loaded.returns.tolist() == [-300.0, -200.0, -100.0]
+    assert loaded.flat["algo"] == "sac" and loaded.seed == 0 and loaded.budget == 3000 and loaded.row == "Pendulum-v1"
+    (run / "eval" / "step_000000002000.json").write_text("[1, 2]")
+    collect_runs([run], notes)
+    assert any("step_000000002000.json is not an evaluation record (TypeError:" in n for n in notes)
+    curve = learning_curve([loaded, loaded])
+    assert curve.n == 2
+
+
+def test_a_run_without_an_eval_folder_or_an_env_is_skipped_with_a_note(tmp_path):
+    bare = write_run(tmp_path / "bare", "Pendulum-v1", "sac", 0, (-1.0,), steps=(2000,))
+    shutil.rmtree(bare / "eval")
+    no_env = write_run(tmp_path / "no-env", "Pendulum-v1", "sac", 1, (-1.0,), steps=(2000,))
+    (no_env / "config.yaml").write_text("algo: sac\n")
+    notes = []
+    assert collect_runs([bare, no_env], notes) == []
+    assert notes == [f"{bare} skipped: no evaluations (no eval/step_<N>.json)", f"{no_env} skipped: its config.yaml has no env"]
+
+
+def test_a_task_outside_the_registry_gets_a_row_after_the_known_ones(tmp_path, monkeypatch):
+    write_run(tmp_path / "a", "Pendulum-v1", "sac", 0, (-1.0,), steps=(2000,))
+    other = write_run(tmp_path / "b", "Pendulum-v1", "sac", 0, (-2.0,), steps=(2000,))
+    (other / "config.yaml").write_text((other / "config.yaml").read_text().replace("env: Pendulum-v1", "env: MyEnv-v0"))
+    table = write_report([tmp_path / "a", other], tmp_path / "out").table
+    assert table.tasks == ("Pendulum-v1", "MyEnv-v0") and table.cells[("MyEnv-v0", "SAC")].finals == (-2.0,)
+
+
+def test_two_budgets_are_two_rows_and_the_notes_say_what_was_left_out(tmp_path):
+    write_run(tmp_path / "a", "Pendulum-v1", "sac", 0, (-1.0,), steps=(2000,))
+    write_run(tmp_path / "b", "Pendulum-v1", "sac", 1, (-2.0,), steps=(3000,))
+    mixed = write_run(tmp_path / "c", "Pendulum-v1", "sac", 2, (-3.0,), steps=(2000,), eval_max_episode_steps=100, max_episode_steps=150)
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    (bare / "config.yaml").write_text("runtime:\n  total_steps: 2000\n")
+    unseeded = tmp_path / "unseeded"
+    shutil.copytree(tmp_path / "a", unseeded)
+    (unseeded / "config.yaml").write_text("algo: sac\nenv: Pendulum-v1\ntotal_steps: 2000\n")
+    notes = []
+    runs = collect_runs([tmp_path / "a", tmp_path / "b", mixed, bare, unseeded], notes)
+    assert sorted(r.row for r in runs) == ["Pendulum-v1 @ 2,000 steps", "Pendulum-v1 @ 3,000 steps"]
+    assert "Pendulum-v1: runs at 2,000, 3,000 env steps; one table row and one figure per budget, none averaged across budgets" in notes
+    assert (f"{mixed} skipped: mixed tasks in one row, its Pendulum-v1 task differs from that of the other 3 Pendulum-v1 run(s): "
+            "max_episode_steps=150 (the others None), eval_max_episode_steps=100 (the others None)") in notes
+    assert f"{bare} skipped: its config.yaml has no algo or env" in notes
+    assert f"{unseeded} skipped: {tmp_path / 'a'} is already the SAC run of Pendulum-v1 @ 2,000 steps with seed 0" in notes
