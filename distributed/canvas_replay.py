@@ -2,7 +2,7 @@
 
 A transition is (C_t, I, t, a_t, r_t, C_{t+1}, d). Within an env lane C_{t+1} of one transition is
 C_t of the next, so canvases live in a ring of F frames and transitions hold frame ids; the target
-I is stored as its data-set index into `targets` (DESIGN.md, Storage).
+I is stored as its data-set index into `targets`.
 
 Frame ring sizing and liveness. Frame ids count up from 0 (`frames_written`); id f lives in slot
 f % F while f >= frames_written - F. Each row writes its next canvas as a new frame, and its canvas

@@ -1,4 +1,4 @@
-"""The Ray actors of the distributed runtime (DESIGN.md's data flow), each a thin wrapper around
+"""The Ray actors of the distributed runtime (README, Architecture: the data flow), each a thin wrapper around
 the same objects the local runtime composes:
 
     EnvWorker ×N (a TaskKind collector) --Chunks--> ReplayActor (a replay) --Batches--> LearnerActor ×2

@@ -17,6 +17,8 @@ What a report folder holds (`write_report`):
   - fig3/: the newest figure (eval/step_<N>.png) of every run whose task draws one (PaintGym's
     target / final canvas grids, the paper's Fig. 3);
   - report.md: all of the above on one page, with every note about skipped input.
+Under the table (table.md and report.md): the departures from the paper active in its runs, from
+the ledger configs/departures.yaml (distributed/departures.py).
 
 Labels (`variant_label`) come from each run's config.yaml: the algorithm in capitals, and for
 afterstate algorithms a suffix for each setting that differs from the paper's "Ours" (state and
@@ -51,6 +53,7 @@ import torch
 
 from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, load_agent_state
 from afterstate_rl.distributed.config import ConfigError, read_yaml_config
+from afterstate_rl.distributed.departures import departures_markdown, load_ledger
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, read_run_config
 from afterstate_rl.envs import TASKS, TaskConfig, paint, task_kind
 from afterstate_rl.learners import AlgoConfig, build
@@ -582,6 +585,10 @@ def write_report(paths: Iterable[str | Path], out: str | Path, columns: Sequence
         written.append(out / name)
 
     markdown = table_markdown(table)
+    try:
+        markdown += "\n" + departures_markdown([r.flat for r in runs if r.label in table.labels], load_ledger())
+    except ConfigError as exc:
+        notes.append(f"departures not listed: {exc}")
     write("table.md", markdown)
     write("table.csv", table_csv(table))
     page = ["# Report", "", f"From {len(runs)} run folders.", "", markdown]

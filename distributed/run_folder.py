@@ -121,8 +121,9 @@ def write_video(path: Path, target, frames: list, fps: int = 5) -> None:
 
 
 def resume_seed(seed: int, env_step: int) -> int:
-    """Env reset seed of a run resumed at `env_step` (simulator states are not checkpointed: it
-    continues at the same step with new episodes); the run seed itself for a fresh run."""
+    """Env reset seed of a run resumed at `env_step`, for the envs a checkpoint cannot hold the
+    states of (an env id registered elsewhere; the Ray runtime's env workers): they continue at
+    the same step with new episodes. The run seed itself for a fresh run."""
     if not env_step:
         return seed
     return int(np.random.SeedSequence([seed, env_step]).generate_state(1)[0] % 2**31)

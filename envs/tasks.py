@@ -193,8 +193,8 @@ def make_vector(
 ) -> gym.vector.VectorEnv:
     """A synchronous vector env of `num_envs` copies of `task_id`, reset with seeds seed..seed+n-1.
 
-    Returns the env after its first reset is *not* done; call `reset(seed=seed)` yourself, or use
-    `reset_vector` which seeds each sub-env distinctly.
+    The first reset is not done here: call `reset(seed=seed)`, which Gymnasium's vector env turns
+    into seeds seed, seed + 1, ... for the sub-envs (the kinds' collectors do).
     """
     task_spec(task_id)
     env = gym.make_vec(

@@ -1,6 +1,6 @@
 """Known termination functions of the supported tasks, in torch, on (batched) observations.
 
-The afterstate critic target (DESIGN.md, Eq. 2) evaluates V' at an *imagined* next state
+The afterstate critic target (the paper's Eq. 2, `learners/losses.py`) evaluates V' at an *imagined* next state
 x̂₂ = f_trans(s₁, a′). Whether that imagined step ends the episode is decided here, from the
 imagined observation alone, with the same health checks the Gymnasium v5 environments apply
 (default env parameters, positions excluded from the observation, as `make_vector` builds them).

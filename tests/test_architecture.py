@@ -1,4 +1,4 @@
-"""DESIGN.md's import rules, checked module by module with `ast`:
+"""The import rules of README's Architecture section, checked module by module with `ast`:
 
 - no import cycle between any two of our modules;
 - envs imports nothing of ours but envs; learners only learners and envs; distributed only

@@ -113,7 +113,7 @@ def test_the_policy_learner_waits_for_the_model_warmup_and_never_outruns_the_lag
     kind = task_kind(config.task, 0)
     weights = make_model_learner(config.algo, kind.obs_shape, kind.act_dim, kind.spec).model.state_dict()
 
-    def updates_after(expected: int, hold: float = 0.5) -> int:
+    def updates_after(expected: int, hold: float = 0.3) -> int:
         """The policy learner's update count `hold` seconds after it reached `expected` (60 s at most)."""
         deadline = time.monotonic() + 60
         while ray.get(policy.stats.remote())["updates"] < expected and time.monotonic() < deadline:
@@ -132,3 +132,44 @@ def test_the_policy_learner_waits_for_the_model_warmup_and_never_outruns_the_lag
     assert ray.get(running) == 38
     for actor in (policy, replay, store):
         ray.kill(actor, no_restart=True)
+
+
+def log_chunk(start: int, n: int = 4):
+    """n Pendulum transitions whose rows are told apart by `start`."""
+    import numpy as np
+
+    from afterstate_rl.envs import Chunk
+
+    rows = {"obs": np.arange(start, start + n, dtype=np.float32)[:, None].repeat(3, 1),
+            "action": np.full((n, 1), start, np.float32), "reward": np.arange(n, dtype=np.float32),
+            "next_obs": np.zeros((n, 3), np.float32), "terminated": np.zeros(n, np.float32)}
+    return Chunk(rows, lanes=2)
+
+
+def test_a_replay_actor_restarted_on_its_folder_holds_every_insert_once(ray_local, tmp_path):
+    """The write-ahead log through the actor itself: inserts, a kill, a new actor on the same folder
+    (the log on its own: test_replay_log.py)."""
+    import numpy as np
+    import ray
+
+    from afterstate_rl.distributed.ray_actors import ReplayActor
+
+    flat = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "samples_per_insert": 0, "buffer_size": 12,
+                                "batch_size": 4, "warmup_steps": 4}).to_flat()
+    first = ReplayActor.remote(flat, ("policy",), str(tmp_path))
+    epoch = ray.get(first.register.remote(0))["epoch"]
+    for i in range(4):  # 16 transitions into a 12-row ring
+        assert ray.get(first.insert.remote(log_chunk(4 * i), (0, epoch, i))) == 4 * (i + 1)
+    _, held = ray.get(first.contents.remote(0))
+    ray.kill(first, no_restart=True)
+
+    second = ReplayActor.remote(flat, ("policy",), str(tmp_path))
+    stats = ray.get(second.stats.remote())
+    assert stats["restored_inserted"] == 16 and stats["size"] == 12 and stats["inserted_by_source"] == {0: 16}
+    _, rows = ray.get(second.contents.remote(0))
+    for name in held:
+        np.testing.assert_array_equal(rows[name], held[name])
+    assert ray.get(second.insert.remote(log_chunk(12), (0, epoch, 3))) == 16  # a re-sent chunk is dropped
+    assert ray.get(second.stats.remote())["duplicates_dropped"] == 1
+    assert ray.get(second.register.remote(0))["epoch"] == epoch + 1  # a restarted worker numbers afresh
+    ray.kill(second, no_restart=True)

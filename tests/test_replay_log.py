@@ -165,30 +165,3 @@ def test_prune_keeps_every_segment_a_kept_snapshot_still_needs(tmp_path):
     log.prune(covered=16)
     assert [s for s, _ in log.segments()] == [16]  # the newest segment is never pruned
 
-
-def test_a_replay_actor_restarted_on_its_folder_holds_every_insert_once(ray_local, tmp_path):
-    """Through the actor itself: inserts, a kill, a new actor on the same folder."""
-    import ray
-
-    from afterstate_rl.distributed.config import RunConfig
-    from afterstate_rl.distributed.ray_actors import ReplayActor
-
-    flat = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "samples_per_insert": 0, "buffer_size": 12,
-                                "batch_size": 4, "warmup_steps": 4}).to_flat()
-    first = ReplayActor.remote(flat, ("policy",), str(tmp_path))
-    epoch = ray.get(first.register.remote(0))["epoch"]
-    for i in range(4):  # 16 transitions into a 12-row ring
-        assert ray.get(first.insert.remote(chunk(4 * i), (0, epoch, i))) == 4 * (i + 1)
-    _, held = ray.get(first.contents.remote(0))
-    ray.kill(first, no_restart=True)
-
-    second = ReplayActor.remote(flat, ("policy",), str(tmp_path))
-    stats = ray.get(second.stats.remote())
-    assert stats["restored_inserted"] == 16 and stats["size"] == 12 and stats["inserted_by_source"] == {0: 16}
-    _, rows = ray.get(second.contents.remote(0))
-    for name in held:
-        np.testing.assert_array_equal(rows[name], held[name])
-    assert ray.get(second.insert.remote(chunk(12), (0, epoch, 3))) == 16  # a re-sent chunk is dropped
-    assert ray.get(second.stats.remote())["duplicates_dropped"] == 1
-    assert ray.get(second.register.remote(0))["epoch"] == epoch + 1  # a restarted worker numbers afresh
-    ray.kill(second, no_restart=True)

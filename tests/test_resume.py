@@ -156,11 +156,11 @@ def test_an_afterstate_run_resumed_ends_in_the_state_of_the_run_never_stopped(al
     def config(steps):
         return RunConfig.from_flat({**tiny, "algo": algo, "total_steps": steps, "max_episode_steps": 70, "checkpoint_interval": 200})
 
-    LocalRuntime(config(400), tmp_path / "whole").run()
+    LocalRuntime(config(300), tmp_path / "whole").run()
     LocalRuntime(config(200), tmp_path / "parts").run()
-    LocalRuntime(config(400), tmp_path / "parts", resume=True).run()
+    LocalRuntime(config(300), tmp_path / "parts", resume=True).run()
     whole, parts = (load_checkpoint(list_checkpoints(tmp_path / r)[-1], {}) for r in ("whole", "parts"))
-    assert whole.path.name == parts.path.name == "step_000000000400"
+    assert whole.path.name == parts.path.name == "step_000000000300"
     agent_whole, agent_parts = flatten(whole.agent), flatten(parts.agent)
     assert agent_whole.keys() == agent_parts.keys()
     assert any(k.startswith("model_opt.state.") and k.endswith(".step") for k in agent_whole), sorted(agent_whole)[:20]

@@ -1,4 +1,4 @@
-"""The seams of DESIGN.md: task kinds, one replay interface, typed batches, learner objects, the
+"""The seams of README's Architecture section: task kinds, one replay interface, typed batches, learner objects, the
 schedule, and run folders written before them."""
 
 import json
