@@ -85,13 +85,13 @@ departures:
 
   - id: recsim-masked-interest-update
     paper: "C.1: a click applies Δ(e_u) = (−y|e_u| + y)(1 − e_u) to the whole interest vector e_u"
-    here: "the update moves only the clicked item's category, as RecSim's interest evolution masks it by the document's topic"
-    why: "the whole-vector form moves every category by the same rule whatever was clicked"
-    key: null
-    value: null
-    paper_value: null
+    here: "with interest_update: category, the update moves only the clicked item's category, as RecSim's interest evolution masks it by the document's topic (the default is C.1's whole vector)"
+    why: "RecSim's own user model, and the form of every RecSim result before the key existed"
+    key: interest_update
+    value: whole
+    paper_value: whole
     applies: {env: [afterstate_rl/RecSim-v0]}
-    measured: "a probe with the whole-vector update at y 0.1 and 1.0 (200K steps, seeds 0-1) gave AS-DQN 13.7-14.8 against DQN 13.3-14.7 (BENCHMARKS.md, RecSim); the whole-vector form is not a key yet"
+    measured: "BENCHMARKS.md, RecSim: the category form at 200K steps, 4 seeds (AS-DQN 13.48 ± 0.17, DQN 13.23 ± 0.28); a probe of the whole-vector form at y 0.1 and 1.0 (seeds 0-1) gave AS-DQN 13.7-14.8 against DQN 13.3-14.7"
 
   - id: recsim-unspecified-user
     paper: "C.1 does not give y, the catalogue size M, the candidates K, score_skip or the items' spread"

@@ -2,8 +2,10 @@
 # episodes, critic learning rate 1e-3, batch 256, replay 500K, γ 0.99, evaluation ε 0; the
 # DQN of D.4 (an MLP 128-64-1 on [user, item]). Choose the agent with --algo / --set:
 #   DQN:            --algo dqn
-#   AS-DQN:         --algo as-dqn --set critic_input=afterstate     (C.2: π(s) = argmax f_rew + γ·V(f_trans(s, a)))
-#   AS-DQN-Latent:  --algo as-dqn --set critic_input=latent         (V on the dynamics encoder's latent)
+#   AS-DQN:         --algo as-dqn            (critic_input afterstate; C.2: π(s) = argmax f_rew + γ·V(f_trans(s, a)))
+#   AS-DQN-Latent:  --algo as-dqn-latent     (V on the dynamics encoder's latent)
+# The user's interest moves as C.1 writes it (interest_update: whole, the default); RecSim's
+# per-category mask is --set interest_update=category (the form of the RecSim results before it).
 # Not given by the paper, and chosen here: one update per vector step of the 16 envs (the
 # paper's MuJoCo ratio), ε-greedy from 1.0 to 0.05 over the first 5,000 updates (80K env steps),
 # a Polyak target (τ 0.005), the user and catalogue model's values (envs/recsim.py), and 10K

@@ -176,6 +176,8 @@ def find_run_folders(paths: Iterable[str | Path], notes: list[str]) -> list[Path
 
 def _task_settings(flat: dict[str, Any]) -> tuple[tuple[str, Any], ...]:
     keys = [f.name for f in fields(TaskConfig) if f.name not in _NOT_TASK_SETTINGS]
+    if flat.get("env") == FIG7_TASK and "interest_update" not in flat:  # a RecSim run from before the key: the masked update
+        flat = {**flat, "interest_update": "category"}
     return tuple((k, flat.get(k, getattr(TaskConfig, k))) for k in keys)
 
 

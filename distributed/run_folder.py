@@ -13,7 +13,7 @@ import yaml
 from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state
 from afterstate_rl.distributed.config import KEY_SECTION, RAY_ONLY_KEYS, SECTIONS, ConfigError, RunConfig, read_yaml_config
 from afterstate_rl.distributed.metrics import MetricsLog
-from afterstate_rl.envs import Evaluation, TaskKind, task_kind
+from afterstate_rl.envs import Evaluation, TaskKind, recsim, task_kind
 from afterstate_rl.learners import build
 
 EVAL_SEED_OFFSET = 1_000_000  # eval episodes never share seeds with training envs
@@ -24,6 +24,8 @@ def read_run_config(run_dir: Path) -> RunConfig:
     if not path.is_file():
         raise ConfigError(f"{run_dir} is not a run folder: it has no config.yaml")
     flat = read_yaml_config(path)
+    if flat.get("env") == recsim.ENV_ID and "interest_update" not in flat:  # written before the key: the masked update
+        flat["interest_update"] = "category"
     if flat.get("runtime", "local") == "local":  # keys a local run never read: a folder may hold another version's defaults
         flat = {k: v for k, v in flat.items() if k not in RAY_ONLY_KEYS}
     return RunConfig.from_flat(flat)

@@ -13,10 +13,11 @@ Model (n item categories; defaults in `RecSimParams`):
     catalogue seed, so training and evaluation envs of one run share it;
   - candidates: K distinct catalogue items drawn uniformly at every step (`_offer`);
   - click: score = ⟨e_u, e_i⟩, p_click = e^score / (e^score + e^score_skip);
-  - on a click, with y = `interest_step` ∈ [0, 1] and c the item's category,
-      Δ = (−y|e_u,c| + y)·(1 − e_u,c); e_u,c ← e_u,c + Δ with probability (e_uᵀe_i + 1)/2
-      (towards the item), e_u,c − Δ otherwise (away); clipped to [−1, 1]. The update touches the
-      item's category only, as RecSim's interest evolution masks it by the document's topic;
+  - on a click, with y = `interest_step` ∈ [0, 1]: Δ(e_u) = (−y|e_u| + y)·(1 − e_u) elementwise;
+      e_u ← e_u + Δ with probability (e_uᵀe_i + 1)/2 (towards the item), e_u − Δ otherwise (away);
+      clipped to [−1, 1]. `interest_update`: "whole" moves all of e_u, as C.1 writes it;
+      "category" only the clicked item's category c (e_u,c), as RecSim's interest evolution
+      masks the update by the document's topic;
   - 20 steps per episode (Table 4), ended by a time limit (truncation: the state holds no clock).
 
 Observation (flat float32, `observation_size(n, K)` = n + K·n): [e_u (n), e_1 … e_K (K·n)], the
@@ -37,6 +38,7 @@ import numpy as np
 
 ENV_ID = "afterstate_rl/RecSim-v0"
 EPISODE_STEPS = 20
+INTEREST_UPDATES = ("whole", "category")
 
 
 @dataclass(frozen=True)
@@ -47,8 +49,10 @@ class RecSimParams:
     candidates: K, items offered per step (the action is one of them).
     catalogue_size: M, items in the catalogue (K ≤ M).
     score_skip: the skip option's score; 0 makes a click on an item of zero affinity a coin flip.
-    interest_step: y ∈ [0, 1], how far one click moves the interest in the item's category.
+    interest_step: y ∈ [0, 1], how far one click moves the interest.
     item_spread: standard deviation of the items around their category's centre.
+    interest_update: "whole" (C.1: a click moves every category of e_u) or "category" (only the
+        clicked item's category, RecSim's masked form).
     """
 
     categories: int = 10
@@ -57,6 +61,7 @@ class RecSimParams:
     score_skip: float = 0.0
     interest_step: float = 0.1
     item_spread: float = 0.1
+    interest_update: str = "whole"
 
     def __post_init__(self) -> None:
         if self.categories < 1:
@@ -70,6 +75,8 @@ class RecSimParams:
             raise ValueError(f"interest_step (y) must be in [0, 1], got {self.interest_step}")
         if self.item_spread < 0:
             raise ValueError(f"item_spread must be >= 0, got {self.item_spread}")
+        if self.interest_update not in INTEREST_UPDATES:
+            raise ValueError(f"interest_update={self.interest_update!r} is not one of {', '.join(INTEREST_UPDATES)}")
 
     @property
     def observation_size(self) -> int:
@@ -160,11 +167,16 @@ class RecSimVectorEnv(gym.vector.VectorEnv):
         p_click = 1.0 / (1.0 + np.exp(p.score_skip - score))
         click = rng.random(self.num_envs) < p_click
         lanes = np.flatnonzero(click)
-        category = self.catalogue.categories[chosen[lanes]]
-        current = self.interest[lanes, category]
-        delta = (-p.interest_step * np.abs(current) + p.interest_step) * (1.0 - current)
         towards = rng.random(len(lanes)) < np.clip((score[lanes] + 1.0) / 2.0, 0.0, 1.0)
-        self.interest[lanes, category] = np.clip(current + np.where(towards, delta, -delta), -1.0, 1.0)
+        if p.interest_update == "whole":
+            current = self.interest[lanes]
+            delta = (-p.interest_step * np.abs(current) + p.interest_step) * (1.0 - current)
+            self.interest[lanes] = np.clip(current + np.where(towards[:, None], delta, -delta), -1.0, 1.0)
+        else:
+            category = self.catalogue.categories[chosen[lanes]]
+            current = self.interest[lanes, category]
+            delta = (-p.interest_step * np.abs(current) + p.interest_step) * (1.0 - current)
+            self.interest[lanes, category] = np.clip(current + np.where(towards, delta, -delta), -1.0, 1.0)
         return click.astype(np.float32)
 
     # ----- the Gymnasium API -------------------------------------------------------------------

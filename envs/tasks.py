@@ -113,7 +113,8 @@ class TaskConfig:
 
     RecSim only (``env: afterstate_rl/RecSim-v0``; 20-step episodes; envs.recsim.RecSimParams):
     categories (n), candidates (K), catalogue_size (M), score_skip, interest_step (y),
-    item_spread. The catalogue is drawn from the run seed.
+    item_spread, interest_update ("whole", C.1's; "category", RecSim's mask). The catalogue is
+    drawn from the run seed.
     """
 
     env: str = "Pendulum-v1"
@@ -133,6 +134,7 @@ class TaskConfig:
     score_skip: float = recsim.RecSimParams.score_skip
     interest_step: float = recsim.RecSimParams.interest_step
     item_spread: float = recsim.RecSimParams.item_spread
+    interest_update: str = recsim.RecSimParams.interest_update
 
     def __post_init__(self) -> None:
         task_spec(self.env)

@@ -55,8 +55,25 @@ def test_click_probability_is_the_logit_of_score_against_skip():
     assert set(np.unique(clicks)) == {0.0, 1.0}
 
 
-def test_a_click_moves_only_the_items_category_by_delta_towards_with_the_affinity_probability():
+def test_a_click_moves_the_whole_interest_by_delta_towards_with_the_affinity_probability():
+    """C.1's update: Δ(e_u) = (−y|e_u| + y)(1 − e_u) on every category, one direction per click."""
     env = users(40_000, categories=3, candidates=2, catalogue_size=10, interest_step=0.3, score_skip=-20.0)  # every item clicked
+    start = np.array([0.2, -0.5, 0.4], np.float32)
+    env.interest[:] = start
+    env.offered[:] = [4, 5]
+    item = env.catalogue.items[4]
+    env.step(np.zeros(40_000, np.int64))
+    delta = (-0.3 * np.abs(start) + 0.3) * (1.0 - start)
+    moved = env.interest - start
+    assert np.allclose(np.abs(moved), delta, atol=1e-6)
+    assert np.all(np.sign(moved) == np.sign(moved[:, :1]))  # all categories the same way
+    towards = np.clip((float(start @ item) + 1.0) / 2.0, 0.0, 1.0)
+    assert (moved[:, 0] > 0).mean() == pytest.approx(towards, abs=0.01)
+
+
+def test_a_click_moves_only_the_items_category_under_the_masked_update():
+    env = users(40_000, categories=3, candidates=2, catalogue_size=10, interest_step=0.3, score_skip=-20.0,
+                interest_update="category")
     start = np.array([0.2, -0.5, 0.4], np.float32)
     env.interest[:] = start
     env.offered[:] = [4, 5]
@@ -126,12 +143,13 @@ def test_seeding_reproduces_users_catalogue_and_clicks():
     ({"candidates": 20, "catalogue_size": 10}, "candidates=20 is larger than the catalogue (catalogue_size=10)"),
     ({"categories": 0}, "categories (n) must be >= 1, got 0"),
     ({"interest_step": 1.5}, "interest_step (y) must be in [0, 1], got 1.5"),
+    ({"interest_update": "topic"}, "interest_update='topic' is not one of whole, category"),
     ({"interest_step": -0.1}, "interest_step (y) must be in [0, 1], got -0.1"),
 ])
 def test_bad_user_model_parameters_are_refused_naming_the_value(params, message):
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[").replace("]", r"\]")):
         recsim.RecSimParams(**params)
-    with pytest.raises(ConfigError, match="must be|larger than"):  # the same check, before any work, from a run config
+    with pytest.raises(ConfigError, match="must be|larger than|is not one of"):  # the same check, before any work, from a run config
         RunConfig.from_flat({"env": ENV, "algo": "dqn", **params})
 
 
