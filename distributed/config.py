@@ -8,6 +8,7 @@ here, naming the bad value and what is allowed, before any env or network is bui
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import types
 import typing
 from dataclasses import dataclass, field
@@ -305,7 +306,9 @@ class RunConfig:
         for key, value in values.items():
             section = KEY_SECTION.get(key)
             if section is None:
-                raise ConfigError(f"unknown config key {key!r}; known keys: {', '.join(sorted(KEY_SECTION))}")
+                close = difflib.get_close_matches(str(key), list(KEY_SECTION), n=3, cutoff=0.6)
+                hint = f" (did you mean {' or '.join(close)}?)" if close else ""
+                raise ConfigError(f"unknown config key {key!r}{hint}; known keys: {', '.join(sorted(KEY_SECTION))}")
             hints = typing.get_type_hints(SECTIONS[section])
             per_section[section][key] = _coerce(key, value, hints[key])
         try:

@@ -11,6 +11,7 @@ not a transition; keeping it out of replay is the classic Gymnasium 1.x bug this
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
 from dataclasses import dataclass
 from pathlib import Path
@@ -90,7 +91,9 @@ def task_spec(task_id: str) -> TaskSpec:
     try:
         return TASKS[task_id]
     except KeyError:
-        raise UnknownTaskError(f"unknown task {task_id!r}; known tasks: {', '.join(TASKS)}") from None
+        close = difflib.get_close_matches(str(task_id), list(TASKS), n=2, cutoff=0.6)
+        hint = f" (did you mean {' or '.join(close)}?)" if close else ""
+        raise UnknownTaskError(f"unknown task {task_id!r}{hint}; known tasks: {', '.join(TASKS)}") from None
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,7 @@ def test_preset_and_overrides(tmp_path, tiny):
     [
         (["--algo", "ppo"], "unknown algorithm or variant 'ppo'; algorithms: sac, td3, ddpg, as-sac, as-td3, as-ddpg"),
         (["--env", "CartPole-v1"], "unknown task 'CartPole-v1'; known tasks: Pendulum-v1"),
-        (["--set", "batch_sz=64"], "unknown config key 'batch_sz'; known keys:"),
+        (["--set", "batch_sz=64"], "unknown config key 'batch_sz' (did you mean batch_size"),
         (["--set", "batch_size=big"], "batch_size='big' is not an integer"),
         (["--set", "gamma=abc"], "gamma='abc' is not a number"),
         (["--set", "batch_size"], "expected KEY=VALUE"),

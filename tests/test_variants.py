@@ -53,3 +53,10 @@ def test_ray_only_keys_under_the_local_runtime_are_refused_by_name():
     # every key declared after `address` in RuntimeConfig is the Ray runtime's, and listed
     names = [f.name for f in dataclasses.fields(RuntimeConfig)]
     assert tuple(names[names.index("address"):]) == RAY_ONLY_KEYS
+
+
+def test_an_unknown_key_or_task_suggests_the_close_ones():
+    with pytest.raises(ConfigError, match=r"unknown config key 'batchsize' \(did you mean batch_size or "):
+        RunConfig.from_flat({"batchsize": 64})
+    with pytest.raises(ConfigError, match=r"unknown task 'HalfCheetah-v4' \(did you mean HalfCheetah-v5\?\)"):
+        RunConfig.from_flat({"env": "HalfCheetah-v4"})
