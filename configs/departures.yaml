@@ -52,13 +52,14 @@ departures:
 
   - id: update-ratio
     paper: "Table 4 gives no update ratio; D says a MuJoCo or Pendulum seed takes about 1 hour"
-    here: "one update per vector step of the 16 envs (updates_per_step 0.0625 per env step) in the Table 4 presets; 1 per env step in the Pendulum CPU cut"
+    here: "one update per vector step of the 16 envs (updates_per_step 0.0625 per env step) in the Table 4 presets (Pendulum, MuJoCo, RecSim); 1 per env step in the Pendulum CPU cut"
     why: "an inference from the stated wall time, not a paper value; it drives every MuJoCo and Pendulum comparison with Tables 1-3"
     key: updates_per_step
     value: 1.0
     paper_value: null
     fills_in: true
-    applies: {env: [Pendulum-v1, Ant-v5, HalfCheetah-v5, Hopper-v5, Humanoid-v5, Pusher-v5, Reacher-v5, Swimmer-v5, Walker2d-v5]}
+    applies: {env: [Pendulum-v1, Ant-v5, HalfCheetah-v5, Hopper-v5, Humanoid-v5, Pusher-v5, Reacher-v5, Swimmer-v5, Walker2d-v5,
+                    afterstate_rl/RecSim-v0]}
     unless: {algo: [mbpo, mbpo-as]}
     measured: "not measured"
 
