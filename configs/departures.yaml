@@ -92,7 +92,7 @@ departures:
     value: whole
     paper_value: whole
     applies: {env: [afterstate_rl/RecSim-v0]}
-    measured: "BENCHMARKS.md, RecSim: the category form at 200K steps, 4 seeds (AS-DQN 13.48 ± 0.17, DQN 13.23 ± 0.28); a probe of the whole-vector form at y 0.1 and 1.0 (seeds 0-1) gave AS-DQN 13.7-14.8 against DQN 13.3-14.7"
+    measured: "BENCHMARKS.md, RecSim, 200K steps, 4 seeds: the category form AS-DQN 13.48 ± 0.17, DQN 13.23 ± 0.28; C.1's whole vector AS-DQN 13.83 ± 0.06, DQN 13.41 ± 0.23"
 
   - id: recsim-unspecified-user
     paper: "C.1 does not give y, the catalogue size M, the candidates K, score_skip or the items' spread"
