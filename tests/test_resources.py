@@ -123,6 +123,7 @@ class Probe:
         return current_learner_device("policy")
 
 
+@pytest.mark.slow  # a two-node cluster (ray.cluster_utils), 13-18 s
 def test_a_gpu_actor_lands_on_the_gpu_node_and_explains_missing_cuda(tmp_path):
     from ray.cluster_utils import Cluster
 
