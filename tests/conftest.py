@@ -36,16 +36,36 @@ def tiny() -> dict:
 
 @pytest.fixture(scope="module")
 def ray_local():
-    """A local Ray instance for one test module: 2 CPUs, no dashboard. Under mutation testing
-    (tests/mutation.py sets AFTERSTATE_MUTATION) these tests are skipped: each mutant's tests run
-    in a forked process, and Ray's actors would run the code in processes of their own."""
+    """A local Ray instance: 2 CPUs, no dashboard. The first module that asks starts it and the
+    next ones share it (each start costs the suite about 5 s); it stops with the session, or
+    where a test connects to a cluster of its own (`own_cluster`). Every test stops the actors
+    it starts. Under mutation testing (tests/mutation.py sets AFTERSTATE_MUTATION) these tests
+    are skipped: each mutant's tests run in a forked process, and Ray's actors would run the code
+    in processes of their own."""
     import os
 
     import ray
 
     if os.environ.get("AFTERSTATE_MUTATION"):
         pytest.skip("Ray-backed test: not run under mutation testing")
-
-    ray.init(num_cpus=2, include_dashboard=False)
+    if not ray.is_initialized():
+        ray.init(num_cpus=2, include_dashboard=False)
     yield
-    ray.shutdown()
+
+
+def own_cluster() -> None:
+    """Disconnect from the shared local Ray instance, before connecting to another cluster."""
+    import ray
+
+    if ray.is_initialized():
+        ray.shutdown()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _ray_stops_with_the_session():
+    yield
+    import sys
+
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        ray.shutdown()

@@ -17,7 +17,7 @@ import pytest
 
 from afterstate_rl.distributed import RunConfig
 from afterstate_rl.distributed.checkpoint import list_checkpoints
-from conftest import applicable, as_sets
+from conftest import applicable, as_sets, own_cluster
 
 pytestmark = pytest.mark.slow  # a fault-tolerance run takes about a minute
 
@@ -30,6 +30,7 @@ def cluster():
     import ray
     from ray.cluster_utils import Cluster
 
+    own_cluster()
     c = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
     c.add_node(num_cpus=1)
     c.wait_for_nodes()

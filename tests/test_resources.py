@@ -8,6 +8,7 @@ import ray
 
 from afterstate_rl.distributed.resources import (ResourceError, check_resources, current_learner_device,
                                                  learner_device)
+from conftest import own_cluster
 
 
 # ---------------------------------------------------------------------------------------
@@ -127,8 +128,7 @@ class Probe:
 def test_a_gpu_actor_lands_on_the_gpu_node_and_explains_missing_cuda(tmp_path):
     from ray.cluster_utils import Cluster
 
-    if ray.is_initialized():
-        pytest.skip("Ray is already initialised in this process")
+    own_cluster()
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
     try:
         gpu_node = cluster.add_node(num_cpus=1, num_gpus=1)
