@@ -40,7 +40,7 @@ VARIANTS = {
     # Learning parity of the distributed runtime: AS-SAC through Ray actors (2 env workers, the
     # rate limiter at the same 1 update per env step), against "as-sac" on the local runtime.
     "as-sac-ray": {"algo": "as-sac", "runtime": "ray", **AR},
-    # Issue 15: the learners' matmuls in bfloat16 (fp32_precision bf16) must learn as float32 does.
+    # The bfloat16 check: the learners' matmuls in bfloat16 (fp32_precision bf16) must learn as float32 does.
     "sac-bf16": {"algo": "sac", "fp32_precision": "bf16"},
     "as-sac-bf16": {"algo": "as-sac", "fp32_precision": "bf16", **AR},
 }

@@ -145,6 +145,16 @@ departures:
     applies: {env: [afterstate_rl/PaintGym-v0], algo: [as-sac, as-td3, as-ddpg], models: [learned]}
     measured: "BENCHMARKS.md, The goal run with the cVAE's hybrid objective: AS-DDPG 0.625 ± 0.156 against 1.237 ± 0.441 (ELBO)"
 
+  - id: paint-reward-in-actor
+    paper: "Table 2's base form (\"Ours\") has no reward term in the actor's objective"
+    here: "the PaintGym presets set reward_in_actor: true (AS-DDPG-AR): the actor ascends f_rew + γV, as every PaintGym result in BENCHMARKS.md was measured"
+    why: "the PaintGym results were all measured with it; the base form is --algo as-ddpg over the preset"
+    key: reward_in_actor
+    value: false
+    paper_value: false
+    applies: {env: [afterstate_rl/PaintGym-v0], algo: [as-sac, as-td3, as-ddpg]}
+    measured: "not measured against the base form on PaintGym"
+
   - id: paint-action-penalty
     paper: "its PaintGym agent (Learning to Paint's DDPG) has no penalty on the actor's output"
     here: "the PaintGym presets set action_penalty 0.01, an L2 penalty on the actor's pre-tanh output"

@@ -1,4 +1,4 @@
-# The MuJoCo v5 suite on a CPU budget (issue 13's runs on a 2-core machine): the paper's method
+# The MuJoCo v5 suite on a CPU budget (the runs of BENCHMARKS.md on a 2-core machine): the paper's method
 # ("Ours": AS-SAC, state + afterstate input, learned models, reward_in_actor: false, the
 # code default too) at the paper's update ratio. Variants as in configs/mujoco.yaml,
 # or by name with `afterstate sweep --algo sac as-sac as-sac-ar ...`.

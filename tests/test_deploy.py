@@ -1,4 +1,4 @@
-"""Deployment files (issue 5): docker-compose.yml, deploy/Dockerfile, the `ray up` YAMLs, the
+"""Deployment files: docker-compose.yml, deploy/Dockerfile, the `ray up` YAMLs, the
 seed-sweep helper, and a real two-node Ray cluster on this machine without Docker.
 
 The static checks validate each file with the schema its own tool uses (Ray's autoscaler

@@ -1,4 +1,4 @@
-"""MBPO and MBPO + AS (issue 14): the ensemble, its elites and variance bounds, the rollout-length
+"""MBPO and MBPO + AS: the ensemble, its elites and variance bounds, the rollout-length
 schedule, branched rollouts and their termination, the real/model mix, and tiny runs end to end."""
 
 import numpy as np

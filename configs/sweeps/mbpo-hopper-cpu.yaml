@@ -1,4 +1,4 @@
-# `afterstate sweep` grid: issue 14's comparison on the CPU cut of MBPO (configs/mbpo-hopper-cpu.yaml:
+# `afterstate sweep` grid: SAC, AS-SAC, MBPO and MBPO + AS compared on the CPU cut of MBPO (configs/mbpo-hopper-cpu.yaml:
 # Hopper-v5, 30K env steps, 2 policy updates per env step, one env): SAC, AS-SAC, MBPO and
 # MBPO + AS at equal env steps, 3 seeds. Sample efficiency is the question: plot return against
 # env steps. Every algorithm gets the preset's SAC settings; the MBPO keys only matter to mbpo*.

@@ -1,4 +1,4 @@
-# `afterstate sweep` grid: issue 13's MuJoCo runs on a 2-core CPU, 500K env steps each at the
+# `afterstate sweep` grid: the MuJoCo CPU-budget runs on a 2-core CPU, 500K env steps each at the
 # paper's update ratio (configs/mujoco-cpu.yaml): SAC, AS-SAC ("Ours") and AS-SAC-AR on Hopper,
 # Walker2d and HalfCheetah, 3 seeds. The sweep's resume carries it across interruptions: run the
 # same command again. TD3 vs AS-TD3 on Walker2d and the Hopper ablation are their own grids
