@@ -52,9 +52,9 @@ import numpy as np
 import torch
 
 from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, load_agent_state
-from afterstate_rl.distributed.config import ConfigError, read_yaml_config
+from afterstate_rl.distributed.config import ConfigError
 from afterstate_rl.distributed.departures import departures_markdown, load_ledger
-from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, read_run_config
+from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, read_run_config, read_stored_flat
 from afterstate_rl.envs import TASKS, TaskConfig, paint, task_kind
 from afterstate_rl.learners import AlgoConfig, build
 
@@ -176,8 +176,6 @@ def find_run_folders(paths: Iterable[str | Path], notes: list[str]) -> list[Path
 
 def _task_settings(flat: dict[str, Any]) -> tuple[tuple[str, Any], ...]:
     keys = [f.name for f in fields(TaskConfig) if f.name not in _NOT_TASK_SETTINGS]
-    if flat.get("env") == FIG7_TASK and "interest_update" not in flat:  # a RecSim run from before the key: the masked update
-        flat = {**flat, "interest_update": "category"}
     return tuple((k, flat.get(k, getattr(TaskConfig, k))) for k in keys)
 
 
@@ -202,7 +200,7 @@ def read_evaluations(run_dir: Path, notes: list[str]) -> tuple[np.ndarray, np.nd
 def load_run(run_dir: Path, notes: list[str]) -> Run | None:
     """The run of `run_dir`, or None with a note saying why it is skipped."""
     try:
-        flat = read_yaml_config(run_dir / "config.yaml")
+        flat = read_stored_flat(run_dir)
     except ConfigError as exc:
         notes.append(f"{run_dir} skipped: {exc}")
         return None

@@ -19,13 +19,20 @@ from afterstate_rl.learners import build
 EVAL_SEED_OFFSET = 1_000_000  # eval episodes never share seeds with training envs
 
 
+def read_stored_flat(run_dir: Path) -> dict[str, Any]:
+    """The flat keys of a run folder's config.yaml, with the keys it was written before filled in
+    as that run ran: a RecSim run from before `interest_update` had the masked update."""
+    flat = read_yaml_config(run_dir / "config.yaml")
+    if flat.get("env") == recsim.ENV_ID and "interest_update" not in flat:
+        flat["interest_update"] = "category"
+    return flat
+
+
 def read_run_config(run_dir: Path) -> RunConfig:
     path = run_dir / "config.yaml"
     if not path.is_file():
         raise ConfigError(f"{run_dir} is not a run folder: it has no config.yaml")
-    flat = read_yaml_config(path)
-    if flat.get("env") == recsim.ENV_ID and "interest_update" not in flat:  # written before the key: the masked update
-        flat["interest_update"] = "category"
+    flat = read_stored_flat(run_dir)
     if flat.get("runtime", "local") == "local":  # keys a local run never read: a folder may hold another version's defaults
         flat = {k: v for k, v in flat.items() if k not in RAY_ONLY_KEYS}
     return RunConfig.from_flat(flat)

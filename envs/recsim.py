@@ -168,15 +168,13 @@ class RecSimVectorEnv(gym.vector.VectorEnv):
         click = rng.random(self.num_envs) < p_click
         lanes = np.flatnonzero(click)
         towards = rng.random(len(lanes)) < np.clip((score[lanes] + 1.0) / 2.0, 0.0, 1.0)
-        if p.interest_update == "whole":
-            current = self.interest[lanes]
-            delta = (-p.interest_step * np.abs(current) + p.interest_step) * (1.0 - current)
-            self.interest[lanes] = np.clip(current + np.where(towards[:, None], delta, -delta), -1.0, 1.0)
-        else:
-            category = self.catalogue.categories[chosen[lanes]]
-            current = self.interest[lanes, category]
-            delta = (-p.interest_step * np.abs(current) + p.interest_step) * (1.0 - current)
-            self.interest[lanes, category] = np.clip(current + np.where(towards, delta, -delta), -1.0, 1.0)
+        if p.interest_update == "whole":  # every category of each clicking user: (L, 1) × (1, n) cells
+            where, towards = (lanes[:, None], np.arange(p.categories)[None, :]), towards[:, None]
+        else:  # the clicked item's category: L cells
+            where = (lanes, self.catalogue.categories[chosen[lanes]])
+        current = self.interest[where]
+        delta = (-p.interest_step * np.abs(current) + p.interest_step) * (1.0 - current)
+        self.interest[where] = np.clip(current + np.where(towards, delta, -delta), -1.0, 1.0)
         return click.astype(np.float32)
 
     # ----- the Gymnasium API -------------------------------------------------------------------
