@@ -190,6 +190,11 @@ class RayRuntime:
         for actor in [*self.workers, *self.learners.values(), self.replay, self.store]:
             ray.kill(actor, no_restart=True)
 
+    def _await_workers(self) -> None:
+        refs = [ref for ref, name in self.running.items() if name.startswith("worker ")]
+        if refs:
+            ray.wait(refs, num_returns=len(refs), timeout=CALL_TIMEOUT_S)
+
     def _event(self, bar: tqdm, kind: str, **detail: Any) -> None:
         record = {"time": time.time(), "env_step": self.env_step, "event": kind, **detail}
         self.events.append(record)
@@ -304,7 +309,7 @@ class RayRuntime:
         bar = tqdm(total=rt.total_steps, initial=self.env_step, unit="step", disable=not rt.progress, dynamic_ncols=True)
         window = (time.perf_counter(), self.env_step, 0)
         returns: list[float] = []
-        actors_started, failed = False, True
+        actors_started, failed, settled = False, True, False
         with StopRequests() as stop:
             try:
                 self._start_actors()
@@ -318,6 +323,12 @@ class RayRuntime:
                     self._check_finished()
                     stats = self._watch(bar)
                     if stats is None:
+                        continue
+                    if self.env_step >= rt.total_steps and not settled:
+                        # The workers stop on their own at total_steps; their last chunks in flight land
+                        # first, so the final row and checkpoint count every transition collected.
+                        self._await_workers()
+                        settled = True
                         continue
                     bar.update(self.env_step - bar.n)
                     for w in stats["workers"]:
