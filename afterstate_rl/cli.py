@@ -21,12 +21,17 @@ from afterstate_rl.distributed.resources import ResourceError
 from afterstate_rl.distributed.sweep import GRID_KEYS, Grid, load_grid, parse_seeds, plan_sweep, run_sweep
 from afterstate_rl.envs import TASKS, TaskConfig
 from afterstate_rl.envs.paint import DatasetError
-from afterstate_rl.learners import ALGOS, AlgoConfig
-from afterstate_rl.learners.variants import VARIANTS, UnknownVariantError, variant_keys
+from afterstate_rl.learners import AlgoConfig
+from afterstate_rl.learners.algorithms import UnknownVariantError, algorithms, variant_keys, variant_table
 
 DEFAULT_VIDEO = Path("<run folder>")  # --video without a path: beside the evaluation's JSON
-EPILOG = (f"algorithms: {', '.join(ALGOS)}\nvariants: {', '.join(v for v in VARIANTS if v not in ALGOS)}\n"
-          f"tasks: {', '.join(TASKS)}")
+
+
+def epilog() -> str:
+    """The names `--algo` and `--env` take: every registered algorithm (those of imported plugin modules too)."""
+    names = algorithms()
+    return (f"algorithms: {', '.join(names)}\nvariants: {', '.join(v for v in variant_table() if v not in names)}\n"
+            f"tasks: {', '.join(TASKS)}")
 
 
 def run_folder_name(algo: str, env: str, seed: int, stamp: str) -> str:
@@ -37,11 +42,11 @@ def run_folder_name(algo: str, env: str, seed: int, stamp: str) -> str:
 
 def _parser() -> argparse.ArgumentParser:
     rt, task, algo = RuntimeConfig(), TaskConfig(), AlgoConfig()
-    parser = argparse.ArgumentParser(prog="afterstate", description="Model-based afterstate RL.", epilog=EPILOG,
+    parser = argparse.ArgumentParser(prog="afterstate", description="Model-based afterstate RL.", epilog=epilog(),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    train = sub.add_parser("train", help="train an agent (AS-SAC on Pendulum-v1 by default)", epilog=EPILOG,
+    train = sub.add_parser("train", help="train an agent (AS-SAC on Pendulum-v1 by default)", epilog=epilog(),
                            formatter_class=argparse.RawDescriptionHelpFormatter)
     train.add_argument("--algo", help=f"an algorithm or variant name, listed below; a bare as- name is the paper's base form (default {algo.algo})")
     train.add_argument("--env", help=f"a task id, see the list below (default {task.env})")
@@ -71,7 +76,7 @@ def _parser() -> argparse.ArgumentParser:
                         description="Run every trial of a grid (algorithms or named variants x tasks x seeds x --vary values) as "
                                     "run folders OUT/<variant>-<env>-s<seed>. Run the same command again to continue an "
                                     "interrupted sweep: finished runs are skipped, unfinished ones resume from their checkpoints.",
-                        epilog=f"variants: {', '.join(VARIANTS)}\ngrid file keys: {', '.join(GRID_KEYS)}",
+                        epilog=f"variants: {', '.join(variant_table())}\ngrid file keys: {', '.join(GRID_KEYS)}",
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     sw.add_argument("grid", nargs="?", type=Path, help="YAML grid file (configs/sweeps/*.yaml); flags below replace its entries")
     sw.add_argument("--algo", nargs="+", metavar="ALGO", help="algorithms or variant names, e.g. sac as-sac as-sac-ar (default as-sac)")

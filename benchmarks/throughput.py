@@ -30,7 +30,7 @@ import torch
 
 from afterstate_rl.distributed import LocalRuntime, RunConfig
 from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
-from afterstate_rl.learners.variants import VARIANTS
+from afterstate_rl.learners.algorithms import variant_table
 from afterstate_rl.envs import Chunk, make_vector, real_next_obs
 from afterstate_rl.learners import AlgoConfig, build
 
@@ -64,7 +64,7 @@ def agent_and_replay(algo: str, data: dict, device: str = "cpu"):
     replay holding `data`."""
     obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
     name, _, precision = algo.partition("+")  # "sac+bf16": fp32_precision bf16
-    agent = build(AlgoConfig(**VARIANTS.get(name, {"algo": name}), batch_size=BATCH, hidden_sizes=HIDDEN, fp32_precision=precision or "ieee"),
+    agent = build(AlgoConfig(**variant_table().get(name, {"algo": name}), batch_size=BATCH, hidden_sizes=HIDDEN, fp32_precision=precision or "ieee"),
                   obs_dim, act_dim, TASK, device)
     replay = ReplayBuffer(len(data["obs"]), transition_fields(obs_dim, act_dim))
     replay.add(Chunk(data, lanes=1))

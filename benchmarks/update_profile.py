@@ -85,7 +85,7 @@ def profile(algo: str, data: dict, updates: int) -> dict:
             actor_loss.backward()
         with phase("actor optimizer step"):
             policy.actor_opt.step()
-        with phase("temperature step" if policy.config.base == "sac" else "actor target Polyak"):
+        with phase("temperature step" if policy.config.spec.stochastic_actor else "actor target Polyak"):
             rule.after_actor_step(log_prob, {})
         with phase("critic target Polyak"):
             polyak(policy.target_critic, policy.critic, policy.config.tau)

@@ -19,24 +19,16 @@ import yaml
 
 from afterstate_rl.distributed.rate_limiter import RateLimiterConfigError, SampleToInsertRatio
 from afterstate_rl.envs import TASKS, TaskConfig, task_spec
-from afterstate_rl.learners import ALGOS, AlgoConfig
+from afterstate_rl.learners import AlgoConfig
+from afterstate_rl.learners.algorithms import UnknownVariantError, algorithm_spec, algorithms, readers
+from afterstate_rl.learners.algorithms.spec import PAINT_MODEL_KEYS
 
 RUNTIMES = ("local", "ray")
-# Keys that only some algorithms or tasks read: set to anything but their default elsewhere, they
-# would be silently ignored, so RunConfig refuses them (key -> (who reads it, does this run?)).
-_AFTERSTATE_KEYS = ("critic_input", "reward_in_actor", "imagined_termination")  # every afterstate critic, mbpo-as's too
-_AFTERSTATE_MODEL_KEYS = ("models", "model_hidden", "model_latent")  # the as- algorithms' MLP world model (MBPO has its ensemble)
-_MODEL_LR_KEYS = ("model_lr",)  # any learned model: the as- algorithms' and MBPO's ensemble
-_MBPO_KEYS = ("ensemble_size", "elites", "ensemble_hidden", "model_train_every", "model_max_epochs", "rollout_batch_size",
-              "rollout_schedule", "epoch_length", "model_retain_epochs", "real_ratio")
-_SAC_KEYS = ("init_alpha", "alpha_lr", "target_entropy")
-_DETERMINISTIC_KEYS = ("exploration_noise",)
-_TD3_KEYS = ("target_noise", "target_noise_clip", "policy_delay")
+# Task keys that only some tasks read: set to anything but their default elsewhere, they would be
+# silently ignored, so RunConfig refuses them. The algorithm keys' readers come from the
+# algorithm registry (each spec's `keys`).
 _PAINT_KEYS = ("canvas_size", "strokes_per_step", "dataset", "data_path", "dataset_limit", "reward")
 _RECSIM_KEYS = ("categories", "candidates", "catalogue_size", "score_skip", "interest_step", "item_spread", "interest_update")
-_DQN_KEYS = ("epsilon_start", "epsilon_final", "epsilon_decay_updates", "double_q")
-_ACTOR_KEYS = ("actor_lr",)
-_AFTERSTATE_ACTOR_KEYS = ("reward_in_actor", "imagined_termination")  # AS-DQN has no actor, and masks by the task's termination
 DEFAULT_MODEL_WARMUP = 50
 # RuntimeConfig's keys that only the Ray runtime reads (refused under runtime: local when changed).
 RAY_ONLY_KEYS = ("address", "num_workers", "envs_per_worker", "samples_per_insert", "limiter_tolerance", "chunk_size",
@@ -137,6 +129,8 @@ SECTIONS: dict[str, type] = {"task": TaskConfig, "algo": AlgoConfig, "runtime": 
 KEY_SECTION: dict[str, str] = {}
 for _section, _cls in SECTIONS.items():
     for _f in dataclasses.fields(_cls):
+        if _f.name == "options":  # AlgoConfig's pairs of the algorithm's own keys, flat keys of their own
+            continue
         assert _f.name not in KEY_SECTION, f"config key {_f.name} is defined twice"
         KEY_SECTION[_f.name] = _section
 
@@ -203,12 +197,12 @@ class RunConfig:
         self._refuse_keys_that_do_not_apply()
         candidate_task = task_spec(self.task.env).candidates is not None
         if self.algo.discrete != candidate_task:
-            discrete = [a for a in ALGOS if AlgoConfig(algo=a).discrete]
+            discrete = [name for name, spec in algorithms().items() if spec.discrete]
             if candidate_task:
                 raise ConfigError(f"algo={self.algo.algo!r} needs continuous actions; env={self.task.env!r} offers candidate "
                                   f"items to choose from: use one of {', '.join(discrete)}")
             raise ConfigError(f"algo={self.algo.algo!r} chooses among candidate items; env={self.task.env!r} has continuous "
-                              f"actions: use one of {', '.join(a for a in ALGOS if a not in discrete)}")
+                              f"actions: use one of {', '.join(a for a in algorithms() if a not in discrete)}")
         if self.algo.mbpo and (self.task.is_paint or task_spec(self.task.env).kind != "vector"):
             raise ConfigError(f"algo={self.algo.algo!r} needs a state-vector task (Pendulum-v1 or a MuJoCo task), not env={self.task.env!r}")
         if self.runtime.runtime == "ray" and self.rate_limiter() is not None:
@@ -253,10 +247,10 @@ class RunConfig:
                 what = ", ".join(f"{k}={v!r}" for k, v in changed.items())
                 raise ConfigError(f"{what} would be ignored: {'it applies' if len(changed) == 1 else 'they apply'} to runtime: ray "
                                   "only, and this run is runtime='local'; remove it or add --runtime ray")
-        for changed, readers in _unused_settings(self.task, self.algo):
+        for changed, who in _unused_settings(self.task, self.algo):
             what = ", ".join(f"{k}={v!r}" for k, v in changed.items())
             one = len(changed) == 1
-            raise ConfigError(f"{what} would be ignored: {'it applies' if one else 'they apply'} to {readers} only, "
+            raise ConfigError(f"{what} would be ignored: {'it applies' if one else 'they apply'} to {who} only, "
                               f"and this run is algo={algo!r} on env={self.task.env!r}; remove {'it' if one else 'them'}")
 
     # ----- derived settings of the Ray runtime -------------------------------------------------
@@ -303,14 +297,21 @@ class RunConfig:
     def from_flat(cls, values: dict[str, Any]) -> "RunConfig":
         """Build from flat `key: value` pairs (any subset of the keys of the three sections)."""
         per_section: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
+        own = _algorithm_options(values)
+        options = {}
         for key, value in values.items():
             section = KEY_SECTION.get(key)
+            if section is None and key in own:  # a key of the algorithm's own (AlgorithmSpec.options)
+                options[key] = _coerce(key, value, type(own[key]))
+                continue
             if section is None:
                 close = difflib.get_close_matches(str(key), list(KEY_SECTION), n=3, cutoff=0.6)
                 hint = f" (did you mean {' or '.join(close)}?)" if close else ""
                 raise ConfigError(f"unknown config key {key!r}{hint}; known keys: {', '.join(sorted(KEY_SECTION))}")
             hints = typing.get_type_hints(SECTIONS[section])
             per_section[section][key] = _coerce(key, value, hints[key])
+        if options:
+            per_section["algo"]["options"] = tuple(options.items())
         try:
             return cls(**{s: SECTIONS[s](**kw) for s, kw in per_section.items()})
         except ConfigError:
@@ -322,42 +323,47 @@ class RunConfig:
         flat: dict[str, Any] = {}
         for section in SECTIONS:
             for key, value in dataclasses.asdict(getattr(self, section)).items():
-                flat[key] = list(value) if isinstance(value, tuple) else value
+                if key != "options":
+                    flat[key] = list(value) if isinstance(value, tuple) else value
+        flat.update(self.algo.options)
         return flat
 
     def replace(self, **changes: Any) -> "RunConfig":
         return RunConfig.from_flat({**self.to_flat(), **changes})
 
 
+def _algorithm_options(values: dict[str, Any]) -> dict[str, Any]:
+    """The own keys (name → default) of the algorithm flat `values` name; {} for an unknown one,
+    which AlgoConfig reports."""
+    try:
+        return dict(algorithm_spec(str(values.get("algo", AlgoConfig.algo))).options)
+    except UnknownVariantError:
+        return {}
+
+
+def _listed(names: list[str]) -> str:
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
+
+
 def _unused_settings(task: TaskConfig, algo: AlgoConfig) -> list[tuple[dict[str, Any], str]]:
     """Settings changed from their defaults that this algorithm and task would not read: one
-    (key -> value, who reads them) per group of keys."""
-    base = algo.base
-    groups = [(_AFTERSTATE_KEYS, algo, algo.afterstate, "the afterstate algorithms (as-sac, as-td3, as-ddpg, as-dqn, mbpo-as)"),
-              (_AFTERSTATE_MODEL_KEYS, algo, algo.afterstate and not algo.mbpo,
-               "the afterstate algorithms (as-sac, as-td3, as-ddpg, as-dqn; mbpo-as imagines with MBPO's ensemble)"),
-              (_MODEL_LR_KEYS, algo, algo.afterstate or algo.mbpo, "the algorithms with learned models (as-*, mbpo, mbpo-as)"),
-              (_MBPO_KEYS, algo, algo.mbpo, "mbpo and mbpo-as"),
-              (_SAC_KEYS, algo, base == "sac", "sac, as-sac, mbpo and mbpo-as"),
-              (_DETERMINISTIC_KEYS, algo, base in ("td3", "ddpg"), "td3, ddpg, as-td3 and as-ddpg"),
-              (_TD3_KEYS, algo, base == "td3", "td3 and as-td3"),
-              (_ACTOR_KEYS, algo, not algo.discrete, "the actor-critics (sac, td3, ddpg, their as- forms, mbpo, mbpo-as)"),
-              (_DQN_KEYS, algo, algo.discrete, "dqn and as-dqn"),
-              (_AFTERSTATE_ACTOR_KEYS, algo, algo.afterstate and not algo.discrete, "as-sac, as-td3, as-ddpg and mbpo-as"),
-              (_PAINT_KEYS, task, task.is_paint, "env afterstate_rl/PaintGym-v0"),
-              (_RECSIM_KEYS, task, task.is_recsim, "env afterstate_rl/RecSim-v0"),
-              (("fp32_precision",), algo, not algo.discrete,
-               "the actor-critics' policy and model learners (sac, td3, ddpg, their as- forms, mbpo's SAC updates)"),
-              (("model_maps", "model_objective", "reward_model"), algo, task.is_paint and algo.learned_models,
-               "the learned PaintGym world model (as-* algorithms, models=learned, on afterstate_rl/PaintGym-v0)")]
-    unused = []
-    for keys, section, applies, readers in groups:
-        if applies:
-            continue
-        defaults = type(section)()
-        changed = {k: getattr(section, k) for k in keys if getattr(section, k) != getattr(defaults, k)}
-        if changed:
-            unused.append((changed, readers))
+    (key -> value, who reads them) per group of keys with the same readers."""
+    spec, defaults = algo.spec, AlgoConfig()
+    by_readers: dict[str, dict[str, Any]] = {}
+    for key in (f.name for f in dataclasses.fields(AlgoConfig) if f.name != "options"):
+        value = getattr(algo, key)
+        if value != getattr(defaults, key) and not spec.reads(key):
+            by_readers.setdefault(_listed(readers(key)), {})[key] = value
+    unused = list((changed, who) for who, changed in by_readers.items())
+    paint_model = {k: getattr(algo, k) for k in PAINT_MODEL_KEYS if spec.reads(k) and getattr(algo, k) != getattr(defaults, k)}
+    if paint_model and not (task.is_paint and algo.learned_models):
+        unused.append((paint_model, f"the learned PaintGym world model ({algo.algo} with models=learned on afterstate_rl/PaintGym-v0)"))
+    task_defaults = TaskConfig()
+    for keys, applies, who in ((_PAINT_KEYS, task.is_paint, "env afterstate_rl/PaintGym-v0"),
+                               (_RECSIM_KEYS, task.is_recsim, "env afterstate_rl/RecSim-v0")):
+        changed = {k: getattr(task, k) for k in keys if getattr(task, k) != getattr(task_defaults, k)}
+        if changed and not applies:
+            unused.append((changed, who))
     return unused
 
 

@@ -38,6 +38,7 @@ not the run's own algorithm (Fig. 4).
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import re
@@ -56,7 +57,7 @@ from afterstate_rl.distributed.config import ConfigError
 from afterstate_rl.distributed.departures import departures_markdown, load_ledger
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, read_run_config, read_stored_flat
 from afterstate_rl.envs import TASKS, TaskConfig, paint, task_kind
-from afterstate_rl.learners import AlgoConfig, build
+from afterstate_rl.learners import AlgoConfig, algorithm_spec, build
 
 FAMILIES = ("sac", "td3", "ddpg", "dqn")  # table column order; other families follow, alphabetically
 OURS = "AS-SAC"  # the paper's method: as-sac, state-afterstate input, learned models, no reward in the actor
@@ -74,43 +75,20 @@ class ReportError(ValueError):
 
 
 # ----- labels ------------------------------------------------------------------------------
-def _algo_setting(flat: dict[str, Any], key: str) -> Any:
-    return flat.get(key, getattr(AlgoConfig, key))
-
-
 def variant_label(flat: dict[str, Any]) -> str:
     """The column label of a run from its flat config keys: "SAC", "AS-SAC", "AS-SAC-AR",
-    "AS-SAC-GT", "AS-SAC-SingleInput", "AS-SAC-Latent-AR", ... (see the module docstring)."""
-    algo = str(flat["algo"])
-    label = algo.upper()
-    critic_input = _algo_setting(flat, "critic_input")
-    if algo_family(algo) == "dqn":  # appendix C.2 names V(f_trans(s, a)) AS-DQN and V(z) AS-DQN-Latent; no actor, so no AR
-        suffix = None if algo == "dqn" else {"afterstate": None, "latent": "Latent", "state-afterstate": "StateInput",
-                                             "state-latent": "StateLatent"}[critic_input]
-        return "-".join([label, *([suffix] if suffix else []), *(["Double"] if _algo_setting(flat, "double_q") else [])])
-    if not (algo.startswith("as-") or algo == "mbpo-as"):  # MBPO + AS carries AS-SAC's variant suffixes
-        return label
-    suffixes = []
-    if critic_input != "state-afterstate":
-        suffixes.append({"afterstate": "SingleInput", "state-latent": "Latent", "latent": "LatentOnly"}.get(critic_input, str(critic_input)))
-    if _algo_setting(flat, "reward_in_actor"):
-        suffixes.append("AR")
-    if _algo_setting(flat, "models") == "ground-truth":
-        suffixes.append("GT")
-    else:
-        if _algo_setting(flat, "reward_model") == "learned":  # PaintGym's learned f_rew (D.3); exact, from the predicted canvas, by default
-            suffixes.append("RewardNet")
-        if flat.get("env") == paint.ENV_ID and flat.get("model_objective", "elbo") == "elbo":
-            suffixes.append("ELBO")
-    if _algo_setting(flat, "imagined_termination") == "value":
-        suffixes.append("ValueTerm")
-    return "-".join([label, *suffixes])
+    "AS-SAC-GT", "AS-SAC-SingleInput", "AS-SAC-Latent-AR", ... (its algorithm spec's `label`)."""
+    env, spec = str(flat.get("env", "")), algorithm_spec(str(flat["algo"]))
+    # A PaintGym run from before model_objective existed trained its cVAE on the ELBO alone.
+    predated = {"model_objective": "elbo"} if env == paint.ENV_ID else {}
+    settings = {**dataclasses.asdict(AlgoConfig()), **predated, **flat}
+    return spec.label(spec, settings.__getitem__, env)
 
 
 def algo_family(algo: str) -> str:
-    """The algorithm class a run is compared within: its actor-critic (sac for sac and as-sac),
-    mbpo for mbpo and mbpo-as."""
-    return algo.removesuffix("-as") if algo.startswith("mbpo") else algo.removeprefix("as-")
+    """The algorithm class a run is compared within (its spec's family: sac for sac and as-sac,
+    mbpo for mbpo and mbpo-as)."""
+    return algorithm_spec(algo).family
 
 
 def _label_order(label: str, family: str) -> tuple:

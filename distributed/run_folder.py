@@ -40,7 +40,7 @@ def read_run_config(run_dir: Path) -> RunConfig:
 
 def write_run_config(run_dir: Path, config: RunConfig) -> None:
     flat = config.to_flat()
-    doc = {s: {k: v for k, v in flat.items() if KEY_SECTION[k] == s} for s in SECTIONS}
+    doc = {s: {k: v for k, v in flat.items() if KEY_SECTION.get(k, "algo") == s} for s in SECTIONS}  # an algorithm's own keys: algo
     (run_dir / "config.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
 
 

@@ -46,7 +46,7 @@ from afterstate_rl.distributed.checkpoint import CheckpointError, list_checkpoin
 from afterstate_rl.distributed.config import ConfigError, RunConfig, compose_preset, read_yaml_config
 from afterstate_rl.distributed.resources import actor_requests, check_resources, placement_bundles
 from afterstate_rl.distributed.run_folder import read_run_config
-from afterstate_rl.learners.variants import UnknownVariantError, variant_keys
+from afterstate_rl.learners.algorithms import UnknownVariantError, variant_keys
 
 # Named variants: the paper's names (Table 2, Table 3, appendix C.2), lower case, as `afterstate
 # report` labels them. "as-sac" is the paper's "Ours": state + afterstate input, learned models,
@@ -61,7 +61,7 @@ STATUS_EVERY_S = 60.0
 
 @dataclass
 class Grid:
-    """What to sweep. algos: algorithm or variant names (VARIANTS, or `variants`' own); envs: task
+    """What to sweep. algos: algorithm or variant names (learners.algorithms' variant table, or `variants`' own); envs: task
     ids, each optionally with its own preset (a path) or its own keys over `config` (a mapping, read
     as part of the preset: keys the trial's algorithm does not read are dropped); seeds: the run seeds; steps: total
     env steps per run (None: the preset's); config: the base preset; sets: keys for every trial;

@@ -2,11 +2,14 @@
 
 from afterstate_rl.learners.agent import Agent, build, make_model_learner, make_policy, make_policy_learner
 from afterstate_rl.learners.batch import Batch, BatchError
-from afterstate_rl.learners.config import ALGOS, AlgoConfig
+from afterstate_rl.learners.algorithms import AlgorithmSpec, algorithm_spec, algorithms, register, variant_keys
+from afterstate_rl.learners.config import AlgoConfig
 from afterstate_rl.learners.mbpo import MBPOAgent
 from afterstate_rl.learners.model_learner import ModelLearner
 from afterstate_rl.learners.optim import configure_torch
 from afterstate_rl.learners.policy_learner import Policy, PolicyLearner
 
-__all__ = ["ALGOS", "Agent", "AlgoConfig", "Batch", "BatchError", "MBPOAgent", "ModelLearner", "Policy", "PolicyLearner", "build",
-           "configure_torch", "make_model_learner", "make_policy", "make_policy_learner"]
+ALGOS = tuple(algorithms())  # the built-in algorithms; `algorithms()` adds those registered since
+
+__all__ = ["ALGOS", "Agent", "AlgoConfig", "AlgorithmSpec", "Batch", "BatchError", "MBPOAgent", "ModelLearner", "Policy", "PolicyLearner", "algorithm_spec",
+           "algorithms", "build", "configure_torch", "make_model_learner", "make_policy", "make_policy_learner", "register", "variant_keys"]

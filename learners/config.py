@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-ALGOS = ("sac", "td3", "ddpg", "as-sac", "as-td3", "as-ddpg", "dqn", "as-dqn", "mbpo", "mbpo-as")
-MBPO_ALGOS = ("mbpo", "mbpo-as")  # SAC on a mix of real and imagined (branched-rollout) transitions (Janner et al. 2019)
-DISCRETE_BASES = ("dqn",)  # act by scoring a task's candidate actions (RecSim), not with an actor network
+from afterstate_rl.learners.algorithms import AlgorithmSpec, algorithm_spec, readers
+
 CRITIC_INPUTS = ("state-afterstate", "afterstate", "state-latent", "latent")
 MODELS = ("learned", "ground-truth")
 IMAGINED_TERMINATIONS = ("known", "value")
@@ -111,9 +110,14 @@ class AlgoConfig:
     # and convolution outputs and the activations between them are bfloat16 (learners.optim).
     # MBPO's ensemble fits and rollouts and the DQN family compute in ieee.
     fp32_precision: str = "ieee"
+    # Keys the algorithm's spec declares as its own (AlgorithmSpec.options), as (name, value) pairs.
+    options: tuple[tuple[str, bool | int | float | str], ...] = ()
 
     def __post_init__(self) -> None:
-        _check_choice("algo", self.algo, ALGOS)
+        spec = self.spec  # an unknown name fails here, with the close ones
+        for name, _ in self.options:
+            if name not in spec.options:
+                raise ValueError(f"{name!r} is not a key of algo {self.algo!r}; its own keys: {', '.join(spec.options) or 'none'}")
         _check_choice("critic_input", self.critic_input, CRITIC_INPUTS)
         _check_choice("models", self.models, MODELS)
         _check_choice("fp32_precision", self.fp32_precision, FP32_PRECISIONS)
@@ -137,9 +141,9 @@ class AlgoConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise ValueError(f"hidden_sizes must be a non-empty list of positive ints, got {self.hidden_sizes}")
-        if self.action_penalty < 0 or (self.action_penalty > 0 and self.base not in ("td3", "ddpg")):
+        if self.action_penalty < 0 or (self.action_penalty > 0 and not spec.reads("action_penalty")):
             raise ValueError(f"action_penalty={self.action_penalty} must be >= 0, and > 0 only for the deterministic "
-                             f"actors of td3, ddpg, as-td3 and as-ddpg (SAC's entropy term keeps its actions off the bounds); "
+                             f"actors of {', '.join(readers('action_penalty'))} (SAC's entropy term keeps its actions off the bounds); "
                              f"algo is {self.algo!r}")
         for name in ("epsilon_start", "epsilon_final"):
             if not 0.0 <= getattr(self, name) <= 1.0:
@@ -159,21 +163,29 @@ class AlgoConfig:
             if len(schedule) != 4 or schedule[0] < 0 or schedule[1] < schedule[0] or schedule[2] < 1 or schedule[3] < 1:
                 raise ValueError(f"rollout_schedule={list(schedule)} must be [min_epoch, max_epoch, min_length, max_length] with "
                                  "0 <= min_epoch <= max_epoch and lengths >= 1, e.g. Hopper's [20, 100, 1, 15]")
-        if self.algo == "mbpo-as" and self.critic_input in ("state-latent", "latent"):
-            raise ValueError(f"critic_input={self.critic_input!r} needs a dynamics encoder's latent, which MBPO's Gaussian ensemble "
-                             "does not have; mbpo-as takes state-afterstate or afterstate")
+        if spec.check is not None:
+            spec.check(self)
         if self.models == "ground-truth" and self.critic_input in ("state-latent", "latent"):
             raise ValueError(f"critic_input={self.critic_input!r} needs a learned dynamics encoder; it cannot be combined with models='ground-truth'")
+
+    def option(self, name: str) -> bool | int | float | str:
+        """The value of one of the algorithm's own keys (its spec's default where not set)."""
+        return dict(self.options).get(name, self.spec.options[name])
+
+    @property
+    def spec(self) -> AlgorithmSpec:
+        """The registered algorithm `algo` names (learners.algorithms)."""
+        return algorithm_spec(self.algo)
 
     @property
     def afterstate(self) -> bool:
         """An afterstate critic V(s, f_trans(s, a)): the as- algorithms and mbpo-as."""
-        return self.algo.startswith("as-") or self.algo == "mbpo-as"
+        return self.spec.afterstate
 
     @property
     def mbpo(self) -> bool:
         """MBPO or MBPO + AS: a Gaussian ensemble, branched rollouts, a model buffer (learners.mbpo)."""
-        return self.algo in MBPO_ALGOS
+        return self.spec.mbpo
 
     @property
     def learned_models(self) -> bool:
@@ -190,9 +202,4 @@ class AlgoConfig:
     @property
     def discrete(self) -> bool:
         """Acts by scoring the task's candidate actions (DQN family) instead of with an actor."""
-        return self.base in DISCRETE_BASES
-
-    @property
-    def base(self) -> str:
-        """The underlying algorithm: 'sac', 'td3', 'ddpg' (actor-critics; MBPO's is SAC) or 'dqn'."""
-        return "sac" if self.mbpo else self.algo.removeprefix("as-")
+        return self.spec.discrete

@@ -39,7 +39,7 @@ class Policy:
     """
 
     def __init__(self, config: AlgoConfig, obs_dim: int | ObsShape, act_dim: int, device: str | torch.device = "cpu") -> None:
-        self.stochastic = config.base == "sac"
+        self.stochastic = config.spec.stochastic_actor
         self.noise = config.exploration_noise
         self.act_dim = act_dim
         self.device = torch.device(device)
@@ -147,12 +147,10 @@ class DeterministicRule:
 
 
 def make_rule(config: AlgoConfig, actor: nn.Module, log_alpha: torch.Tensor, act_dim: int) -> SACRule | DeterministicRule:
-    rules: dict[str, Callable[[], SACRule | DeterministicRule]] = {
-        "sac": lambda: SACRule(config, actor, log_alpha, act_dim),
-        "td3": lambda: DeterministicRule(config, actor, config.target_noise, config.policy_delay, heads=2),
-        "ddpg": lambda: DeterministicRule(config, actor, 0.0, 1, heads=1),
-    }
-    return rules[config.base]()
+    """The actor-critic rule of the algorithm's spec (learners.algorithms: sac, td3, ddpg, ...)."""
+    if config.spec.rule is None:
+        raise ValueError(f"algo={config.algo!r} has no actor-critic rule: it scores candidate actions (a candidate learner)")
+    return config.spec.rule(config, actor, log_alpha, act_dim)
 
 
 # ----- values ------------------------------------------------------------------------------

@@ -87,7 +87,6 @@ _COPY = "the slice assignment into the typed ring copies and casts whatever this
 EQUIVALENT: dict[str, str] = {
     f"{_M}losses.x_gaussian_ensemble_nll__mutmut_2": _ALL_SAME_SHAPE,
     f"{_M}losses.x_gaussian_ensemble_nll__mutmut_11": _ALL_SAME_SHAPE,
-    f"{_M}policy_learner.x_make_rule__mutmut_32": "DDPG's target noise None or 0.0: both falsy, no noise is drawn",
     f"{_M}policy_learner.xǁAfterstateValueǁimagine__mutmut_28": "f_rew without AR is multiplied by reward_in_actor = 0",
     f"{_M}policy_learner.xǁDeterministicRuleǁ__init____mutmut_6": "targets are computed under no_grad: the target actor's requires_grad is never read",
     f"{_M}policy_learner.xǁDeterministicRuleǁactor_action__mutmut_8": _ZERO_TERM,

@@ -43,7 +43,7 @@ def test_preset_and_overrides(tmp_path, tiny):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--algo", "ppo"], "unknown algorithm or variant 'ppo'; algorithms: sac, td3, ddpg, as-sac, as-td3, as-ddpg"),
+        (["--algo", "ppo"], "unknown algorithm or variant 'ppo'; algorithms: sac, as-sac, td3, as-td3, ddpg, as-ddpg"),
         (["--env", "CartPole-v1"], "unknown task 'CartPole-v1'; known tasks: Pendulum-v1"),
         (["--set", "batch_sz=64"], "unknown config key 'batch_sz' (did you mean batch_size"),
         (["--set", "batch_size=big"], "batch_size='big' is not an integer"),
@@ -58,7 +58,7 @@ def test_preset_and_overrides(tmp_path, tiny):
         (["--set", "device=tpu"], "device='tpu' is not one of cpu, cuda, cuda:N, auto"),
         (["--runtime", "ray", "--set", "device=cuda"], "each learner runs on the device Ray assigns it"),
         (["--seed", "-1"], "seed must be an integer in [0, 2**32), got -1"),
-        (["--algo", "sac", "--set", "critic_input=afterstate"], "critic_input='afterstate' would be ignored: it applies to the afterstate"),
+        (["--algo", "sac", "--set", "critic_input=afterstate"], "critic_input='afterstate' would be ignored: it applies to as-sac, as-td3, as-ddpg, as-dqn and mbpo-as only"),
         (["--set", "canvas_size=32"], "canvas_size=32 would be ignored: it applies to env afterstate_rl/PaintGym-v0 only"),
         (["--algo", "td3", "--set", "init_alpha=0.5"], "init_alpha=0.5 would be ignored: it applies to sac, as-sac, mbpo and mbpo-as only"),
         (["--steps", "1000"], "warmup_steps=1000 must be < total_steps=1000"),

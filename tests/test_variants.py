@@ -9,8 +9,9 @@ from afterstate_rl.cli import _parser, _train_config
 from afterstate_rl.distributed.config import RAY_ONLY_KEYS, ConfigError, RunConfig, RuntimeConfig
 from afterstate_rl.distributed.report import variant_label
 from afterstate_rl.distributed.sweep import Grid, plan_sweep
-from afterstate_rl.learners import ALGOS
-from afterstate_rl.learners.variants import VARIANTS, UnknownVariantError, variant_keys
+from afterstate_rl.learners.algorithms import UnknownVariantError, algorithms, variant_keys, variant_table
+
+VARIANTS = variant_table()
 
 RECSIM = "afterstate_rl/RecSim-v0"
 
@@ -33,7 +34,7 @@ def test_train_and_sweep_build_the_same_config_for_every_name(name, tmp_path):
 def test_a_bare_afterstate_name_is_the_papers_base_form_and_ar_is_named():
     assert RunConfig.from_flat({"algo": "as-sac"}).algo.reward_in_actor is False
     assert variant_keys("as-sac-ar")["reward_in_actor"] is True
-    assert {VARIANTS[n]["algo"] for n in VARIANTS} == set(ALGOS)
+    assert {VARIANTS[n]["algo"] for n in VARIANTS} == set(algorithms())
 
 
 def test_an_unknown_name_suggests_the_close_ones(tmp_path):

@@ -1,0 +1,149 @@
+"""What an algorithm is to the rest of the package: one `AlgorithmSpec`, registered by name.
+
+A spec says which config keys the algorithm reads (every other algorithm key set to a
+non-default value is refused for it), how its policy learner acts and updates (the actor-critic
+rule), which learners it needs, its variant table (name → keys; each variant's report label is
+the spec's `label` of those keys) and the family a report compares it within. The command line,
+the sweep, the config checks and the report all read the registry (`learners.algorithms`), so
+an algorithm added in a module of its own, with `register`, is trainable, sweepable, refused
+the keys it does not read and labelled in reports without another file changing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Protocol, runtime_checkable
+
+from afterstate_rl.envs.paint import ENV_ID as PAINT_ENV_ID
+
+if TYPE_CHECKING:
+    import torch
+    from torch import nn
+
+    from afterstate_rl.learners.batch import Batch
+
+# Algorithm keys every algorithm reads; never refused.
+COMMON_KEYS = ("algo", "gamma", "tau", "batch_size", "critic_lr", "hidden_sizes", "encoder")
+# Groups of the other keys, named for what reads them (a spec's `keys` is a sum of these).
+ACTOR_KEYS = ("actor_lr", "fp32_precision")  # an actor network and its learners' matmul precision
+SAC_KEYS = ("init_alpha", "alpha_lr", "target_entropy")  # the temperature
+DETERMINISTIC_KEYS = ("exploration_noise", "action_penalty")  # μ(s) + noise, the pre-tanh penalty
+TD3_KEYS = ("target_noise", "target_noise_clip", "policy_delay")
+AFTERSTATE_KEYS = ("critic_input",)  # what V sees
+AFTERSTATE_ACTOR_KEYS = ("reward_in_actor", "imagined_termination")  # an afterstate actor's objective
+WORLD_MODEL_KEYS = ("models", "model_hidden", "model_latent", "model_lr")  # f_trans and f_rew, learned or ground truth
+# PaintGym's cVAE: read only on PaintGym with learned models (distributed.config checks the task).
+PAINT_MODEL_KEYS = ("model_maps", "model_objective", "reward_model")
+DQN_KEYS = ("epsilon_start", "epsilon_final", "epsilon_decay_updates", "double_q")
+MBPO_KEYS = ("model_lr", "ensemble_size", "elites", "ensemble_hidden", "model_train_every", "model_max_epochs",
+             "rollout_batch_size", "rollout_schedule", "epoch_length", "model_retain_epochs", "real_ratio")
+
+AlgoConfig = Any  # learners.config.AlgoConfig, which reads this registry (an import here would be a circle)
+Settings = Callable[[str], Any]  # key -> the run's value (its default where not set)
+Metrics = dict[str, "torch.Tensor"]
+
+
+class Rule(Protocol):
+    """An actor-critic rule (learners.policy_learner): how a′ is drawn for the target, how the
+    actor acts inside its loss, which critic head it ascends, what follows an actor step."""
+
+    heads: int  # critic heads (2: twin Q, 1: DDPG)
+    actor_every: int  # critic steps per actor step
+
+    def alpha(self) -> "torch.Tensor | float": ...
+    def next_action(self, next_obs: "torch.Tensor") -> tuple["torch.Tensor", Any]: ...
+    def actor_action(self, obs: "torch.Tensor") -> tuple["torch.Tensor", Any, Any]: ...
+    def ascended(self, values: "torch.Tensor") -> "torch.Tensor": ...
+    def after_actor_step(self, log_prob: Any, metrics: Metrics) -> None: ...
+    def modules(self) -> dict[str, "nn.Module"]: ...
+    def optimizers(self) -> dict[str, "torch.optim.Optimizer"]: ...
+
+
+RuleFactory = Callable[[AlgoConfig, "nn.Module", "torch.Tensor", int], Rule]  # (config, actor, log α, act_dim)
+
+
+@runtime_checkable
+class Learner(Protocol):
+    """A policy or model learner as both runtimes drive it: the local runtime calls `update` in
+    one process; on Ray each learner lives in an actor that samples, updates and publishes
+    `weights()` under the name `publishes`. A learner whose `needs` names the model learner's
+    publication ("model") also has `load_model(state)`, which the actor calls with each newer one."""
+
+    updates: int
+    publishes: str  # "actor" (the acting module env workers load) or "model"
+    needs: tuple[str, ...]
+
+    def update(self, batch: "Batch") -> Metrics: ...
+    def weights(self) -> dict: ...
+    def state_dict(self) -> dict: ...
+    def load_state_dict(self, state: dict) -> None: ...
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    """One algorithm, as the registry knows it.
+
+    name: the `algo` key's value ("as-sac").
+    family: the algorithm class a report compares it within (a report column group: "sac" for
+        sac, as-sac and the SAC variants).
+    summary: one line for `--help`.
+    keys: the algorithm keys it reads beyond COMMON_KEYS.
+    rule: the actor-critic rule of its policy learner; None for the candidate scorers (DQN).
+    stochastic_actor: π(·|s) sampled (SAC) rather than μ(s) plus noise.
+    afterstate: an afterstate critic V(s, f_trans(s, a)) instead of Q(s, a).
+    discrete: chooses among a task's candidate actions (DQN family) instead of an actor's output.
+    mbpo: MBPO's Gaussian ensemble, branched rollouts and model buffer (learners.mbpo).
+    variants: variant name → the keys it sets (besides algo); the bare name is added as itself.
+    label: the report's label of a run from its settings (`Settings`) and its task id.
+    check: algorithm-specific consistency checks of a config; raise ValueError naming the value.
+    options: keys of its own, name → default (bool, int, float or str; the default's type is the
+        key's). They are flat config keys like any other for this algorithm (`--set name=value`,
+        presets, config.yaml), unknown to every other; `AlgoConfig.option(name)` reads them.
+    """
+
+    name: str
+    family: str
+    summary: str
+    keys: tuple[str, ...]
+    label: Callable[["AlgorithmSpec", Settings, str], str]
+    rule: RuleFactory | None = None
+    stochastic_actor: bool = False
+    afterstate: bool = False
+    discrete: bool = False
+    mbpo: bool = False
+    variants: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    check: Callable[[AlgoConfig], None] | None = None
+    options: Mapping[str, bool | int | float | str] = field(default_factory=dict)
+
+    def reads(self, key: str) -> bool:
+        return key in COMMON_KEYS or key in self.keys or key in self.options
+
+    def variant_table(self) -> dict[str, dict[str, Any]]:
+        """Every name this algorithm answers to → its config keys, the bare name first."""
+        return {self.name: {"algo": self.name}, **{n: {"algo": self.name, **keys} for n, keys in self.variants.items()}}
+
+
+def plain_label(spec: AlgorithmSpec, settings: Settings, env: str) -> str:
+    """A baseline's label: its name in capitals (SAC, TD3, MBPO)."""
+    return spec.name.upper()
+
+
+def afterstate_label(spec: AlgorithmSpec, settings: Settings, env: str) -> str:
+    """AS-SAC, AS-SAC-AR, AS-SAC-SingleInput, AS-SAC-Latent-AR, AS-SAC-GT, ...: the name in
+    capitals, then one suffix per setting that departs from the paper's base form."""
+    suffixes = []
+    critic_input = settings("critic_input")
+    if critic_input != "state-afterstate":
+        suffixes.append({"afterstate": "SingleInput", "state-latent": "Latent", "latent": "LatentOnly"}.get(critic_input, str(critic_input)))
+    if settings("reward_in_actor"):
+        suffixes.append("AR")
+    if settings("models") == "ground-truth":
+        suffixes.append("GT")
+    else:
+        if settings("reward_model") == "learned":  # PaintGym's learned f_rew (D.3); exact, from the predicted canvas, by default
+            suffixes.append("RewardNet")
+        if env == PAINT_ENV_ID and settings("model_objective") == "elbo":  # PaintGym's cVAE trained on the ELBO alone
+            suffixes.append("ELBO")
+    if settings("imagined_termination") == "value":
+        suffixes.append("ValueTerm")
+    return "-".join([spec.name.upper(), *suffixes])
