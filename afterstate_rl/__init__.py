@@ -13,7 +13,9 @@ from afterstate_rl.distributed import (
     RunConfig,
     RuntimeConfig,
     Schedule,
+    TrainedAgent,
     evaluate_run,
+    load,
     make_replay,
 )
 from afterstate_rl.envs import TASKS, Chunk, TaskConfig, make_vector, task_kind
@@ -24,5 +26,5 @@ __version__ = "0.1.0"
 __all__ = [
     "ALGOS", "TASKS", "Agent", "AlgoConfig", "Batch", "CheckpointError", "Chunk", "ConfigError", "LocalRuntime",
     "ModelLearner", "NonFiniteEnvError", "PolicyLearner", "ReplayBuffer", "RunConfig", "RuntimeConfig", "Schedule",
-    "TaskConfig", "build", "evaluate_run", "make_replay", "make_vector", "task_kind",
+    "TaskConfig", "TrainedAgent", "build", "evaluate_run", "load", "make_replay", "make_vector", "task_kind",
 ]

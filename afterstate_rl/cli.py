@@ -13,12 +13,14 @@ import yaml
 
 from afterstate_rl.distributed import CheckpointError, ConfigError, LocalRuntime, NonFiniteEnvError, RunConfig, evaluate_run, read_run_config
 from afterstate_rl import __version__
+from afterstate_rl.distributed.checkpoint import list_checkpoints
 from afterstate_rl.distributed.config import RuntimeConfig, compose_preset, read_yaml_config
+from afterstate_rl.distributed.run_folder import RunLock
 from afterstate_rl.distributed.interrupts import RunInterrupted
 from afterstate_rl.distributed.metrics import MetricsError
 from afterstate_rl.distributed.report import ReportError, write_report
 from afterstate_rl.distributed.resources import ResourceError
-from afterstate_rl.distributed.sweep import GRID_KEYS, Grid, load_grid, parse_seeds, plan_sweep, run_sweep
+from afterstate_rl.distributed.sweep import GRID_KEYS, Grid, clear_partial_run, load_grid, parse_seeds, plan_sweep, run_sweep
 from afterstate_rl.envs import TASKS, TaskConfig
 from afterstate_rl.envs.paint import DatasetError
 from afterstate_rl.learners import AlgoConfig
@@ -111,6 +113,17 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
         if conflicting or args.overrides:
             raise ConfigError(f"--resume continues a run with its own config; it takes only --steps, not {' '.join(conflicting + (['--set'] if args.overrides else []))}")
         config = read_run_config(args.resume)
+        RunLock.check(args.resume)
+        if not list_checkpoints(args.resume):  # stopped before its first checkpoint: nothing to continue, so it starts again
+            RunLock.acquire(args.resume)  # held until the runtime takes it over: no other driver clears or starts it
+            clear_partial_run(args.resume)
+            print(f"afterstate: note: {args.resume} holds no checkpoint (stopped before its first): starting it again from step 0 "
+                  "with its config", file=sys.stderr)
+            if args.steps is not None:
+                config = config.replace(total_steps=args.steps)
+            if args.no_progress:
+                config = config.replace(progress=False)
+            return config, args.resume, False
         if args.steps is not None:
             config = config.replace(total_steps=args.steps)
         if args.address is not None:  # the cluster may differ from the one the run started on
@@ -151,6 +164,7 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
     run_dir = args.run_dir or Path("runs") / run_folder_name(args.algo or config.algo.algo, config.task.env, config.runtime.seed,
                                                              time.strftime("%Y%m%d-%H%M%S"))
     if (run_dir / "config.yaml").exists():
+        RunLock.check(run_dir)
         raise ConfigError(f"run folder {run_dir} already holds a run; continue it with --resume {run_dir} or choose another --run-dir")
     return config, run_dir, False
 

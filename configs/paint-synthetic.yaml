@@ -37,4 +37,4 @@ runtime:
   updates_per_step: 0.25
   eval_interval: 2000
   eval_episodes: 20
-  checkpoint_interval: 10000
+  checkpoint_interval: 2000  # every 10% of the budget

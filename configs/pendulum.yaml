@@ -35,3 +35,4 @@ runtime:
   updates_per_step: 1.0
   eval_interval: 1000
   eval_episodes: 10
+  checkpoint_interval: 1000  # every 10% of the budget: a crash loses at most that

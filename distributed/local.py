@@ -23,7 +23,7 @@ from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpo
 from afterstate_rl.distributed.config import ConfigError, RunConfig
 from afterstate_rl.distributed.interrupts import RunInterrupted, StopRequests
 from afterstate_rl.distributed.replay import load_replay, make_replay
-from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
+from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, RunLock, check_resumable, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.envs.kinds import available_memory
@@ -121,7 +121,12 @@ class LocalRuntime:
         self.exact_resume = False
         if collector_state is not None:
             self.exact_resume = self.collector.load_state(collector_state)
-        self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
+        self.lock = RunLock.acquire(self.run_dir)  # before anything is written to it
+        try:
+            self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
+        except BaseException:
+            self.lock.release()
+            raise
         self.started = time.perf_counter()
 
     # ----- checkpoints ---------------------------------------------------------------------
@@ -255,4 +260,5 @@ class LocalRuntime:
             finally:
                 bar.close()
                 self.metrics.close()
+                self.lock.release()
         return self.metrics.rows[-1] if self.metrics.rows else {}

@@ -4,6 +4,10 @@ both runtimes, and read back by `afterstate eval` (`evaluate_run`)."""
 from __future__ import annotations
 
 import json
+import os
+import socket
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +30,109 @@ def read_stored_flat(run_dir: Path) -> dict[str, Any]:
     if flat.get("env") == recsim.ENV_ID and "interest_update" not in flat:
         flat["interest_update"] = "category"
     return flat
+
+
+LOCK_FILE = ".lock"  # in the run folder: {"pid", "host", "started"} of the driver training it
+
+
+class RunFolderInUseError(ConfigError):
+    """The run folder is held by another live driver."""
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: alive
+        return True
+    return True
+
+
+class RunLock:
+    """One driver per run folder: `acquire` creates `<run_dir>/.lock` (pid, host, start time)
+    exclusively, or refuses with RunFolderInUseError naming the live holder; a lock left by a
+    process of this host that is gone is taken over, with a note. Held by this process already,
+    it is shared (the CLI takes it before it clears a folder, then the runtime). `release`
+    removes it, and the folder too if acquiring made it and it is still empty."""
+
+    def __init__(self, path: Path, made_folder: bool) -> None:
+        self.path, self.made_folder = path, made_folder
+
+    @staticmethod
+    def _me() -> dict[str, Any]:
+        return {"pid": os.getpid(), "host": socket.gethostname()}
+
+    @classmethod
+    def _live_other(cls, holder: dict) -> bool:
+        """Held by a driver other than this process that may still run (any on another host)."""
+        me = cls._me()
+        if holder.get("pid") == me["pid"] and holder.get("host") == me["host"]:
+            return False
+        return holder.get("host") not in (me["host"], None) or _pid_alive(int(holder.get("pid", -1)))
+
+    @staticmethod
+    def _in_use(run_dir: Path, path: Path, holder: dict) -> RunFolderInUseError:
+        since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(holder.get("started", 0)))
+        return RunFolderInUseError(f"run folder {run_dir} is in use by pid {holder.get('pid')} on host {holder.get('host')} "
+                                   f"(since {since}); wait for that run to end or stop it, or choose another --run-dir. "
+                                   f"A lock whose driver is gone on another host can be removed: rm {path}")
+
+    @classmethod
+    def check(cls, run_dir: Path) -> None:
+        """RunFolderInUseError if a live driver other than this process holds `run_dir`."""
+        path = Path(run_dir) / LOCK_FILE
+        holder = _read_lock(path)
+        if holder is not None and cls._live_other(holder):
+            raise cls._in_use(Path(run_dir), path, holder)
+
+    @classmethod
+    def acquire(cls, run_dir: Path) -> "RunLock":
+        run_dir = Path(run_dir)
+        made = not run_dir.exists()
+        run_dir.mkdir(parents=True, exist_ok=True)
+        path = run_dir / LOCK_FILE
+        for attempt in range(50):
+            try:
+                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                holder = _read_lock(path)
+                if holder is None and attempt < 20:  # being written this instant: look again shortly
+                    time.sleep(0.05)
+                    continue
+                holder = holder or {}
+                if cls._live_other(holder):
+                    raise cls._in_use(run_dir, path, holder) from None
+                if holder.get("pid") != os.getpid():
+                    print(f"afterstate: note: run folder {run_dir} was locked by pid {holder.get('pid')}, which is no longer "
+                          "running; taking it over", file=sys.stderr)
+                    path.unlink(missing_ok=True)
+                    continue
+                return cls(path, made)  # this process holds it already
+            with os.fdopen(fd, "w") as f:
+                json.dump({**cls._me(), "started": time.time()}, f)
+            return cls(path, made)
+        raise RunFolderInUseError(f"run folder {run_dir}: its lock {path} keeps changing hands; is another driver starting on it?")
+
+    def release(self) -> None:
+        holder = _read_lock(self.path)
+        if holder is not None and not self._live_other(holder) and holder.get("pid") == os.getpid():
+            self.path.unlink(missing_ok=True)
+        if self.made_folder:
+            try:
+                self.path.parent.rmdir()  # only if still empty: nothing was written
+            except OSError:
+                pass
+
+
+def _read_lock(path: Path) -> dict | None:
+    try:
+        holder = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return holder if isinstance(holder, dict) else None
 
 
 def read_run_config(run_dir: Path) -> RunConfig:

@@ -45,7 +45,7 @@ from typing import Any, Callable, Sequence
 from afterstate_rl.distributed.checkpoint import CheckpointError, list_checkpoints
 from afterstate_rl.distributed.config import ConfigError, RunConfig, compose_preset, read_yaml_config
 from afterstate_rl.distributed.resources import actor_requests, check_resources, placement_bundles
-from afterstate_rl.distributed.run_folder import read_run_config
+from afterstate_rl.distributed.run_folder import RunLock, read_run_config
 from afterstate_rl.learners.algorithms import UnknownVariantError, variant_keys
 
 # Named variants: the paper's names (Table 2, Table 3, appendix C.2), lower case, as `afterstate
@@ -297,6 +297,7 @@ def run_trial(flat: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
     if state == "done":
         return {}
     if state == "restart":
+        RunLock.acquire(run_dir)  # held by this process until its runtime takes it over and releases it
         clear_partial_run(run_dir)
     if state == "resume":
         config = read_run_config(run_dir).replace(total_steps=config.runtime.total_steps, progress=False)

@@ -390,6 +390,7 @@ class TaskKind(Protocol):
     def collector(self, env: gym.vector.VectorEnv, seed: int, source: int = 0) -> Collector: ...
     def storage(self, max_lanes: int) -> VectorStorage | CanvasStorage: ...
     def evaluate(self, act: Act, env: gym.vector.VectorEnv, seed: int, frames: list | None = None) -> Evaluation: ...
+    def learner_obs(self, obs: Any) -> np.ndarray: ...  # observations as the env returns them -> as the learners see them
     def save_figure(self, path: Path, evaluation: Evaluation) -> None: ...
     def learned_reward(self) -> Any | None: ...  # update(batch) -> metrics, state_dict(), load_state_dict()
 
@@ -424,6 +425,9 @@ class VectorTask:
 
     def evaluate(self, act: Act, env: gym.vector.VectorEnv, seed: int, frames: list | None = None) -> Evaluation:
         return Evaluation(evaluate_vector(act, env, seed))
+
+    def learner_obs(self, obs: Any) -> np.ndarray:
+        return np.asarray(obs, dtype=np.float32)
 
     def save_figure(self, path: Path, evaluation: Evaluation) -> None:
         pass
@@ -543,6 +547,12 @@ class CanvasTask:
         size = self.config.canvas_size
         return CanvasStorage((size, size, 3), self.act_dim, self.images.train, self.episode_steps, max_lanes)
 
+    def learner_obs(self, obs: Any) -> np.ndarray:
+        """PaintGym's dict observations (batched, or one) as (N, 7, S, S) (or (7, S, S)) planes."""
+        if np.ndim(obs["canvas"]) == 3:
+            return planes({k: np.asarray(v)[None] for k, v in obs.items()}, self.episode_steps)[0]
+        return planes(obs, self.episode_steps)
+
     def evaluate(self, act: Act, env: gym.vector.VectorEnv, seed: int, frames: list | None = None) -> Evaluation:
         """One deterministic episode per lane on test targets 0..N−1 (cycled); a return is
         1 − L_T / L_0. With `frames`, lane 0's canvas after every step is appended to it."""
@@ -658,6 +668,9 @@ class CandidateTask:
                      "random_return": lambda obs: rng.integers(self.params.candidates, size=len(obs))}
         metrics = {name: float(evaluate_vector(policy, env, seed).mean()) for name, policy in reference.items()}
         return Evaluation(evaluate_vector(act, env, seed), metrics)
+
+    def learner_obs(self, obs: Any) -> np.ndarray:
+        return np.asarray(obs, dtype=np.float32)
 
     def save_figure(self, path: Path, evaluation: Evaluation) -> None:
         pass

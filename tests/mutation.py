@@ -61,6 +61,9 @@ TARGETS = {
     "rules": Target("learners/policy_learner.py", ("tests/test_losses.py", "tests/test_learner_rules.py"),
                     ("*SACRule*", "*DeterministicRule*", "*QValue*", "*AfterstateValue*", "*PolicyLearner*td_target*",
                      "*PolicyLearner*actor_loss*", "*PolicyLearner*_update*", "*make_rule*")),
+    # Each algorithm's rule factory (its spec's `rule`): which rule, with which noise, delay and heads.
+    **{f"{a}_rule": Target(f"learners/algorithms/{a}.py", ("tests/test_losses.py", "tests/test_learner_rules.py"), (f"x_{a}_rule*",))
+       for a in ("sac", "td3", "ddpg")},
     "dqn": Target("learners/candidate_learner.py", ("tests/test_recsim.py", "tests/test_learner_rules.py"),
                   ("*CandidateLearner*td_target*", "*CandidateLearner*predicted*", "*CandidateLearner*epsilon*",
                    "*AfterstateScorer*", "*DQNScorer*", "x_split*", "x_pairs*")),
@@ -87,6 +90,7 @@ _COPY = "the slice assignment into the typed ring copies and casts whatever this
 EQUIVALENT: dict[str, str] = {
     f"{_M}losses.x_gaussian_ensemble_nll__mutmut_2": _ALL_SAME_SHAPE,
     f"{_M}losses.x_gaussian_ensemble_nll__mutmut_11": _ALL_SAME_SHAPE,
+    f"{_M}algorithms.ddpg.x_ddpg_rule__mutmut_3": "DDPG's target noise None or 0.0: both falsy, no noise is drawn",
     f"{_M}policy_learner.xǁAfterstateValueǁimagine__mutmut_28": "f_rew without AR is multiplied by reward_in_actor = 0",
     f"{_M}policy_learner.xǁDeterministicRuleǁ__init____mutmut_6": "targets are computed under no_grad: the target actor's requires_grad is never read",
     f"{_M}policy_learner.xǁDeterministicRuleǁactor_action__mutmut_8": _ZERO_TERM,
@@ -173,6 +177,34 @@ def scores(work: Path, chosen: dict[str, Target]) -> dict[str, dict]:
     return out
 
 
+TIMEOUT_CODES = (-24, 24, 152)  # mutmut's CPU-time limit (SIGXCPU)
+RECHECK_LIMIT_S = 600
+
+
+def recheck_timeouts(work: Path, chosen: dict[str, Target], env: dict[str, str]) -> None:
+    """mutmut's time limit is a multiple of its estimate of the covering tests' duration, which
+    for a small function can be a fraction of the target's test files: a mutant that passes them
+    all then reads as a timeout. Each timed-out mutant runs its target's tests again, alone, with
+    RECHECK_LIMIT_S; the result replaces the timeout (a failure: killed, 1; all pass: survived, 0;
+    still running at the limit: a real hang, left a timeout and counted killed)."""
+    for target in chosen.values():
+        meta = work / "mutants" / (target.staged + ".meta")
+        if not meta.is_file():
+            continue
+        data = json.loads(meta.read_text())
+        codes = data["exit_code_by_key"]
+        for key in [k for k, c in codes.items() if c in TIMEOUT_CODES and k.startswith(target.module + ".")]:
+            tests = [t for t in target.tests if (REPO / t).is_file()]
+            try:
+                done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests], cwd=work / "mutants",
+                                      env={**env, "MUTANT_UNDER_TEST": key}, capture_output=True, timeout=RECHECK_LIMIT_S)
+            except subprocess.TimeoutExpired:
+                continue
+            codes[key] = 0 if done.returncode == 0 else 1
+            print(f"timeout re-run alone: {key}: {'survived' if done.returncode == 0 else 'killed'}")
+        meta.write_text(json.dumps(data))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("targets", nargs="*", help=f"targets to mutate (default: all): {', '.join(TARGETS)}")
@@ -200,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     env = {**os.environ, "PYTHONPATH": str(work / "mutants" / "src"), "AFTERSTATE_MUTATION": "1"}
     mutmut = shutil.which("mutmut") or str(Path(sys.executable).parent / "mutmut")
     rc = subprocess.call([mutmut, "run", "--max-children", str(args.jobs), *globs], cwd=work, env=env)
+    recheck_timeouts(work, chosen, env)
     result = scores(work, chosen)
     for name, s in result.items():
         score = "n/a" if s["score"] is None else f"{100 * s['score']:.1f}%"

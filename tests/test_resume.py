@@ -1,7 +1,10 @@
 """Resume, interrupts and the run folder as a user meets them on the local runtime."""
 
+import json
 import os
+import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -12,6 +15,7 @@ import yaml
 
 from afterstate_rl.cli import main
 from afterstate_rl.distributed.checkpoint import list_checkpoints
+from afterstate_rl.distributed.run_folder import RunFolderInUseError, RunLock
 from conftest import applicable, as_sets as sets
 
 
@@ -88,7 +92,7 @@ def test_wall_time_counts_from_the_run_start_across_a_resume(tiny, tmp_path):
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_an_interrupt_writes_a_final_checkpoint_and_says_how_to_continue(sig, code, tiny, tmp_path):
+def test_an_interrupt_writes_a_final_checkpoint_and_says_how_to_continue(sig, code, tiny, tmp_path, capsys):
     run = tmp_path / "r"
     flat = applicable({**tiny, "algo": "sac", "checkpoint_interval": 100_000, "log_interval": 50})
     proc = subprocess.Popen([sys.executable, "-m", "afterstate_rl", "train", "--algo", "sac", "--steps", "200000",
@@ -96,6 +100,10 @@ def test_an_interrupt_writes_a_final_checkpoint_and_says_how_to_continue(sig, co
     deadline = time.monotonic() + 120
     while not (run / "metrics.parquet").exists() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.2)
+    # A second driver on the folder, in either form, is refused while the first one trains.
+    for second in (["--resume", str(run)], ["--run-dir", str(run), "--algo", "sac"]):
+        assert main(["train", *second]) == 2
+        assert f"run folder {run} is in use by pid {proc.pid} on host" in capsys.readouterr().err
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == code, err
@@ -171,3 +179,32 @@ def test_an_afterstate_run_resumed_ends_in_the_state_of_the_run_never_stopped(al
     differ = [k for k in runtime_whole.keys() - timing if not same_leaf(runtime_whole[k], runtime_parts.get(k))]
     assert not differ, differ[:10]
     assert whole.replay.same_contents(parts.replay)
+
+
+def test_a_run_stopped_before_its_first_checkpoint_starts_again_and_a_dead_drivers_lock_is_taken_over(tiny, tmp_path, capsys):
+    run = tmp_path / "r"
+    assert train(run, tiny, 200) == 0
+    shutil.rmtree(run / "checkpoints")  # as if killed before its first checkpoint
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (run / ".lock").write_text(json.dumps({"pid": dead.pid, "host": socket.gethostname(), "started": time.time()}))
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert f"was locked by pid {dead.pid}, which is no longer running; taking it over" in err
+    assert "holds no checkpoint (stopped before its first): starting it again from step 0" in err
+    assert [c.name for c in list_checkpoints(run)] == ["step_000000000200"] and not (run / ".lock").exists()
+    assert pq.read_table(run / "metrics.parquet").column("env_step").to_pylist()[0] == 100  # one history, from step 0
+
+
+def test_a_lock_held_by_a_live_process_or_another_host_is_refused_by_name(tiny, tmp_path):
+    run = tmp_path / "r"
+    assert train(run, tiny, 200) == 0
+    for holder, named in (({"pid": os.getppid(), "host": socket.gethostname()}, f"pid {os.getppid()} on host {socket.gethostname()}"),
+                          ({"pid": 1, "host": "elsewhere"}, f"pid 1 on host elsewhere")):
+        (run / ".lock").write_text(json.dumps({**holder, "started": 0}))
+        with pytest.raises(RunFolderInUseError, match=f"{named}.*rm {run / '.lock'}"):
+            RunLock.acquire(run)
+        assert main(["train", "--resume", str(run), "--steps", "300"]) == 2
+    (run / ".lock").unlink()
+    assert main(["train", "--resume", str(run), "--steps", "300", "--no-progress"]) == 0
