@@ -45,16 +45,23 @@ def list_checkpoints(run_dir: Path) -> list[Path]:
 
 
 def save_checkpoint(run_dir: Path, env_step: int, meta: dict, agent: dict, runtime: dict,
-                    write_replay: Callable[[Path], None], keep: int) -> Path:
-    """`write_replay(path)` writes the replay snapshot (ReplayBuffer.save, or the replay actor's bytes)."""
+                    write_replay: Callable[[Path], int | None], keep: int) -> Path:
+    """`write_replay(path)` writes the replay snapshot (ReplayBuffer.save, or the replay actor's
+    bytes) and may return the transitions ever inserted that it holds: where that differs from
+    `env_step` (the Ray runtime's env workers go on while it saves), the checkpoint's name and
+    runtime env step are the snapshot's, so name, counters and replay agree. Leftovers of a save
+    that was interrupted (one driver holds the folder: run_folder.RunLock) are removed first."""
     root = run_dir / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
-    final = root / f"step_{env_step:012d}"
+    for left in root.glob(".tmp_step_*"):
+        shutil.rmtree(left, ignore_errors=True)
     tmp = root / f".tmp_step_{env_step:012d}"
-    shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
+    held = write_replay(tmp / REPLAY_FILE)
+    if held is not None and held != env_step:
+        env_step, runtime = held, {**runtime, "env_step": held}
     torch.save({"meta": {**meta, "format": FORMAT_VERSION}, "agent": agent, "runtime": runtime}, tmp / "state.pt")
-    write_replay(tmp / REPLAY_FILE)
+    final = root / f"step_{env_step:012d}"
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)

@@ -296,8 +296,8 @@ class RayRuntime:
                 "workers": [{k: w[k] for k in ("collected_total", "epoch", "version")} for w in stats["workers"]],
                 "learners": {role: {"updates": l["updates"], "model_version": l.get("model_version")} for role, l in stats["learners"].items()}})
 
-        def write_replay(path: Path) -> None:
-            ray.get(self.replay.save.remote(str(path.resolve())), timeout=CALL_TIMEOUT_S)
+        def write_replay(path: Path) -> int:
+            return int(ray.get(self.replay.save.remote(str(path.resolve())), timeout=CALL_TIMEOUT_S))
 
         return save_checkpoint(self.run_dir, self.env_step, self.meta, agent_state, runtime_state, write_replay,
                                self.config.runtime.keep_checkpoints)

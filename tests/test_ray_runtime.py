@@ -9,6 +9,7 @@ from afterstate_rl.cli import main
 from conftest import applicable, as_sets
 from afterstate_rl.distributed import RunConfig
 from afterstate_rl.distributed.checkpoint import list_checkpoints
+from afterstate_rl.distributed.replay import ReplayBuffer
 from afterstate_rl.distributed.ray_runtime import RayRuntime
 from afterstate_rl.distributed.tensorboard import read_scalars
 
@@ -45,6 +46,9 @@ def test_as_sac_through_the_ray_runtime(env, tiny, ray_local, tmp_path):
     state = torch.load(list_checkpoints(run)[-1] / "state.pt", weights_only=True)
     counters = state["agent"]["counters"]
     assert counters["model_updates"] >= last["model_updates"] > 0 and counters["policy_updates"] > 0
+    for ckpt in list_checkpoints(run):  # name, counters and replay agree, though the workers go on while one is written
+        held = torch.load(ckpt / "state.pt", weights_only=True)["runtime"]["env_step"]
+        assert int(ckpt.name.removeprefix("step_")) == held == ReplayBuffer.load(ckpt / "replay.arrow").inserted
     # The evaluation of the final step is of the checkpoint's actor, not of an older publication.
     final = json.loads(sorted((run / "eval").glob("step_*.json"))[-1].read_text())
     assert final["actor_version"] == counters["policy_updates"]

@@ -207,4 +207,6 @@ def test_a_lock_held_by_a_live_process_or_another_host_is_refused_by_name(tiny, 
             RunLock.acquire(run)
         assert main(["train", "--resume", str(run), "--steps", "300"]) == 2
     (run / ".lock").unlink()
+    (run / "checkpoints" / ".tmp_step_000000000250").mkdir()  # what a save cut short leaves
     assert main(["train", "--resume", str(run), "--steps", "300", "--no-progress"]) == 0
+    assert not list((run / "checkpoints").glob(".tmp_step_*"))
