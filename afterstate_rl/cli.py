@@ -14,7 +14,7 @@ import yaml
 from afterstate_rl.distributed import CheckpointError, ConfigError, LocalRuntime, NonFiniteEnvError, RunConfig, evaluate_run, read_run_config
 from afterstate_rl import __version__
 from afterstate_rl.distributed.checkpoint import list_checkpoints
-from afterstate_rl.distributed.config import RuntimeConfig, compose_preset, read_yaml_config
+from afterstate_rl.distributed.config import RuntimeConfig, compose_preset, describe_keys, read_yaml_config
 from afterstate_rl.distributed.run_folder import RunLock
 from afterstate_rl.distributed.interrupts import RunInterrupted
 from afterstate_rl.distributed.metrics import MetricsError
@@ -24,7 +24,7 @@ from afterstate_rl.distributed.sweep import GRID_KEYS, Grid, clear_partial_run, 
 from afterstate_rl.envs import TASKS, TaskConfig
 from afterstate_rl.envs.paint import DatasetError
 from afterstate_rl.learners import AlgoConfig
-from afterstate_rl.learners.algorithms import UnknownVariantError, algorithms, variant_keys, variant_table
+from afterstate_rl.learners.algorithms import UnknownVariantError, algorithm_spec, algorithms, variant_keys, variant_table
 
 DEFAULT_VIDEO = Path("<run folder>")  # --video without a path: beside the evaluation's JSON
 
@@ -60,6 +60,8 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--run-dir", type=Path, help="run folder (default runs/<algo>-<env>-s<seed>-<time>)")
     train.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue this run folder from its latest checkpoint")
     train.add_argument("--no-progress", action="store_true", help="no progress bar (default: a progress bar)")
+    train.add_argument("--dry-run", action="store_true",
+                       help="print every key's value and where it came from (default, preset, flag), and the run's plan; then exit")
     ray_group = train.add_argument_group("distributed runtime (--runtime ray)")
     ray_group.add_argument("--runtime", choices=["local", "ray"], help=f"local: one process; ray: Ray actors (default {rt.runtime})")
     ray_group.add_argument("--address", help="join this Ray cluster (auto, ray://host:port or host:port); default: start a local one")
@@ -67,6 +69,11 @@ def _parser() -> argparse.ArgumentParser:
     ray_group.add_argument("--envs-per-worker", type=int, help="envs per worker (default num_envs / num_workers)")
     ray_group.add_argument("--samples-per-insert", type=float,
                            help="transitions each learner samples per transition inserted (default updates_per_step x batch_size; 0: off)")
+    keys = sub.add_parser("config", help="list every config key: section, type, default and what reads it",
+                          description="Every key `--set` and presets take. With --algo / --env, only the keys that "
+                                      "algorithm and task read (the others would be refused).")
+    keys.add_argument("--algo", help="only the algorithm keys this algorithm or variant reads")
+    keys.add_argument("--env", help="only the task keys this task reads")
     ev = sub.add_parser("eval", help="evaluate a run's latest checkpoint")
     ev.add_argument("run_dir", type=Path)
     ev.add_argument("--episodes", type=int, default=10, help="deterministic episodes (default 10)")
@@ -104,8 +111,9 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
-    """The run's config and folder, validated; raises ConfigError before anything is written."""
+def _train_config(args: argparse.Namespace, dry_run: bool = False) -> tuple[RunConfig, Path, bool]:
+    """The run's config and folder, validated; raises ConfigError before anything is written
+    (`dry_run`: nothing is, even for a folder that would restart)."""
     flat: dict = {}
     if args.resume is not None:
         conflicting = [f"--{n.replace('_', '-')}" for n in ("algo", "env", "seed", "config", "run_dir", "runtime", "num_workers",
@@ -114,7 +122,7 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
             raise ConfigError(f"--resume continues a run with its own config; it takes only --steps, not {' '.join(conflicting + (['--set'] if args.overrides else []))}")
         config = read_run_config(args.resume)
         RunLock.check(args.resume)
-        if not list_checkpoints(args.resume):  # stopped before its first checkpoint: nothing to continue, so it starts again
+        if not list_checkpoints(args.resume) and not dry_run:  # stopped before its first checkpoint: nothing to continue, so it starts again
             RunLock.acquire(args.resume)  # held until the runtime takes it over: no other driver clears or starts it
             clear_partial_run(args.resume)
             print(f"afterstate: note: {args.resume} holds no checkpoint (stopped before its first): starting it again from step 0 "
@@ -141,9 +149,7 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
             flat.update(variant_keys(args.algo))
         except UnknownVariantError as exc:
             raise ConfigError(str(exc)) from None
-    for name, key in (("env", "env"), ("steps", "total_steps"), ("seed", "seed"), ("runtime", "runtime"),
-                      ("address", "address"), ("num_workers", "num_workers"), ("envs_per_worker", "envs_per_worker"),
-                      ("samples_per_insert", "samples_per_insert")):
+    for name, key in _FLAG_KEYS:
         if getattr(args, name) is not None:
             flat[key] = getattr(args, name)
     for item in args.overrides:
@@ -167,6 +173,81 @@ def _train_config(args: argparse.Namespace) -> tuple[RunConfig, Path, bool]:
         RunLock.check(run_dir)
         raise ConfigError(f"run folder {run_dir} already holds a run; continue it with --resume {run_dir} or choose another --run-dir")
     return config, run_dir, False
+
+
+_FLAG_KEYS = (("env", "env"), ("steps", "total_steps"), ("seed", "seed"), ("runtime", "runtime"), ("address", "address"),
+              ("num_workers", "num_workers"), ("envs_per_worker", "envs_per_worker"), ("samples_per_insert", "samples_per_insert"))
+
+
+def _key_sources(args: argparse.Namespace) -> dict[str, str]:
+    """Where each key `_train_config` set came from: the preset, --algo's variant, a flag, --set
+    (later wins, as there); keys absent here are the defaults."""
+    if args.resume is not None:
+        sources = {k: f"{args.resume / 'config.yaml'}" for k in read_yaml_config(args.resume / "config.yaml")}
+        if args.steps is not None:
+            sources["total_steps"] = "--steps"
+        return sources
+    sources = {k: f"preset {args.config}" for k in (read_yaml_config(args.config) if args.config is not None else {})}
+    if args.algo is not None:
+        sources.update({k: f"--algo {args.algo}" for k in variant_keys(args.algo)})
+    sources.update({key: f"--{name.replace('_', '-')}" for name, key in _FLAG_KEYS if getattr(args, name) is not None})
+    sources.update({item.partition("=")[0].strip(): "--set" for item in args.overrides})
+    if args.no_progress:
+        sources["progress"] = "--no-progress"
+    return sources
+
+
+def _reads(config: RunConfig, row: dict[str, str]) -> bool:
+    """Whether the run of `config` reads the key of a `describe_keys` row."""
+    who = row["read by"]
+    if row["section"] == "algo":
+        return config.algo.spec.reads(row["key"])
+    if who.startswith("env "):
+        return who == f"env {config.task.env}"
+    return who != "runtime: ray" or config.runtime.runtime == "ray"
+
+
+def _print_plan(config: RunConfig, run_dir: Path, resume: bool, sources: dict[str, str]) -> None:
+    rows = describe_keys(config, sources)
+    width = max(len(r["key"]) for r in rows)
+    for section in ("task", "algo", "runtime"):
+        print(f"{section}:")
+        for r in (r for r in rows if r["section"] == section and _reads(config, r)):
+            print(f"  {r['key']:<{width}}  {r['value']:<24} {r['from']}")
+    rt, algo = config.runtime, config.algo
+    label = algo.spec.label(algo.spec, config.to_flat().__getitem__, config.task.env)
+    print(f"plan: {'resume' if resume else 'train'} {label} ({algo.spec.summary}) on {config.task.env} to {rt.total_steps} env steps "
+          f"in {run_dir}; runtime {rt.runtime}")
+    if rt.runtime == "ray":
+        from afterstate_rl.distributed.resources import actor_requests
+
+        for name, request in actor_requests(config).items():
+            print(f"  actor {name}: " + ", ".join(f"{k} {v:g}" for k, v in request.items() if v))
+        limiter = config.rate_limiter()
+        print(f"  rate limiter: {'off' if limiter is None else f'{limiter[0]:g} sampled transitions per insert, tolerance {limiter[1]:g}'}")
+    else:
+        print(f"  one process: {config.task.num_envs} envs, {rt.updates_per_step:g} updates per env step after {rt.warmup_steps} "
+              f"warm-up steps, {rt.torch_threads} torch thread(s) on {rt.device}")
+
+
+def _list_keys(args: argparse.Namespace) -> None:
+    spec = None
+    if args.algo is not None:
+        try:
+            spec = algorithm_spec(variant_keys(args.algo)["algo"])
+        except UnknownVariantError as exc:
+            raise ConfigError(str(exc)) from None
+    task = RunConfig.from_flat({"env": args.env, **({"algo": spec.name} if spec else {})}).task if args.env is not None else None
+    rows = describe_keys()
+    for r in rows:
+        if spec is not None and r["section"] == "algo" and not spec.reads(r["key"]):
+            continue
+        if task is not None and r["read by"].startswith("env ") and r["read by"] != f"env {task.env}":
+            continue
+        print(f"{r['section']:<8} {r['key']:<22} {r['type']:<22} {r['default']:<18} {r['read by']}")
+    if spec is not None:
+        for key, default in spec.options.items():
+            print(f"{'algo':<8} {key:<22} {type(default).__name__:<22} {str(default):<18} {spec.name} (its own key)")
 
 
 def _sweep_grid(args: argparse.Namespace) -> Grid:
@@ -230,6 +311,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "train":
+            if args.dry_run:  # nothing is written: no lock, no restart of a folder without checkpoints
+                config, run_dir, resume = _train_config(args, dry_run=True)
+                _print_plan(config, run_dir, resume, _key_sources(args))
+                return 0
             config, run_dir, resume = _train_config(args)
             if config.runtime.runtime == "ray":
                 from afterstate_rl.distributed.ray_runtime import RayRuntime
@@ -241,6 +326,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"run folder: {run_dir}  env steps: {runtime.env_step}  last eval return: {last.get('eval_return')}")
         elif args.command == "sweep":
             return _sweep(args)
+        elif args.command == "config":
+            _list_keys(args)
         elif args.command == "report":
             columns = [c.strip() for c in args.columns.split(",") if c.strip()] if args.columns else None
             report = write_report(args.runs, args.out, columns)

@@ -433,3 +433,53 @@ def flatten_yaml(document: Any, source: str) -> dict[str, Any]:
         else:
             flat[key] = value
     return flat
+
+
+def key_readers(key: str) -> str:
+    """Who reads a config key: every run, the algorithms that read it, one task, or the Ray runtime."""
+    section = KEY_SECTION[key]
+    if section == "algo":
+        names = readers(key)
+        return "every algorithm" if names == list(algorithms()) else ", ".join(names)
+    if key in _PAINT_KEYS:
+        return "env afterstate_rl/PaintGym-v0"
+    if key in _RECSIM_KEYS:
+        return "env afterstate_rl/RecSim-v0"
+    if key in RAY_ONLY_KEYS:
+        return "runtime: ray"
+    return "every run"
+
+
+def describe_keys(config: "RunConfig | None" = None, source: dict[str, str] | None = None) -> list[dict[str, str]]:
+    """Every config key as rows of section, key, type, default and who reads it; with `config`,
+    also its value there and (`source`: key -> where it was set) where it came from."""
+    rows = []
+    own = dict(config.algo.spec.options) if config is not None else {}
+    for section, cls in SECTIONS.items():
+        hints, defaults = typing.get_type_hints(cls), cls()
+        names = [f.name for f in dataclasses.fields(cls) if f.name != "options"]
+        for key in names + (list(own) if section == "algo" else []):
+            default = getattr(defaults, key) if key in hints else own[key]
+            kind = hints[key] if key in hints else type(own[key])
+            row = {"section": section, "key": key, "type": _type_name(kind), "default": _show(default),
+                   "read by": key_readers(key) if key in hints else f"{config.algo.algo} (its own key)"}
+            if config is not None:
+                value = config.to_flat()[key]
+                row["value"] = _show(value)
+                row["from"] = (source or {}).get(key, "default")
+            rows.append(row)
+    return rows
+
+
+def _type_name(annotation: Any) -> str:
+    if typing.get_origin(annotation) is tuple:  # written as a YAML list
+        return f"list[{_type_name(typing.get_args(annotation)[0])}]"
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        return " | ".join(_type_name(a) for a in typing.get_args(annotation)).replace("NoneType", "null")
+    return getattr(annotation, "__name__", None) or str(annotation)
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(map(str, value)) + "]"
+    return "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)

@@ -161,3 +161,35 @@ def test_default_run_folder_is_directly_under_runs(tiny, tmp_path, monkeypatch):
     assert main(["train", "--steps", "150", *sets(tiny)]) == 0
     (run,) = (tmp_path / "runs").iterdir()
     assert run.is_dir() and run.name.startswith("as-sac-Pendulum-v1-s") and (run / "config.yaml").is_file()
+
+
+def test_dry_run_prints_each_key_with_where_it_came_from_and_writes_nothing(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--algo", "as-sac-ar", "--config", "configs/pendulum.yaml", "--steps", "5000", "--set", "batch_size=64",
+                 "--run-dir", str(run), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert not run.exists()
+    lines = {line.split()[0]: line.split()[1:] for line in out.splitlines() if line.startswith("  ")}
+    assert lines["batch_size"] == ["64", "--set"] and lines["reward_in_actor"] == ["true", "--algo", "as-sac-ar"]
+    assert lines["total_steps"] == ["5000", "--steps"] and lines["num_envs"] == ["16", "preset", "configs/pendulum.yaml"]
+    assert lines["tau"] == ["0.005", "default"]
+    assert "canvas_size" not in lines and "epsilon_start" not in lines and "num_workers" not in lines  # keys this run does not read
+    assert f"plan: train AS-SAC-AR (" in out and f"to 5000 env steps in {run}; runtime local" in out
+    assert main(["train", "--algo", "td3", "--runtime", "ray", "--set", "num_workers=3", "--run-dir", str(run), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "actor env worker 2: CPU 0.25" in out and "actor policy learner" in out and "model learner" not in out
+    assert not run.exists()
+
+
+def test_config_lists_every_key_and_what_reads_it(capsys):
+    from afterstate_rl.distributed.config import KEY_SECTION
+
+    assert main(["config"]) == 0
+    rows = [line.split() for line in capsys.readouterr().out.splitlines()]
+    assert sorted(r[1] for r in rows) == sorted(KEY_SECTION)
+    by_key = {r[1]: r for r in rows}
+    assert by_key["batch_size"][2:4] == ["int", "256"] and by_key["init_alpha"][-4:] == ["sac,", "as-sac,", "mbpo,", "mbpo-as"]
+    assert by_key["max_model_lag"][-2:] == ["runtime:", "ray"] and by_key["canvas_size"][-1] == "afterstate_rl/PaintGym-v0"
+    assert main(["config", "--algo", "td3"]) == 0
+    keys = {line.split()[1] for line in capsys.readouterr().out.splitlines()}
+    assert "target_noise" in keys and "init_alpha" not in keys and "critic_input" not in keys
