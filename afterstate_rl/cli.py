@@ -33,7 +33,7 @@ def epilog() -> str:
     """The names `--algo` and `--env` take: every registered algorithm (those of imported plugin modules too)."""
     names = algorithms()
     return (f"algorithms: {', '.join(names)}\nvariants: {', '.join(v for v in variant_table() if v not in names)}\n"
-            f"tasks: {', '.join(TASKS)}")
+            f"tasks: {', '.join(TASKS)}; or any Gymnasium env id with Box spaces (Id-v0, or package.module:Id-v0)")
 
 
 def run_folder_name(algo: str, env: str, seed: int, stamp: str) -> str:

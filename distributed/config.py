@@ -203,6 +203,14 @@ class RunConfig:
                                   f"items to choose from: use one of {', '.join(discrete)}")
             raise ConfigError(f"algo={self.algo.algo!r} chooses among candidate items; env={self.task.env!r} has continuous "
                               f"actions: use one of {', '.join(a for a in algorithms() if a not in discrete)}")
+        if task_spec(self.task.env).termination_fn is None:  # an env outside this project's tasks: nothing known about its ends
+            if self.algo.spec.reads("imagined_termination") and self.algo.imagined_termination == "known":
+                raise ConfigError(f"imagined_termination='known' needs the env's termination function, which env={self.task.env!r} "
+                                  "(outside this project's tasks) lacks: set imagined_termination=value (V alone values terminal "
+                                  "afterstates at zero, from its (1 - d) targets)")
+            if self.algo.mbpo:
+                raise ConfigError(f"algo={self.algo.algo!r} rolls its model out through the env's termination function, which "
+                                  f"env={self.task.env!r} (outside this project's tasks) lacks")
         if self.algo.mbpo and (self.task.is_paint or task_spec(self.task.env).kind != "vector"):
             raise ConfigError(f"algo={self.algo.algo!r} needs a state-vector task (Pendulum-v1 or a MuJoCo task), not env={self.task.env!r}")
         if self.runtime.runtime == "ray" and self.rate_limiter() is not None:

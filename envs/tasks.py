@@ -13,6 +13,8 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
+import importlib
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -39,7 +41,7 @@ class TaskSpec:
     """What the learners may know about a task besides its spaces."""
 
     task_id: str
-    termination_fn: TerminationFn
+    termination_fn: TerminationFn | None  # None: not known (an env outside the registry)
     gt_dynamics: ModelFn | None = None  # (obs, normalised action) -> next obs
     gt_reward: ModelFn | None = None  # (obs, normalised action) -> reward, shape (B,)
     gt_transition_reward: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None  # (obs, next obs) -> reward
@@ -88,12 +90,55 @@ class UnknownTaskError(ValueError):
 
 
 def task_spec(task_id: str) -> TaskSpec:
-    try:
+    """What the learners may know about a task: the registry's entry, or for any other Gymnasium
+    env id (`Id-v0`, or `package.module:Id-v0`, whose module is imported first and registers it)
+    the general spec: no known termination function, no exact models."""
+    if task_id in TASKS:
         return TASKS[task_id]
-    except KeyError:
-        close = difflib.get_close_matches(str(task_id), list(TASKS), n=2, cutoff=0.6)
+    return _general_spec(str(task_id))
+
+
+@functools.lru_cache(maxsize=None)
+def _general_spec(task_id: str) -> TaskSpec:
+    module, _, name = task_id.rpartition(":")
+    if module:
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise UnknownTaskError(f"env {task_id!r}: module {module!r} cannot be imported ({type(exc).__name__}: {exc}); it must be "
+                                   "importable in every process of the run (installed, or on PYTHONPATH)") from None
+    if name not in gym.registry:
+        close = difflib.get_close_matches(name, [*TASKS, *gym.registry], n=2, cutoff=0.6)
         hint = f" (did you mean {' or '.join(close)}?)" if close else ""
-        raise UnknownTaskError(f"unknown task {task_id!r}{hint}; known tasks: {', '.join(TASKS)}") from None
+        raise UnknownTaskError(f"unknown task {task_id!r}{hint}: neither one of this project's tasks ({', '.join(TASKS)}) nor a "
+                               "registered Gymnasium env id (give `package.module:Id-v0` to import the package that registers it)") from None
+    check_general_spaces(task_id)
+    close = difflib.get_close_matches(name, list(TASKS), n=1, cutoff=0.8)
+    if close:  # HalfCheetah-v4 runs, but without what this project knows of HalfCheetah-v5
+        print(f"afterstate: note: env {task_id!r} runs on the general path (no known termination function or presets); "
+              f"this project's task {close[0]!r} is close", file=sys.stderr)
+    return TaskSpec(task_id, None)
+
+
+def check_general_spaces(task_id: str) -> None:
+    """An env outside the registry runs on the vector path: a flat Box observation and a Box
+    action with finite bounds (the policy's [-1, 1] is rescaled to them); UnknownTaskError naming
+    the space otherwise."""
+    try:
+        probe = gym.make(task_id)
+    except Exception as exc:  # an env's own constructor may raise anything
+        raise UnknownTaskError(f"env {task_id!r} cannot be made: {type(exc).__name__}: {exc}") from None
+    obs_space, act_space = probe.observation_space, probe.action_space
+    probe.close()
+    if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
+        raise UnknownTaskError(f"env {task_id!r} has observation space {obs_space}; the algorithms here take a flat Box "
+                               "(state vector) observation for an env outside this project's tasks")
+    if not isinstance(act_space, gym.spaces.Box) or len(act_space.shape) != 1:
+        raise UnknownTaskError(f"env {task_id!r} has action space {act_space}; continuous control needs a flat Box action")
+    if not (np.all(np.isfinite(act_space.low)) and np.all(np.isfinite(act_space.high))):
+        raise UnknownTaskError(f"env {task_id!r} has unbounded actions {act_space}: the policy's tanh actions in [-1, 1] are "
+                               "rescaled to the env's bounds, which must be finite (wrap the env with gymnasium.wrappers.ClipAction "
+                               "and finite bounds)")
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,8 @@ def test_preset_and_overrides(tmp_path, tiny):
     "args, message",
     [
         (["--algo", "ppo"], "unknown algorithm or variant 'ppo'; algorithms: sac, as-sac, td3, as-td3, ddpg, as-ddpg"),
-        (["--env", "CartPole-v1"], "unknown task 'CartPole-v1'; known tasks: Pendulum-v1"),
+        (["--env", "CartPole-v1"], "env 'CartPole-v1' has action space Discrete(2); continuous control needs a flat Box action"),
+        (["--env", "HalfCheetah-v9"], "unknown task 'HalfCheetah-v9' (did you mean HalfCheetah-v5"),
         (["--set", "batch_sz=64"], "unknown config key 'batch_sz' (did you mean batch_size"),
         (["--set", "batch_size=big"], "batch_size='big' is not an integer"),
         (["--set", "gamma=abc"], "gamma='abc' is not a number"),

@@ -75,5 +75,7 @@ def test_same_step_autoreset_recovers_real_next_obs():
 
 
 def test_task_config_rejects_unknown_task():
-    with pytest.raises(ValueError, match="unknown task 'CartPole-v1'.*Pendulum-v1"):
+    with pytest.raises(ValueError, match="unknown task 'CartPol-v1' \\(did you mean CartPole-v1.*Pendulum-v1"):
+        TaskConfig(env="CartPol-v1")
+    with pytest.raises(ValueError, match="env 'CartPole-v1' has action space Discrete"):  # registered, but not continuous control
         TaskConfig(env="CartPole-v1")

@@ -59,5 +59,5 @@ def test_ray_only_keys_under_the_local_runtime_are_refused_by_name():
 def test_an_unknown_key_or_task_suggests_the_close_ones():
     with pytest.raises(ConfigError, match=r"unknown config key 'batchsize' \(did you mean batch_size or "):
         RunConfig.from_flat({"batchsize": 64})
-    with pytest.raises(ConfigError, match=r"unknown task 'HalfCheetah-v4' \(did you mean HalfCheetah-v5\?\)"):
-        RunConfig.from_flat({"env": "HalfCheetah-v4"})
+    with pytest.raises(ConfigError, match=r"unknown task 'HalfCheetah-v9' \(did you mean HalfCheetah-v5"):
+        RunConfig.from_flat({"env": "HalfCheetah-v9"})
