@@ -336,8 +336,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{len(report.table.tasks)} task(s) x {len(report.table.labels)} label(s): {', '.join(report.table.labels)}")
             print(f"wrote {', '.join(map(str, report.written))}")
         else:
-            record = evaluate_run(args.run_dir, args.episodes, args.seed, args.video, default_video=DEFAULT_VIDEO)
-            print(f"{args.run_dir} at env step {record['env_step']}: return {record['mean']:.2f} ± {record['std']:.2f} over {record['episodes']} episodes")
+            def show(r: dict) -> None:
+                print(f"{args.run_dir} at env step {r['env_step']}: return {r['mean']:.2f} ± {r['std']:.2f} over {r['episodes']} episodes",
+                      flush=True)
+
+            record = evaluate_run(args.run_dir, args.episodes, args.seed, args.video, default_video=DEFAULT_VIDEO, on_result=show)
             print(f"wrote {record['written']}")
     except RunInterrupted as exc:
         print(f"afterstate: {exc}", file=sys.stderr)
@@ -350,6 +353,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except NonFiniteEnvError as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # disk full, read-only, not a directory, permission: the environment, not the input
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"afterstate: error: {where}{exc.strerror or exc} ({type(exc).__name__}); what was written before stays "
+              "(a run's checkpoints, metrics and evaluations up to the failure)", file=sys.stderr)
         return 1
     return 0
 

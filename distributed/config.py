@@ -239,6 +239,9 @@ class RunConfig:
         if self.task.is_paint and self.algo.critic_input in ("state-latent", "latent"):
             raise ConfigError(f"critic_input={self.algo.critic_input!r} is not available on PaintGym: the cVAE's latent is inferred "
                               "from the next canvas, which imagination does not have; use state-afterstate or afterstate")
+        if self.task.num_envs > self.runtime.buffer_size:
+            raise ConfigError(f"num_envs={self.task.num_envs} is larger than buffer_size={self.runtime.buffer_size}: one step of "
+                              "the vector env would not fit in the replay")
         if self.algo.batch_size > self.runtime.buffer_size:
             raise ConfigError(f"batch_size={self.algo.batch_size} is larger than buffer_size={self.runtime.buffer_size}")
         if self.algo.afterstate and self.algo.models == "ground-truth":

@@ -53,24 +53,25 @@ def _size(n: int) -> str:
 
 
 def check_memory(kind: Any, buffer_size: int, max_lanes: int, dataset_copies: int = 1) -> dict | None:
-    """For a kind that estimates its memory (`memory_estimate`: the image tasks), print one line of
-    what the replay and the data set take in RAM and raise ConfigError if their sum exceeds the
-    memory available now (envs.kinds.available_memory); None for other kinds."""
+    """For a kind that estimates its memory (`memory_estimate`: every kind here), raise ConfigError
+    if the replay and the data set exceed the memory available now (envs.kinds.available_memory),
+    before any of it is allocated; the image tasks also print one line of what they take."""
     estimate = getattr(kind, "memory_estimate", None)
     if estimate is None:
         return None
     e, available = estimate(buffer_size, max_lanes, dataset_copies), available_memory()
     data = (f"data set {_size(e['dataset_bytes'])} memory-mapped from the image cache (page cache, counted as 0 B of RAM)"
             if e["dataset_mapped"] else f"data set {_size(e['dataset_ram_bytes'])} in RAM")
-    print(f"afterstate: memory: replay {_size(e['replay_bytes'])} (buffer_size={buffer_size}) + {data} = "
-          f"{_size(e['ram_bytes'])} of {'an unknown amount' if available is None else _size(available)} available")
+    if e["dataset_bytes"]:  # the image tasks, whose replay and data set are what a machine's RAM bounds
+        print(f"afterstate: memory: replay {_size(e['replay_bytes'])} (buffer_size={buffer_size}) + {data} = "
+              f"{_size(e['ram_bytes'])} of {'an unknown amount' if available is None else _size(available)} available")
     if available is not None and e["ram_bytes"] > available:
         budget = available - e["dataset_ram_bytes"] - e["replay_fixed_bytes"]
         fits = max(int(budget / e["replay_bytes_per_transition"]) - 1, 0)
         raise ConfigError(f"the run needs {_size(e['ram_bytes'])} ({e['ram_bytes']} B) of RAM: the replay {_size(e['replay_bytes'])} "
                           f"for buffer_size={buffer_size} + the data set {_size(e['dataset_ram_bytes'])} in RAM, but "
                           f"{_size(available)} ({available} B) is available; lower buffer_size (at most {fits} fit"
-                          + (")" if e["dataset_mapped"] else " with this data set) or dataset_limit (fewer images in RAM)"))
+                          + (")" if e["dataset_mapped"] or not e["dataset_bytes"] else " with this data set) or dataset_limit (fewer images in RAM)"))
     return e
 
 

@@ -9,7 +9,7 @@ import socket
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import yaml
@@ -188,7 +188,7 @@ def write_evaluation(run_dir: Path, name: str, kind: TaskKind, evaluation: Evalu
 
 
 def evaluate_run(run_dir: str | Path, episodes: int, seed: int | None = None, video: Path | None = None,
-                 default_video: Path | None = None) -> dict[str, Any]:
+                 default_video: Path | None = None, on_result: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Evaluate the latest checkpoint of a run folder: `episodes` deterministic episodes.
 
     Writes eval/checkpoint_step_<N>.json (and the kind's figure) and returns the record, with
@@ -214,6 +214,9 @@ def evaluate_run(run_dir: str | Path, episodes: int, seed: int | None = None, vi
     evaluation = kind.evaluate(agent.policy.act_deterministic, env, seed, frames)
     step = int(ckpt.runtime["env_step"])
     name = f"checkpoint_step_{step:012d}"
+    if on_result is not None:  # before any file is written: a folder that cannot be written still gives its result
+        returns = evaluation.returns
+        on_result({"env_step": step, "episodes": episodes, "seed": seed, "mean": float(returns.mean()), "std": float(returns.std())})
     record = write_evaluation(run_dir, name, kind, evaluation, env_step=step, episodes=episodes, seed=seed)
     written = [run_dir / "eval" / f"{name}.json"] + ([run_dir / "eval" / f"{name}.png"] if evaluation.figure is not None else [])
     if video is not None:

@@ -423,6 +423,9 @@ class VectorTask:
     def storage(self, max_lanes: int) -> VectorStorage:
         return VectorStorage(transition_fields(self.obs_shape[0], self.act_dim))
 
+    def memory_estimate(self, buffer_size: int, max_lanes: int, dataset_copies: int = 1) -> dict[str, int | bool]:
+        return vector_memory_estimate(transition_fields(self.obs_shape[0], self.act_dim), buffer_size)
+
     def evaluate(self, act: Act, env: gym.vector.VectorEnv, seed: int, frames: list | None = None) -> Evaluation:
         return Evaluation(evaluate_vector(act, env, seed))
 
@@ -461,6 +464,15 @@ def paint_memory_estimate(task: TaskConfig, buffer_size: int, images: paint.Imag
     return {"replay_bytes": replay, "dataset_bytes": images.nbytes, "dataset_mapped": mapped,
             "dataset_ram_bytes": in_ram, "ram_bytes": replay + in_ram, "replay_fixed_bytes": (5 * lanes + 2) * frame,
             "replay_bytes_per_transition": frame * (1 + 1 / task.episode_steps) + row}
+
+
+def vector_memory_estimate(fields: "FieldSpec", buffer_size: int) -> dict[str, int | bool]:
+    """Bytes a state-vector task's replay keeps in RAM: one ring array per field of `fields`
+    (distributed/replay.py's layout), `buffer_size` rows. The keys of `paint_memory_estimate`."""
+    row = sum(int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize for shape, dtype in fields.values())
+    replay = buffer_size * row
+    return {"replay_bytes": replay, "dataset_bytes": 0, "dataset_mapped": False, "dataset_ram_bytes": 0, "ram_bytes": replay,
+            "replay_fixed_bytes": 0, "replay_bytes_per_transition": row}
 
 
 def available_memory() -> int | None:
@@ -659,6 +671,9 @@ class CandidateTask:
 
     def storage(self, max_lanes: int) -> VectorStorage:
         return VectorStorage(transition_fields(self.obs_shape[0], self.act_dim))
+
+    def memory_estimate(self, buffer_size: int, max_lanes: int, dataset_copies: int = 1) -> dict[str, int | bool]:
+        return vector_memory_estimate(transition_fields(self.obs_shape[0], self.act_dim), buffer_size)
 
     def evaluate(self, act: Act, env: gym.vector.VectorEnv, seed: int, frames: list | None = None) -> Evaluation:
         """One episode per lane (clicks per episode), and on the same users the greedy-affinity

@@ -1,13 +1,14 @@
 """The `afterstate` command line: every algorithm end to end, and every bad input's error."""
 
 import json
+import shutil
 from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
 
 from afterstate_rl.cli import main, run_folder_name
-from conftest import applicable, as_sets as sets
+from conftest import applicable, as_sets, as_sets as sets
 from afterstate_rl.learners import ALGOS, AlgoConfig
 from afterstate_rl.learners.config import cpu_has_bf16
 
@@ -194,3 +195,28 @@ def test_config_lists_every_key_and_what_reads_it(capsys):
     assert main(["config", "--algo", "td3"]) == 0
     keys = {line.split()[1] for line in capsys.readouterr().out.splitlines()}
     assert "target_noise" in keys and "init_alpha" not in keys and "critic_input" not in keys
+
+
+def test_the_edges_of_the_machine_are_one_line_errors_not_tracebacks(tiny, tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert main(["train", "--algo", "sac", "--run-dir", str(blocker / "run"), "--steps", "3000"]) == 1  # a file where a folder goes
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and f"{blocker / 'run'}: Not a directory" in err
+    assert main(["train", "--algo", "sac", "--set", "buffer_size=100000000000", "--run-dir", str(tmp_path / "big")]) == 2
+    err = capsys.readouterr().err
+    assert "of RAM: the replay" in err and "lower buffer_size (at most" in err and not (tmp_path / "big").exists()
+    assert main(["train", "--algo", "sac", "--set", "num_envs=100000000", "--run-dir", str(tmp_path / "many")]) == 2
+    assert "num_envs=100000000 is larger than buffer_size=500000" in capsys.readouterr().err
+
+
+def test_eval_prints_its_result_before_it_writes(tiny, tmp_path, capsys):
+    run = tmp_path / "run"
+    flat = {k: v for k, v in tiny.items() if k != "model_hidden"}
+    assert main(["train", "--algo", "sac", "--steps", "200", "--run-dir", str(run), *as_sets(flat)]) == 0
+    shutil.rmtree(run / "eval")
+    (run / "eval").write_text("")  # evaluations cannot be written there
+    capsys.readouterr()
+    assert main(["eval", str(run), "--episodes", "1"]) == 1
+    out, err = capsys.readouterr()
+    assert f"{run} at env step 200: return" in out and len(err.strip().splitlines()) == 1 and "Traceback" not in err
