@@ -203,11 +203,14 @@ class RunConfig:
                                   f"items to choose from: use one of {', '.join(discrete)}")
             raise ConfigError(f"algo={self.algo.algo!r} chooses among candidate items; env={self.task.env!r} has continuous "
                               f"actions: use one of {', '.join(a for a in algorithms() if a not in discrete)}")
+        if self.task.is_paint and self.algo.imagined_termination == "learned":
+            raise ConfigError("imagined_termination='learned' is the vector world model's classifier; PaintGym's episodes end at "
+                              "a known step: use known")
         if task_spec(self.task.env).termination_fn is None:  # an env outside this project's tasks: nothing known about its ends
             if self.algo.spec.reads("imagined_termination") and self.algo.imagined_termination == "known":
                 raise ConfigError(f"imagined_termination='known' needs the env's termination function, which env={self.task.env!r} "
-                                  "(outside this project's tasks) lacks: set imagined_termination=value (V alone values terminal "
-                                  "afterstates at zero, from its (1 - d) targets)")
+                                  "(outside this project's tasks) lacks: use learned (a classifier trained with the world model, "
+                                  "the default there) or value (V alone values terminal afterstates at zero)")
             if self.algo.mbpo:
                 raise ConfigError(f"algo={self.algo.algo!r} rolls its model out through the env's termination function, which "
                                   f"env={self.task.env!r} (outside this project's tasks) lacks")
@@ -308,6 +311,7 @@ class RunConfig:
     def from_flat(cls, values: dict[str, Any]) -> "RunConfig":
         """Build from flat `key: value` pairs (any subset of the keys of the three sections)."""
         per_section: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
+        values = {**_filled_termination(values), **values}
         own = _algorithm_options(values)
         options = {}
         for key, value in values.items():
@@ -341,6 +345,21 @@ class RunConfig:
 
     def replace(self, **changes: Any) -> "RunConfig":
         return RunConfig.from_flat({**self.to_flat(), **changes})
+
+
+def _filled_termination(values: dict[str, Any]) -> dict[str, Any]:
+    """imagined_termination=learned where it is not given, the algorithm reads it with a learned
+    world model, and the env has no known termination function (an env outside this project's
+    tasks); {} otherwise, or where the algorithm or env is unknown (their sections report it)."""
+    try:
+        spec = algorithm_spec(str(values.get("algo", AlgoConfig.algo)))
+        known = task_spec(str(values.get("env", TaskConfig.env))).termination_fn is not None
+    except ValueError:
+        return {}
+    learned_model = str(values.get("models", AlgoConfig.models)) == "learned" and not spec.mbpo
+    if "imagined_termination" in values or known or not learned_model or not spec.reads("imagined_termination"):
+        return {}
+    return {"imagined_termination": "learned"}
 
 
 def _algorithm_options(values: dict[str, Any]) -> dict[str, Any]:

@@ -8,7 +8,7 @@ from afterstate_rl.learners.algorithms import AlgorithmSpec, algorithm_spec, rea
 
 CRITIC_INPUTS = ("state-afterstate", "afterstate", "state-latent", "latent")
 MODELS = ("learned", "ground-truth")
-IMAGINED_TERMINATIONS = ("known", "value")
+IMAGINED_TERMINATIONS = ("known", "learned", "value")
 ENCODERS = ("small", "resnet18")  # conv encoders for image observations (conv_networks)
 MODEL_MAPS = ("stroke", "full")  # PaintWorldModel decoders (learners/paint_model.py)
 MODEL_OBJECTIVES = ("hybrid", "elbo")  # PaintWorldModel losses: Sohn et al.'s hybrid, or the ELBO alone
@@ -47,8 +47,10 @@ class AlgoConfig:
       models: "learned" (dynamics and reward trained on replay) or "ground-truth" (GT; needs a task
           with exact models, e.g. Pendulum-v1).
       imagined_termination: "known" masks V' at imagined next states that the task's known
-          termination function calls terminal; "value" trusts V, whose (1 − d₁) targets teach it
-          that terminal afterstates are worth zero.
+          termination function calls terminal; "learned" masks where the world model's
+          termination classifier P(d | s₁), trained on the replayed flags, says terminal (the
+          default on an env without a known function); "value" trusts V, whose (1 − d₁) targets
+          teach it that terminal afterstates are worth zero.
 
     MBPO (mbpo; mbpo-as adds AS-SAC's afterstate critic and reads critic_input, reward_in_actor and
     imagined_termination; learners.mbpo): ensemble_size Gaussian networks of 4 × ensemble_hidden,
@@ -165,6 +167,9 @@ class AlgoConfig:
                                  "0 <= min_epoch <= max_epoch and lengths >= 1, e.g. Hopper's [20, 100, 1, 15]")
         if spec.check is not None:
             spec.check(self)
+        if self.imagined_termination == "learned" and (self.models != "learned" or self.mbpo):
+            raise ValueError("imagined_termination='learned' is a classifier the learned world model trains; "
+                             f"algo={self.algo!r} with models={self.models!r} has none: use known or value")
         if self.models == "ground-truth" and self.critic_input in ("state-latent", "latent"):
             raise ValueError(f"critic_input={self.critic_input!r} needs a learned dynamics encoder; it cannot be combined with models='ground-truth'")
 

@@ -17,8 +17,9 @@ Metrics = dict[str, torch.Tensor]
 class ModelLearner:
     """MSE (or the cVAE's BCE + KL) steps of a learned world model; publishes its weights as "model".
 
-    `model` is any module with `loss(obs, action, reward, next_obs) -> (loss, metrics)`: the
-    vector-task WorldModel or PaintGym's PaintWorldModel.
+    `model` is any module with `loss(obs, action, reward, next_obs, terminated) -> (loss,
+    metrics)`: the vector-task WorldModel (whose termination classifier, if any, learns from the
+    replayed flags) or PaintGym's PaintWorldModel.
     """
 
     publishes = "model"
@@ -33,7 +34,7 @@ class ModelLearner:
         """One gradient step on `batch` (moved to this learner's device)."""
         b = batch.to(self.device)
         with fp32_precision(self.precision):  # AlgoConfig.fp32_precision
-            loss, metrics = self.model.loss(b.obs, b.action, b.reward, b.next_obs)
+            loss, metrics = self.model.loss(b.obs, b.action, b.reward, b.next_obs, b.terminated)
             self.opt.zero_grad(set_to_none=True)
             loss.backward()
             self.opt.step()

@@ -128,7 +128,8 @@ class PaintWorldModel(nn.Module):
             return next_obs, self.reward_net(obs, action)[0]
         return next_obs, self.transition_reward(obs, next_obs)
 
-    def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor,
+             terminated: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         canvas, next_canvas = obs[:, :3], next_obs[:, :3]
         mean, log_var = self.posterior_params(canvas, next_canvas, action)
         z = mean + torch.randn_like(mean) * (0.5 * log_var).exp()

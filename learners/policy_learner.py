@@ -198,8 +198,11 @@ class AfterstateValue:
         self.critic_input = inputs[config.critic_input]
         self.latent = config.critic_input in ("state-latent", "latent")
         termination = task.termination_fn
-        self.terminal: Callable[[torch.Tensor], Scalar] = (
-            (lambda next_obs: termination(next_obs.detach()).float()) if config.imagined_termination == "known" else (lambda next_obs: 0.0))
+        self.terminal: Callable[[torch.Tensor], Scalar] = {
+            "known": lambda next_obs: termination(next_obs.detach()).float(),
+            "learned": lambda next_obs: self.model.terminal(next_obs.detach()),  # the world model's classifier
+            "value": lambda next_obs: 0.0,
+        }[config.imagined_termination]
 
     @staticmethod
     def layout(config: AlgoConfig, act_dim: int) -> tuple[int, int]:

@@ -65,13 +65,21 @@ class WorldModel(nn.Module):
     Shapes: obs (B, obs_dim), action (B, act_dim) in [-1, 1]; next_obs (B, obs_dim); reward (B,).
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, latent: int = 32) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, latent: int = 32, termination: bool = False) -> None:
         super().__init__()
         self.obs_norm = RunningNorm(obs_dim)
         self.delta_norm = RunningNorm(obs_dim)
         self.reward_norm = RunningNorm(1)
         self.dynamics = EncoderDecoder(obs_dim + act_dim, obs_dim, hidden, latent)
         self.reward_model = EncoderDecoder(obs_dim + act_dim, 1, hidden, latent)
+        # imagined_termination=learned: P(terminated | s₁), a classifier on the normalised next state
+        # (the known termination functions are functions of s₁ too), trained on the replayed flags.
+        self.termination = (nn.Sequential(nn.Linear(obs_dim, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 1))
+                            if termination else None)
+
+    def terminal(self, next_obs: torch.Tensor) -> torch.Tensor:
+        """1.0 where the termination classifier calls s₁ terminal (P > 0.5), else 0.0; shape (B,)."""
+        return (self.termination(self.obs_norm.normalize(next_obs)).squeeze(-1) > 0.0).float()
 
     def _inputs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return torch.cat([self.obs_norm.normalize(obs), action], dim=-1)
@@ -96,8 +104,10 @@ class WorldModel(nn.Module):
         next_obs = obs + self.delta_norm.denormalize(self.dynamics.decoder(z))
         return next_obs, self.reward_norm.denormalize(self.reward_model(x)).squeeze(-1), z
 
-    def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """MSE of both models in normalised units; updates the running statistics first."""
+    def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor,
+             terminated: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """MSE of both models in normalised units (and with a termination classifier, its
+        class-balanced BCE on `terminated` (B,)); updates the running statistics first."""
         delta = next_obs - obs
         self.obs_norm.update(obs)
         self.delta_norm.update(delta)
@@ -105,7 +115,26 @@ class WorldModel(nn.Module):
         x = self._inputs(obs, action)
         dynamics_loss = F.mse_loss(self.dynamics(x), self.delta_norm.normalize(delta))
         reward_loss = F.mse_loss(self.reward_model(x).squeeze(-1), self.reward_norm.normalize(reward.unsqueeze(-1)).squeeze(-1))
-        return dynamics_loss + reward_loss, {"dynamics_loss": dynamics_loss.detach(), "reward_loss": reward_loss.detach()}
+        metrics = {"dynamics_loss": dynamics_loss.detach(), "reward_loss": reward_loss.detach()}
+        loss = dynamics_loss + reward_loss
+        if self.termination is not None and terminated is not None:
+            termination_loss, counts = self.termination_loss(next_obs, terminated)
+            loss = loss + termination_loss
+            metrics.update(termination_loss=termination_loss.detach(), **counts)
+        return loss, metrics
+
+    def termination_loss(self, next_obs: torch.Tensor, terminated: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """BCE of P(terminated | s₁), the rare positives weighted by the square root of the
+        negatives-to-positives ratio (full balancing would trade most of the precision for recall;
+        none learns the rare class slowly); and this batch's confusion counts, predicted before
+        the step (precision = tp / (tp + fp), recall = tp / (tp + fn) over a logging window)."""
+        logits = self.termination(self.obs_norm.normalize(next_obs)).squeeze(-1)
+        positives = terminated.sum()
+        weight = ((terminated.numel() - positives) / positives.clamp(min=1.0)).clamp(1.0, 1e6).sqrt().detach()
+        loss = F.binary_cross_entropy_with_logits(logits, terminated, pos_weight=weight)
+        predicted = (logits.detach() > 0.0).float()
+        return loss, {"termination_tp": (predicted * terminated).sum(), "termination_fp": (predicted * (1 - terminated)).sum(),
+                      "termination_fn": ((1 - predicted) * terminated).sum()}
 
 
 class GroundTruthModel(nn.Module):

@@ -56,9 +56,11 @@ def test_an_env_of_ones_own_trains_with_actions_in_its_own_bounds_and_loads(tmp_
     env.close()
 
 
-def test_an_afterstate_agent_on_an_env_without_a_known_termination_function_trusts_v():
-    with pytest.raises(ConfigError, match=r"imagined_termination='known' needs the env's termination function.*set imagined_termination=value"):
-        RunConfig.from_flat({"algo": "as-sac", "env": "InvertedPendulum-v5"})
+def test_an_afterstate_agent_on_an_env_without_a_known_termination_function_learns_one():
+    assert RunConfig.from_flat({"algo": "as-sac", "env": "InvertedPendulum-v5"}).algo.imagined_termination == "learned"
+    assert RunConfig.from_flat({"algo": "as-sac", "env": "Hopper-v5"}).algo.imagined_termination == "known"  # the registry's
+    with pytest.raises(ConfigError, match=r"imagined_termination='known' needs the env's termination function.*use learned"):
+        RunConfig.from_flat({"algo": "as-sac", "env": "InvertedPendulum-v5", "imagined_termination": "known"})
     with pytest.raises(ConfigError, match=r"rolls its model out through the env's termination function"):
         RunConfig.from_flat({"algo": "mbpo", "env": "InvertedPendulum-v5"})
     assert RunConfig.from_flat({"algo": "as-sac", "env": "InvertedPendulum-v5", "imagined_termination": "value"}).task.env == "InvertedPendulum-v5"
@@ -68,9 +70,9 @@ def test_an_afterstate_agent_on_an_env_without_a_known_termination_function_trus
 def test_an_afterstate_agent_trains_on_a_registered_gymnasium_env(tmp_path):
     run = tmp_path / "run"
     assert main(["train", "--algo", "as-sac", "--env", "InvertedPendulum-v5", "--steps", "80", "--run-dir", str(run),
-                 "--set", "imagined_termination=value", "--set", "model_hidden=16", "--set", "eval_max_episode_steps=30", *as_sets(QUICK)]) == 0
+                 "--set", "model_hidden=16", "--set", "eval_max_episode_steps=30", *as_sets(QUICK)]) == 0
     last = pq.read_table(run / "metrics.parquet").to_pylist()[-1]
-    assert last["updates"] > 0 and last["dynamics_loss"] is not None
+    assert last["updates"] > 0 and last["dynamics_loss"] is not None and last["termination_loss"] is not None
     (trial,) = plan_sweep(Grid(algos=["sac"], envs={ENV: None}, seeds=[0]), tmp_path / "sweep")
     assert trial.config.task.env == ENV
 

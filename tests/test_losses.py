@@ -1,5 +1,6 @@
 """The afterstate maths on tiny tensors, checked against numbers worked out by hand."""
 
+import dataclasses
 import math
 
 import pytest
@@ -224,3 +225,67 @@ def test_soft_bounds_pass_values_inside_and_squash_values_outside():
     assert inside.item() == pytest.approx(-10.0 + math.log1p(math.exp(first + 10.0)), rel=1e-5)
     assert losses.soft_bound_log_var(torch.tensor([50.0]), high, low).item() == pytest.approx(0.5, abs=1e-4)
     assert losses.soft_bound_log_var(torch.tensor([-50.0]), high, low).item() == pytest.approx(-10.0, abs=1e-4)
+
+
+def test_imagined_termination_learned_masks_where_the_world_models_classifier_says_terminal():
+    """'learned' masks V′ where the world model's classifier calls the imagined s₁ terminal,
+    and bootstraps where it does not, as 'known' does with the task's function."""
+    from afterstate_rl.learners.world_model import WorldModel
+
+    config = AlgoConfig(algo="as-ddpg", gamma=GAMMA, imagined_termination="learned", hidden_sizes=(4,), model_hidden=8)
+    model = WorldModel(11, 3, 8, 4, termination=True)
+    agent = make_policy_learner(config, 11, 3, task_spec("Hopper-v5"), model=model)
+    agent.target_critic = ConstantCritic()
+    batch = Batch(obs=torch.zeros(1, 11), action=torch.zeros(1, 3), reward=torch.zeros(1),
+                  next_obs=torch.tensor([[0.0, 0.1] + [0.0] * 9]), terminated=torch.zeros(1))
+    head, y = model.termination[-1], {}
+    for bias in (10.0, -10.0):  # the classifier says terminal everywhere, then nowhere
+        with torch.no_grad():
+            head.weight.zero_()
+            head.bias.fill_(bias)
+        y[bias] = agent.td_target(batch).item()
+    with torch.no_grad():
+        model.eval()
+        next_action = agent.rule.actor_target(batch.next_obs)  # DDPG's a′: the target actor, no noise
+        imagined = model.transition(batch.next_obs, next_action)
+    # y = f_rew(s₁, a′) + γ(1 − d̂)·min_i V′_i(s₁, x̂₂), V′_i = w_i·Σ of its inputs: masked, the γV′ term is gone
+    total = float(batch.next_obs.sum() + imagined.sum())
+    assert y[-10.0] - y[10.0] == pytest.approx(GAMMA * min(total, 2 * total), abs=1e-5)
+    value = make_policy_learner(dataclasses.replace(config, imagined_termination="value"), 11, 3, task_spec("Hopper-v5"), model=model)
+    value.actor.load_state_dict(agent.actor.state_dict())
+    value.rule.actor_target.load_state_dict(agent.rule.actor_target.state_dict())
+    value.target_critic = ConstantCritic()
+    assert value.td_target(batch).item() == pytest.approx(y[-10.0], abs=1e-6)  # never terminal: as trusting V
+
+
+def test_the_termination_classifier_learns_the_replayed_flags_and_counts_its_errors():
+    from afterstate_rl.learners.model_learner import ModelLearner
+    from afterstate_rl.learners.world_model import WorldModel
+
+    torch.manual_seed(0)
+    model = WorldModel(4, 1, 32, 8, termination=True)
+    learner = ModelLearner(model, 3e-3)
+
+    def batch(n: int = 256) -> Batch:
+        obs, next_obs = torch.randn(n, 4), torch.randn(n, 4)
+        return Batch(obs=obs, action=torch.rand(n, 1) * 2 - 1, reward=torch.zeros(n), next_obs=next_obs,
+                     terminated=(next_obs[:, 0] > 1.5).float())  # rare (about 7%), a function of s₁ as Hopper's health check
+
+    first = learner.update(batch())
+    for _ in range(1000):
+        metrics = learner.update(batch())
+    assert metrics["termination_loss"] < 0.5 * first["termination_loss"]
+    held = batch(4000)
+    predicted = model.terminal(held.next_obs)
+    tp = float((predicted * held.terminated).sum())
+    assert tp / float(predicted.sum()) > 0.85 and tp / float(held.terminated.sum()) > 0.95  # precision, recall
+    counted = learner.update(held)  # the counts are of the batch, predicted before its step
+    assert float(counted["termination_tp"] + counted["termination_fn"]) == float(held.terminated.sum())
+    assert float(counted["termination_tp"] + counted["termination_fp"]) == float(predicted.sum())
+
+
+def test_learned_termination_needs_a_learned_world_model():
+    with pytest.raises(ValueError, match="imagined_termination='learned' is a classifier the learned world model trains"):
+        AlgoConfig(algo="as-sac", models="ground-truth", imagined_termination="learned")
+    with pytest.raises(ValueError, match="imagined_termination='learned'"):
+        AlgoConfig(algo="mbpo-as", imagined_termination="learned")

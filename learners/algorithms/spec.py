@@ -144,6 +144,6 @@ def afterstate_label(spec: AlgorithmSpec, settings: Settings, env: str) -> str:
             suffixes.append("RewardNet")
         if env == PAINT_ENV_ID and settings("model_objective") == "elbo":  # PaintGym's cVAE trained on the ELBO alone
             suffixes.append("ELBO")
-    if settings("imagined_termination") == "value":
-        suffixes.append("ValueTerm")
+    if settings("imagined_termination") in ("value", "learned"):  # V alone, or the world model's classifier, at imagined ends
+        suffixes.append({"value": "ValueTerm", "learned": "LearnedTerm"}[settings("imagined_termination")])
     return "-".join([spec.name.upper(), *suffixes])
