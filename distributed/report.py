@@ -417,14 +417,41 @@ def plot_curves(groups: dict[str, Sequence[Run]], path: Path, title: str, colors
     curves = {}
     for label, runs in groups.items():
         curve = curves[label] = learning_curve(runs)
-        (line,) = ax.plot(curve.steps, curve.mean, label=f"{label} (n={curve.n})", color=(colors or {}).get(label))
-        ax.fill_between(curve.steps, curve.mean - curve.std, curve.mean + curve.std, color=line.get_color(), alpha=0.2, linewidth=0)
+        (line,) = ax.plot(curve.steps, curve.mean, label=f"{label} (n={curve.n})", color=(colors or {}).get(label), marker=_marker(curve))
+        _band(ax, curve, line)
     ax.set(title=title, xlabel="env steps", ylabel="evaluation return")
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=120)
     return curves
+
+
+def _marker(curve: Curve) -> str | None:
+    """Points as markers where a curve has too few to draw a line (one evaluation: no line at all)."""
+    return "o" if len(curve.steps) < 3 else None
+
+
+def _band(ax: Any, curve: Curve, line: Any) -> None:
+    """The ± std band; at a single step an error bar, which a band of no width cannot show."""
+    if len(curve.steps) == 1:
+        ax.errorbar(curve.steps, curve.mean, yerr=curve.std, color=line.get_color(), capsize=3, linewidth=1)
+    else:
+        ax.fill_between(curve.steps, curve.mean - curve.std, curve.mean + curve.std, color=line.get_color(), alpha=0.2, linewidth=0)
+
+
+def fig7_references(groups: dict[str, Sequence[Run]]) -> dict[str, float]:
+    """The greedy-affinity oracle's and the random recommender's clicks per episode, which every
+    RecSim evaluation records on its own users: their mean over the runs' final evaluations."""
+    found: dict[str, list[float]] = {"greedy": [], "random": []}
+    for run in (r for runs in groups.values() for r in runs):
+        evaluations = sorted((int(m.group(1)), p) for p in (run.path / "eval").glob("step_*.json") if (m := _EVAL_JSON.match(p.name)))
+        if evaluations:
+            record = json.loads(evaluations[-1][1].read_text())
+            for name in found:
+                if record.get(f"{name}_return") is not None:
+                    found[name].append(float(record[f"{name}_return"]))
+    return {name: float(np.mean(values)) for name, values in found.items() if values}
 
 
 def plot_fig7(groups: dict[str, Sequence[Run]], path: Path, colors: dict[str, str]) -> None:
@@ -435,8 +462,12 @@ def plot_fig7(groups: dict[str, Sequence[Run]], path: Path, colors: dict[str, st
             curve = learning_curve(runs) if column == "eval_return" else metric_curve(runs, column)
             if curve is None:
                 continue  # DQN has no reward model
-            (line,) = ax.plot(curve.steps, curve.mean, label=f"{label} (n={curve.n})", color=colors.get(label))
-            ax.fill_between(curve.steps, curve.mean - curve.std, curve.mean + curve.std, color=line.get_color(), alpha=0.2, linewidth=0)
+            (line,) = ax.plot(curve.steps, curve.mean, label=f"{label} (n={curve.n})", color=colors.get(label), marker=_marker(curve))
+            _band(ax, curve, line)
+        if column == "eval_return":
+            for name, value in fig7_references(groups).items():
+                ax.axhline(value, color="0.4", linestyle={"greedy": "--", "random": ":"}[name], linewidth=1,
+                           label=f"{name} recommender ({value:.2f})")
         ax.set(title=title, xlabel="env steps")
         ax.grid(alpha=0.3)
         ax.legend(fontsize="small")
@@ -582,16 +613,19 @@ def write_report(paths: Iterable[str | Path], out: str | Path, columns: Sequence
     found = _first_present([(OURS, "SAC"), (f"{OURS}-AR", "SAC")], runs, FIG4_TASK)
     if found is None:
         notes.append(f"Fig. 4 not drawn: it needs {FIG4_TASK} runs of {OURS} (or {OURS}-AR) and SAC")
+        page += [notes[-1], ""]
     elif plot_q_landscape(_groups(runs, found[0], found[1]), out / "fig4_q_landscape.png", notes):
         written.append(out / "fig4_q_landscape.png")
         page += ["![Fig. 4](fig4_q_landscape.png)", ""]
     else:
         notes.append("Fig. 4 not drawn: no checkpoint of its runs could be read")
+        page += [notes[-1], ""]
 
     page += ["## Fig. 6: learned against ground-truth models on Pendulum-v1", ""]
     found = _first_present([(OURS, f"{OURS}-GT"), (f"{OURS}-AR", f"{OURS}-AR-GT")], runs, FIG4_TASK)
     if found is None:
         notes.append(f"Fig. 6 not drawn: it needs {FIG4_TASK} runs of {OURS} and {OURS}-GT (or {OURS}-AR and {OURS}-AR-GT)")
+        page += [notes[-1], ""]
     else:
         (row, pair) = found
         plot_curves(_groups(runs, row, pair), out / "fig6_learned_vs_gt.png", f"{row}: {pair[0]} vs {pair[1]}", colors)

@@ -347,3 +347,39 @@ def test_two_budgets_are_two_rows_and_the_notes_say_what_was_left_out(tmp_path):
             "max_episode_steps=150 (the others None), eval_max_episode_steps=100 (the others None)") in notes
     assert f"{bare} skipped: its config.yaml has no algo or env" in notes
     assert f"{unseeded} skipped: {tmp_path / 'a'} is already the SAC run of Pendulum-v1 @ 2,000 steps with seed 0" in notes
+
+
+def test_fig7_draws_the_ceilings_the_evaluations_record_and_one_point_runs_get_markers(tmp_path):
+    from afterstate_rl.distributed.report import Curve, _marker, fig7_references
+
+    root = tmp_path / "recsim"
+    for seed, (greedy, random) in enumerate(((14.0, 9.5), (14.4, 10.1))):
+        run = write_run(root / f"dqn-s{seed}", "afterstate_rl/RecSim-v0", "dqn", seed, (10.0, 12.0, 13.0))
+        last = sorted((run / "eval").glob("step_*.json"))[-1]
+        last.write_text(json.dumps({**json.loads(last.read_text()), "greedy_return": greedy, "random_return": random}))
+    groups = {"DQN": collect_runs([root], [])}
+    assert fig7_references(groups) == pytest.approx({"greedy": 14.2, "random": 9.8})
+    assert fig7_references({"DQN": []}) == {}
+    one = Curve(np.array([1000]), np.array([1.0]), np.array([0.0]), 1)
+    assert _marker(one) == "o" and _marker(Curve(np.arange(5), np.zeros(5), np.zeros(5), 1)) is None
+
+
+def test_a_figure_that_cannot_be_drawn_says_why_in_its_place(runs, tmp_path):
+    write_report([runs / "sac-HalfCheetah-v5-s0", runs / "sac-HalfCheetah-v5-s1"], tmp_path / "out")
+    page = (tmp_path / "out" / "report.md").read_text()
+    for fig in ("Fig. 4", "Fig. 6"):
+        section = page.split(f"## {fig}")[1].split("## ")[0]
+        assert f"{fig} not drawn: it needs Pendulum-v1 runs" in section
+
+
+def test_the_paint_grid_names_its_rows(tmp_path):
+    import cv2
+
+    from afterstate_rl.envs.paint.env import GRID_LABEL_WIDTH, save_grid
+
+    targets, canvases = np.full((3, 32, 32, 3), 200, np.uint8), np.zeros((3, 32, 32, 3), np.uint8)
+    save_grid(str(tmp_path / "grid.png"), targets, canvases)
+    image = cv2.imread(str(tmp_path / "grid.png"))
+    assert image.shape == (64, GRID_LABEL_WIDTH + 10 * 32, 3)
+    margin = image[:, :GRID_LABEL_WIDTH]
+    assert (margin < 128).any(axis=2)[:32].any() and (margin < 128).any(axis=2)[32:].any()  # text in each row's margin

@@ -267,16 +267,28 @@ def _first(obs: dict[str, np.ndarray]) -> dict[str, Any]:
     return {"canvas": obs["canvas"][0], "target": obs["target"][0], "step": int(obs["step"][0])}
 
 
+GRID_LABEL_WIDTH = 56  # pixels of the left margin that names each row
+
+
 def save_grid(path: str, targets: np.ndarray, canvases: np.ndarray, columns: int = 10) -> None:
     """A PNG like the paper's Fig. 3: each block is a row of targets over the row of their final
-    canvases; targets, canvases (N, H, W, 3) uint8 RGB."""
+    canvases, each row named in a left margin ("target", "canvas"); targets, canvases (N, H, W, 3)
+    uint8 RGB."""
     import cv2
 
     n, height, width, _ = targets.shape
+
+    def labelled(row: np.ndarray, name: str) -> np.ndarray:
+        margin = np.full((height, GRID_LABEL_WIDTH, 3), 255, np.uint8)
+        scale = min(0.4, height / 60)
+        cv2.putText(margin, name, (2, height // 2 + 4), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA)
+        return np.concatenate([margin, row], 1)
+
     blocks = []
     for start in range(0, n, columns):
         pad = np.zeros((columns - min(columns, n - start), height, width, 3), np.uint8)
-        rows = [np.concatenate([*targets[start : start + columns], *pad], 1), np.concatenate([*canvases[start : start + columns], *pad], 1)]
+        rows = [labelled(np.concatenate([*targets[start : start + columns], *pad], 1), "target"),
+                labelled(np.concatenate([*canvases[start : start + columns], *pad], 1), "canvas")]
         blocks.append(np.concatenate(rows, 0))
     if not cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(blocks, 0), cv2.COLOR_RGB2BGR)):
         raise OSError(f"could not write {path}")
