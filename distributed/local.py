@@ -17,11 +17,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, load_agent_state, save_checkpoint
 from afterstate_rl.distributed.config import ConfigError, RunConfig
-from afterstate_rl.distributed.interrupts import RunInterrupted, StopRequests
+from afterstate_rl.distributed.run_loop import run_loop
 from afterstate_rl.distributed.replay import load_replay, make_replay
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, RunLock, check_resumable, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
@@ -135,7 +134,7 @@ class LocalRuntime:
     def meta(self) -> dict[str, Any]:
         return checkpoint_meta(self.config, self.kind)
 
-    def save(self) -> Path:
+    def save(self, states: None = None) -> Path:
         runtime_state = {
             "env_step": self.env_step, "updates": self.updates, "update_credit": self.update_credit,
             **self.schedule.state_dict(), "last_eval": self.last_eval,
@@ -220,46 +219,38 @@ class LocalRuntime:
         return _Window(now, self.env_step, self.updates, {}, 0, [])
 
     def run(self) -> dict[str, Any]:
-        """Train to `total_steps`; returns the last metrics row."""
-        rt, algo = self.config.runtime, self.config.algo
-        window = _Window(time.perf_counter(), self.env_step, self.updates, {}, 0, [])
-        bar = tqdm(total=rt.total_steps, initial=self.env_step, unit="step", disable=not rt.progress, dynamic_ncols=True)
-        last_bar = time.perf_counter()
-        with StopRequests() as stop:
-            try:
-                while self.env_step < rt.total_steps:
-                    if stop.requested:  # between two phases: the agent and replay are whole
-                        raise RunInterrupted(stop.requested, self.env_step, self.run_dir, self.save())
-                    phase_start = self.env_step
-                    self.collect(rt.train_every)
-                    window.episode_returns.extend(self.collector.pop_returns())
-                    bar.update(self.env_step - phase_start)
-                    # Updates are owed for env steps taken after warm-up: C = ratio · (T·N) per phase.
-                    self.update_credit += rt.updates_per_step * max(0, self.env_step - max(phase_start, rt.warmup_steps))
-                    if self.env_step > rt.warmup_steps:  # MBPO fits its model and rolls out here; the replay is only read
-                        window.latest.update(self.agent.after_collect(self.replay, self.env_step))
-                    if len(self.replay) >= algo.batch_size:
-                        for _ in range(int(self.update_credit)):
-                            self._update(window)
-                        self.update_credit -= int(self.update_credit)
+        """Train to `total_steps` (distributed.run_loop); returns the last metrics row."""
+        return run_loop(self)
 
-                    due = self.schedule.tick(self.env_step)
-                    if due.evaluate:
-                        eval_return = self._evaluate()
-                        bar.write(f"step {self.env_step}: eval return {eval_return:.1f} over {rt.eval_episodes} episodes")
-                    if due.log:
-                        window = self._log(window, due.evaluate)
-                    if due.checkpoint:
-                        self.save()
-                    if rt.progress and time.perf_counter() - last_bar > 1.0 and self.metrics.rows:
-                        last = self.metrics.rows[-1]
-                        bar.set_postfix({"sps": f"{last['env_steps_per_s']:.0f}", "ups": f"{last['updates_per_s']:.0f}",
-                                         "eval": "-" if self.last_eval is None else f"{self.last_eval:.1f}",
-                                         **{k: f"{last[k]:.3g}" for k in ("critic_loss", "actor_loss", "dynamics_loss") if last.get(k) is not None}},
-                                        refresh=False)
-                        last_bar = time.perf_counter()
-            finally:
-                bar.close()
-                self.metrics.close()
-                self.lock.release()
-        return self.metrics.rows[-1] if self.metrics.rows else {}
+    # ----- the phases the run loop drives ------------------------------------------------------
+    def start(self) -> None:
+        self.window = _Window(time.perf_counter(), self.env_step, self.updates, {}, 0, [])
+
+    def advance(self) -> bool:
+        """One phase of Algorithm 1: `train_every` vector steps, then the updates they owe."""
+        rt, algo = self.config.runtime, self.config.algo
+        phase_start = self.env_step
+        self.collect(rt.train_every)
+        self.window.episode_returns.extend(self.collector.pop_returns())
+        # Updates are owed for env steps taken after warm-up: C = ratio · (T·N) per phase.
+        self.update_credit += rt.updates_per_step * max(0, self.env_step - max(phase_start, rt.warmup_steps))
+        if self.env_step > rt.warmup_steps:  # MBPO fits its model and rolls out here; the replay is only read
+            self.window.latest.update(self.agent.after_collect(self.replay, self.env_step))
+        if len(self.replay) >= algo.batch_size:
+            for _ in range(int(self.update_credit)):
+                self._update(self.window)
+            self.update_credit -= int(self.update_credit)
+        return True
+
+    def checkpoint_states(self) -> None:
+        return None  # one process: the evaluation and the checkpoint of a step see the same agent
+
+    def evaluate(self, states: None = None) -> float:
+        return self._evaluate()
+
+    def log(self, evaluated: bool) -> dict[str, Any]:
+        self.window = self._log(self.window, evaluated)
+        return self.metrics.rows[-1]
+
+    def stop(self, failed: bool) -> None:
+        pass

@@ -20,11 +20,11 @@ import numpy as np
 import ray
 import torch
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
-from tqdm import tqdm
+from tqdm import tqdm  # the type of the run loop's bar
 
 from afterstate_rl.distributed.checkpoint import latest_checkpoint, list_checkpoints, load_agent_state, save_checkpoint
 from afterstate_rl.distributed.config import RunConfig
-from afterstate_rl.distributed.interrupts import RunInterrupted, StopRequests
+from afterstate_rl.distributed.run_loop import run_loop
 from afterstate_rl.distributed.local import NonFiniteEnvError, check_memory
 from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, MBPOModelActor, ReplayActor, WeightStore, learner_state_path
 from afterstate_rl.distributed.replay import load_replay
@@ -287,6 +287,7 @@ class RayRuntime:
 
     def save(self, states: dict[str, dict] | None = None, stats: dict | None = None) -> Path:
         parts = states if states is not None else self._learner_states()
+        stats = stats if stats is not None else getattr(self, "stats", None)  # the newest poll's
         agent_state = merge_states(parts["policy"], parts.get("model"))
         runtime_state = {"env_step": self.env_step, **self.schedule.state_dict(), "last_eval": self.last_eval, "runtime": "ray",
                          "wall_time": self.wall_time()}
@@ -302,8 +303,10 @@ class RayRuntime:
         return save_checkpoint(self.run_dir, self.env_step, self.meta, agent_state, runtime_state, write_replay,
                                self.config.runtime.keep_checkpoints)
 
-    # ----- the loop ------------------------------------------------------------------------
+    # ----- the phases the run loop drives ------------------------------------------------------
     def run(self) -> dict[str, Any]:
+        """Train to `total_steps` (distributed.run_loop: the actors move the run on, the driver
+        polls them); returns the last metrics row."""
         rt = self.config.runtime
         started = not ray.is_initialized()
         if started:
@@ -311,65 +314,51 @@ class RayRuntime:
                 ray.init(num_cpus=os.cpu_count() or 2, include_dashboard=False)
             else:
                 ray.init(address=rt.address)
-        bar = tqdm(total=rt.total_steps, initial=self.env_step, unit="step", disable=not rt.progress, dynamic_ncols=True)
-        window = (time.perf_counter(), self.env_step, 0)
-        returns: list[float] = []
-        actors_started, failed, settled = False, True, False
-        with StopRequests() as stop:
-            try:
-                self._start_actors()
-                actors_started = True
-                if self.resumed is not None:
-                    replay = ray.get(self.replay.stats.remote(), timeout=CALL_TIMEOUT_S)
-                    self._event(bar, "resumed", **self.resumed, restored_snapshot=replay["restored_snapshot"],
-                                restored_from_log=replay["restored_inserted"] - replay["restored_snapshot"])
-                while True:
-                    time.sleep(POLL_S)
-                    self._check_finished()
-                    stats = self._watch(bar)
-                    if stats is None:
-                        continue
-                    if self.env_step >= rt.total_steps and not settled:
-                        # The workers stop on their own at total_steps; their last chunks in flight land
-                        # first, so the final row and checkpoint count every transition collected.
-                        self._await_workers()
-                        settled = True
-                        continue
-                    bar.update(self.env_step - bar.n)
-                    for w in stats["workers"]:
-                        returns.extend(w["episode_returns"])
-                    if stop.requested:
-                        raise RunInterrupted(stop.requested, self.env_step, self.run_dir, self.save(stats=stats))
-                    due = self.schedule.tick(self.env_step)
-                    states = self._learner_states() if due.checkpoint else None
-                    evaluated = False
-                    if due.evaluate:
-                        value = self._evaluate(states)
-                        evaluated = True
-                        bar.write(f"step {self.env_step}: eval return {value:.1f} over {rt.eval_episodes} episodes")
-                    if due.log or due.finished:
-                        window = self._log(stats, window, returns, evaluated)
-                        returns = []
-                        last = self.metrics.rows[-1]
-                        bar.set_postfix({"sps": f"{last['env_steps_per_s']:.0f}", "ups": f"{last['updates_per_s']:.0f}",
-                                         "eval": "-" if self.last_eval is None else f"{self.last_eval:.1f}"}, refresh=False)
-                    if due.checkpoint:
-                        self.save(states, stats)
-                    if due.finished:
-                        break
-                failed = False
-            except RunInterrupted:
-                failed = False  # a clean stop: the actors are stopped gracefully
-                raise
-            finally:
-                if actors_started:
-                    self._stop_actors(graceful=not failed)
-                bar.close()
-                self.metrics.close()
-                self.lock.release()
-                if started:
-                    ray.shutdown()
-        return self.metrics.rows[-1] if self.metrics.rows else {}
+        try:
+            return run_loop(self)
+        finally:
+            if started:
+                ray.shutdown()
+
+    def start(self) -> None:
+        self.window, self.returns, self.settled, self.stats = (time.perf_counter(), self.env_step, 0), [], False, None
+        self._start_actors()
+        if self.resumed is not None:
+            replay = ray.get(self.replay.stats.remote(), timeout=CALL_TIMEOUT_S)
+            self._event(self.bar, "resumed", **self.resumed, restored_snapshot=replay["restored_snapshot"],
+                        restored_from_log=replay["restored_inserted"] - replay["restored_snapshot"])
+
+    def advance(self) -> bool:
+        """One poll of the actors; False while one restarts, or while the last chunks land."""
+        time.sleep(POLL_S)
+        self._check_finished()
+        stats = self._watch(self.bar)
+        if stats is None:
+            return False
+        self.stats = stats
+        if self.env_step >= self.config.runtime.total_steps and not self.settled:
+            # The workers stop on their own at total_steps; their last chunks in flight land
+            # first, so the final row and checkpoint count every transition collected.
+            self._await_workers()
+            self.settled = True
+            return False
+        for w in stats["workers"]:
+            self.returns.extend(w["episode_returns"])
+        return True
+
+    def checkpoint_states(self) -> dict[str, dict]:
+        return self._learner_states()
+
+    def evaluate(self, states: dict[str, dict] | None) -> float:
+        return self._evaluate(states)
+
+    def log(self, evaluated: bool) -> dict[str, Any]:
+        self.window = self._log(self.stats, self.window, self.returns, evaluated)
+        self.returns = []
+        return self.metrics.rows[-1]
+
+    def stop(self, failed: bool) -> None:
+        self._stop_actors(graceful=not failed)
 
     def _log(self, stats: dict, window: tuple[float, int, int], returns: list[float], evaluated: bool) -> tuple[float, int, int]:
         now = time.perf_counter()

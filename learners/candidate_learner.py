@@ -78,7 +78,8 @@ class CandidateWorldModel(nn.Module):
     def latent_step(self, user: torch.Tensor, item: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return self.core.latent_step(user, item)
 
-    def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, Metrics]:
+    def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor,
+             terminated: torch.Tensor | None = None) -> tuple[torch.Tensor, Metrics]:
         return self.core.loss(split(obs, self.candidates)[0], action, reward, split(next_obs, self.candidates)[0])
 
 

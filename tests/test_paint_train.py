@@ -11,6 +11,7 @@ import torch
 from afterstate_rl.cli import main
 from afterstate_rl.distributed import RunConfig
 from afterstate_rl.distributed import LocalRuntime
+from afterstate_rl.envs.paint.env import GRID_LABEL_WIDTH
 
 PAINT = dict(env="afterstate_rl/PaintGym-v0", canvas_size=32, dataset_limit=48, num_envs=4, max_episode_steps=10,
              batch_size=16, hidden_sizes=[32], buffer_size=2_000, warmup_steps=40, updates_per_step=0.25,
@@ -35,8 +36,8 @@ def test_paint_trains_end_to_end_and_writes_the_grid(tmp_path, algo, models):
     assert 0.0 <= record["relative_l2"] < 10 and len(record["returns"]) == 4
     assert record["relative_l2"] == pytest.approx(1 - record["mean"])
     grid = cv2.imread(str(tmp_path / "eval" / f"step_{steps:012d}.png"))
-    assert grid.shape == (64, 32 * 10, 3)  # a row of targets over a row of canvases, 10 columns
-    assert grid[:32, : 4 * 32].max() > 0  # the targets are there
+    assert grid.shape == (64, GRID_LABEL_WIDTH + 32 * 10, 3)  # a row of targets over a row of canvases, 10 columns, named
+    assert grid[:32, GRID_LABEL_WIDTH : GRID_LABEL_WIDTH + 4 * 32].max() > 0  # the targets are there
 
 
 def test_paint_run_resumes_with_its_canvas_replay(tmp_path, capsys):
@@ -52,7 +53,7 @@ def test_paint_run_resumes_with_its_canvas_replay(tmp_path, capsys):
     assert main(["eval", str(tmp_path), "--episodes", "3", "--video", str(video)]) == 0
     record = json.loads((tmp_path / "eval" / "checkpoint_step_000000000120.json").read_text())
     assert record["episodes"] == 3 and record["relative_l2"] == pytest.approx(1 - record["mean"])
-    assert cv2.imread(str(tmp_path / "eval" / "checkpoint_step_000000000120.png")).shape == (64, 320, 3)
+    assert cv2.imread(str(tmp_path / "eval" / "checkpoint_step_000000000120.png")).shape == (64, GRID_LABEL_WIDTH + 320, 3)
     frames = cv2.VideoCapture(str(video))
     assert int(frames.get(cv2.CAP_PROP_FRAME_COUNT)) == 10  # one frame per step of the 10-step episode
     # --video without a path writes beside the evaluation's JSON, and every file written is named.

@@ -158,7 +158,7 @@ def test_a_replay_actor_restarted_on_its_folder_holds_every_insert_once(ray_loca
 
     from afterstate_rl.distributed.ray_actors import ReplayActor
 
-    flat = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "samples_per_insert": 0, "buffer_size": 12,
+    flat = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "samples_per_insert": 0, "buffer_size": 12, "num_envs": 4,
                                 "batch_size": 4, "warmup_steps": 4}).to_flat()
     first = ReplayActor.remote(flat, ("policy",), str(tmp_path))
     epoch = ray.get(first.register.remote(0))["epoch"]
