@@ -19,7 +19,7 @@ from afterstate_rl.distributed.run_folder import RunLock
 from afterstate_rl.distributed.interrupts import RunInterrupted
 from afterstate_rl.distributed.metrics import MetricsError
 from afterstate_rl.distributed.report import ReportError, write_report
-from afterstate_rl.distributed.resources import ResourceError
+from afterstate_rl.distributed.resources import ClusterUnreachableError, ResourceError
 from afterstate_rl.distributed.sweep import GRID_KEYS, Grid, clear_partial_run, load_grid, parse_seeds, plan_sweep, run_sweep
 from afterstate_rl.envs import TASKS, TaskConfig
 from afterstate_rl.envs.paint import DatasetError
@@ -352,6 +352,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"afterstate: error: {exc}", file=sys.stderr)
         return 2
     except NonFiniteEnvError as exc:
+        print(f"afterstate: error: {exc}", file=sys.stderr)
+        return 1
+    except ClusterUnreachableError as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:  # disk full, read-only, not a directory, permission: the environment, not the input

@@ -28,7 +28,7 @@ from afterstate_rl.distributed.run_loop import run_loop
 from afterstate_rl.distributed.local import NonFiniteEnvError, check_memory
 from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, MBPOModelActor, ReplayActor, WeightStore, learner_state_path
 from afterstate_rl.distributed.replay import load_replay
-from afterstate_rl.distributed.resources import ResourceError, actor_requests, check_resources, placement_bundles
+from afterstate_rl.distributed.resources import ResourceError, actor_requests, check_address, check_resources, placement_bundles
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, RunLock, check_resumable, checkpoint_meta, open_run_folder, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
@@ -55,6 +55,7 @@ class RayRuntime:
         # Absolute before any actor sees it: an actor's working directory is not the driver's.
         self.config, self.run_dir = config, Path(run_dir).resolve()
         rt = config.runtime
+        check_address(rt.address, rt.resource_wait_s)  # before anything is made: an unreachable cluster leaves no folder
         configure_torch(rt.torch_threads)
         self.kind = task_kind(config.task, rt.seed)
         check_memory(self.kind, rt.buffer_size, config.envs_per_worker, dataset_copies=2)  # the driver's and the replay actor's, one node

@@ -29,6 +29,26 @@ WORKER_CPUS = REPLAY_CPUS = 0.25  # each env worker's and the replay actor's CPU
 DRIVER_NODE_ACTORS = ("replay",)
 
 _LEARNER = re.compile(r"\b(model|policy)[ _]learner\b", re.IGNORECASE)
+_HOST_PORT = re.compile(r"^(?:ray://)?(?P<host>\[[^\]]+\]|[^:/]+):(?P<port>\d+)$")
+
+
+class ClusterUnreachableError(ConnectionError):
+    """Nothing answers at the Ray address a run was given."""
+
+
+def check_address(address: str | None, timeout_s: float) -> None:
+    """ClusterUnreachableError within `timeout_s` when nothing accepts a connection at a
+    `host:port` or `ray://host:port` address (ray.init would retry for minutes); None, "auto"
+    and other forms are left to ray.init, which reports them at once."""
+    match = _HOST_PORT.match(address or "")
+    if match is None:
+        return
+    host, port = match["host"].strip("[]"), int(match["port"])
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ClusterUnreachableError(f"no Ray cluster answers at address {address!r} ({type(exc).__name__}: {exc}; waited at most "
+                                      f"{timeout_s:g} s, resource_wait_s); start one with `ray start --head`, or check the address") from None
 _KEY_SUFFIX = {"CPU": "cpus", "GPU": "gpus"}
 
 

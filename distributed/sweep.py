@@ -44,7 +44,7 @@ from typing import Any, Callable, Sequence
 
 from afterstate_rl.distributed.checkpoint import CheckpointError, list_checkpoints
 from afterstate_rl.distributed.config import ConfigError, RunConfig, compose_preset, read_yaml_config
-from afterstate_rl.distributed.resources import actor_requests, check_resources, placement_bundles
+from afterstate_rl.distributed.resources import actor_requests, check_address, check_resources, placement_bundles
 from afterstate_rl.distributed.run_folder import RunLock, read_run_config
 from afterstate_rl.learners.algorithms import UnknownVariantError, variant_keys
 
@@ -496,6 +496,7 @@ def _run_ray(trials: Sequence[Trial], todo: list[Trial], skipped: list[str], out
         if address is None:
             ray.init(num_cpus=jobs or os.cpu_count() or 1, include_dashboard=False)
         else:
+            check_address(address, min((t.config.runtime.resource_wait_s for t in trials), default=10.0))
             ray.init(address=address)
     remote_trial = ray.remote(max_retries=0)(run_trial)
     progress = Progress(trials, write)

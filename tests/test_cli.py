@@ -220,3 +220,15 @@ def test_eval_prints_its_result_before_it_writes(tiny, tmp_path, capsys):
     assert main(["eval", str(run), "--episodes", "1"]) == 1
     out, err = capsys.readouterr()
     assert f"{run} at env step 200: return" in out and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_an_unreachable_ray_address_fails_at_once_in_one_line_and_makes_no_folder(tmp_path, capsys):
+    import time as clock
+
+    run = tmp_path / "run"
+    began = clock.monotonic()
+    assert main(["train", "--algo", "sac", "--runtime", "ray", "--address", "127.0.0.1:1", "--set", "resource_wait_s=2",
+                 "--run-dir", str(run)]) == 1
+    err = capsys.readouterr().err
+    assert clock.monotonic() - began < 30 and not run.exists()
+    assert len(err.strip().splitlines()) == 1 and "no Ray cluster answers at address '127.0.0.1:1'" in err
