@@ -143,6 +143,17 @@ def _coerce(key: str, value: Any, annotation: Any) -> Any:
         if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
             return None
         return _coerce(key, value, options[0])
+    if origin is dict:
+        if isinstance(value, str):
+            try:
+                value = yaml.safe_load(value)
+            except yaml.YAMLError:
+                raise ConfigError(f"{key}={value!r} is not a YAML mapping (written {{name: value, ...}})") from None
+        if value is None:
+            return {}
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key}={value!r} is not a mapping (written {{name: value, ...}})")
+        return dict(value)
     if origin is tuple:
         item_type = typing.get_args(annotation)[0]
         if isinstance(value, str):
@@ -512,4 +523,6 @@ def _type_name(annotation: Any) -> str:
 def _show(value: Any) -> str:
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(map(str, value)) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {v}" for k, v in value.items()) + "}"
     return "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)

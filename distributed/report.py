@@ -153,8 +153,10 @@ def find_run_folders(paths: Iterable[str | Path], notes: list[str]) -> list[Path
 
 
 def _task_settings(flat: dict[str, Any]) -> tuple[tuple[str, Any], ...]:
+    defaults = TaskConfig()
     keys = [f.name for f in fields(TaskConfig) if f.name not in _NOT_TASK_SETTINGS]
-    return tuple((k, flat.get(k, getattr(TaskConfig, k))) for k in keys)
+    values = ((k, flat.get(k, getattr(defaults, k))) for k in keys)
+    return tuple((k, tuple(sorted(v.items())) if isinstance(v, dict) else v) for k, v in values)  # hashable: rows compare them
 
 
 def read_evaluations(run_dir: Path, notes: list[str]) -> tuple[np.ndarray, np.ndarray]:

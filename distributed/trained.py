@@ -76,7 +76,7 @@ class TrainedAgent:
             steps = self.config.task.eval_max_episode_steps
             return gym.make_vec(self.config.task.env, num_envs=num_envs, vectorization_mode="sync",
                                 vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
-                                **({} if steps is None else {"max_episode_steps": steps}))
+                                **({} if steps is None else {"max_episode_steps": steps}), **self.config.task.env_kwargs)
         return env
 
     def evaluate(self, episodes: int = 10, seed: int | None = None) -> Evaluation:

@@ -403,7 +403,7 @@ class VectorTask:
     def __init__(self, config: TaskConfig, seed: int = 0, device: str = "cpu") -> None:
         self.config = config
         self.spec = task_spec(config.env)
-        probe = gym.make(config.env)
+        probe = gym.make(config.env, **config.env_kwargs)
         obs_space, act_space = probe.observation_space, probe.action_space
         probe.close()
         if not isinstance(obs_space, gym.spaces.Box) or not isinstance(act_space, gym.spaces.Box):
@@ -412,7 +412,7 @@ class VectorTask:
         self.act_dim = int(np.prod(act_space.shape))
 
     def make_vector(self, num_envs: int, seed: int) -> gym.vector.VectorEnv:
-        return make_vector(self.config.env, num_envs, seed, self.config.max_episode_steps)
+        return make_vector(self.config.env, num_envs, seed, self.config.max_episode_steps, self.config.env_kwargs)
 
     def make_eval_env(self, episodes: int, seed: int) -> gym.vector.VectorEnv:
         return make_eval_vector(self.config, episodes, seed)

@@ -17,7 +17,7 @@ import importlib
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
@@ -169,6 +169,7 @@ class TaskConfig:
     num_envs: int = 16
     max_episode_steps: int | None = None
     eval_max_episode_steps: int | None = None
+    env_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)  # passed to gym.make (state-vector tasks)
     canvas_size: int = 64
     strokes_per_step: int = 1
     dataset: str = "synthetic"
@@ -185,7 +186,12 @@ class TaskConfig:
     interest_update: str = recsim.RecSimParams.interest_update
 
     def __post_init__(self) -> None:
-        task_spec(self.env)
+        spec = task_spec(self.env)
+        if not isinstance(self.env_kwargs, dict) or not all(isinstance(k, str) for k in self.env_kwargs):
+            raise ValueError(f"env_kwargs={self.env_kwargs!r} must be a mapping of gym.make keyword arguments, e.g. {{ctrl_cost_weight: 0.1}}")
+        if self.env_kwargs and spec.kind != "vector":
+            raise ValueError(f"env_kwargs={self.env_kwargs!r} are gym.make's keyword arguments of a state-vector task; "
+                             f"env {self.env!r} has keys of its own (afterstate config --env {self.env})")
         if self.num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {self.num_envs}")
         for name in ("max_episode_steps", "eval_max_episode_steps"):
@@ -239,7 +245,7 @@ class TaskConfig:
 
 
 def make_vector(
-    task_id: str, num_envs: int, seed: int, max_episode_steps: int | None = None
+    task_id: str, num_envs: int, seed: int, max_episode_steps: int | None = None, env_kwargs: dict[str, Any] | None = None
 ) -> gym.vector.VectorEnv:
     """A synchronous vector env of `num_envs` copies of `task_id`, reset with seeds seed..seed+n-1.
 
@@ -254,6 +260,7 @@ def make_vector(
         vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
         wrappers=[lambda e: gym.wrappers.RescaleAction(e, np.float32(-1.0), np.float32(1.0))],
         **({} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}),
+        **(env_kwargs or {}),
     )
     env.action_space.seed(seed)
     return env
@@ -261,7 +268,7 @@ def make_vector(
 
 def make_eval_vector(task: TaskConfig, num_episodes: int, seed: int) -> gym.vector.VectorEnv:
     """An evaluation env: one sub-env per episode, so an evaluation is one batched rollout."""
-    return make_vector(task.env, num_episodes, seed, task.eval_max_episode_steps)
+    return make_vector(task.env, num_episodes, seed, task.eval_max_episode_steps, task.env_kwargs)
 
 
 def real_next_obs(next_obs: np.ndarray, terminated: np.ndarray, truncated: np.ndarray, info: dict) -> np.ndarray:

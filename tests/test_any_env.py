@@ -108,3 +108,21 @@ def test_a_registered_gymnasium_env_trains_on_the_ray_runtime(tmp_path, ray_loca
     assert main(["train", "--algo", "td3", "--env", "InvertedPendulum-v5", "--steps", "200", "--run-dir", str(run), "--runtime", "ray",
                  "--set", "chunk_size=32", "--set", "eval_max_episode_steps=30", *as_sets(QUICK)]) == 0
     assert afterstate_rl.load(run).env_step >= 200
+
+
+def test_env_kwargs_reach_gym_make_and_are_refused_where_a_task_has_keys_of_its_own(tmp_path):
+    config = RunConfig.from_flat({"algo": "sac", "env": "Pendulum-v1", "env_kwargs": "{g: 2.5}"})
+    assert config.task.env_kwargs == {"g": 2.5}
+    from afterstate_rl.envs import task_kind
+
+    env = task_kind(config.task).make_vector(2, 0)
+    assert env.unwrapped.envs[0].unwrapped.g == 2.5
+    env.close()
+    with pytest.raises(ConfigError, match=r"env_kwargs=\{'canvas_size': 32\} are gym.make's keyword arguments"):
+        RunConfig.from_flat({"algo": "ddpg", "env": "afterstate_rl/PaintGym-v0", "env_kwargs": {"canvas_size": 32}})
+    with pytest.raises(ConfigError, match=r"env_kwargs=.* is not a mapping"):
+        RunConfig.from_flat({"env_kwargs": "[1, 2]"})
+    run = tmp_path / "run"
+    assert main(["train", "--algo", "sac", "--env", "Pendulum-v1", "--steps", "80", "--set", "env_kwargs={g: 2.5}", "--run-dir", str(run),
+                 *as_sets(QUICK)]) == 0
+    assert afterstate_rl.load(run).make_env(1).unwrapped.envs[0].unwrapped.g == 2.5  # config.yaml kept them
