@@ -108,11 +108,16 @@ class WeightStore:
     def __init__(self, run_dir: str | None = None) -> None:
         self._items: dict[str, tuple[int, ray.ObjectRef]] = {}
         self.run_dir = run_dir
+        self.restored: dict[str, int] = {}  # after a restart: the learner states read back, name -> version
         if run_dir is not None and _reconstructed():  # the store itself was restarted: what learners had published
             for path in sorted((Path(run_dir) / LEARNER_STATE_DIR).glob("*.pt")):
                 state = torch.load(path, map_location="cpu", weights_only=True)
                 role = path.stem
                 self._items[f"{role}_state"] = (int(state["counters"][f"{role}_updates"]), ray.put(state))
+                self.restored[f"{role}_state"] = self._items[f"{role}_state"][0]
+
+    def stats(self) -> dict[str, Any]:
+        return {"pid": os.getpid(), "restored": dict(self.restored), "versions": {name: v for name, (v, _) in self._items.items()}}
 
     def publish(self, name: str, version: int, state: dict) -> None:
         if name not in self._items or version > self._items[name][0]:

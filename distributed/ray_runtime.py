@@ -230,8 +230,13 @@ class RayRuntime:
             workers = ray.get([w.stats.remote() for w in self.workers], timeout=CALL_TIMEOUT_S)
             replay = ray.get(self.replay.stats.remote(), timeout=CALL_TIMEOUT_S)
             learners = dict(zip(self.learners, ray.get([l.stats.remote() for l in self.learners.values()], timeout=CALL_TIMEOUT_S)))
+            store = ray.get(self.store.stats.remote(), timeout=CALL_TIMEOUT_S)
         except (ray.exceptions.GetTimeoutError, ray.exceptions.RayActorError):
             return None
+        if "weight store" in self.pids and store["pid"] != self.pids["weight store"]:
+            # Until each learner publishes again, consumers get the states it read back from the run folder.
+            self._event(bar, "weight store restarted", restored_states=store["restored"])
+        self.pids["weight store"] = store["pid"]
         # Transitions a worker had acknowledged that the replay does not hold: lost by the replay (0 with its log).
         replay["lost_acknowledged"] = int(sum(max(0, w["acknowledged_total"] - replay["inserted_by_source"].get(i, 0))
                                               for i, w in enumerate(workers)))

@@ -210,3 +210,15 @@ def test_ray_run_interrupted_writes_a_final_checkpoint(cluster, tiny, tmp_path):
     ckpt = list_checkpoints(tmp_path / run)[-1]
     assert int(ckpt.name.removeprefix("step_")) > 0
     assert f"interrupted at step {int(ckpt.name.removeprefix('step_'))};" in err
+
+
+def test_weight_store_killed_is_an_event_and_the_run_finishes(cluster, tiny, tmp_path, monkeypatch):
+    from afterstate_rl.distributed.ray_runtime import RayRuntime
+
+    monkeypatch.chdir(tmp_path)
+    config = RunConfig.from_flat(applicable({**tiny, **FAULT, "algo": "as-sac", "total_steps": 1600}))
+    runtime = RayRuntime(config, Path("runs/store"))
+    kill_during_run(runtime, "weight store")
+    (restarted,) = [e for e in events(runtime.run_dir) if e["event"] == "weight store restarted"]
+    assert set(restarted["restored_states"]) <= {"policy_state", "model_state"}
+    check_run(runtime.run_dir, 1600)
