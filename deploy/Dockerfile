@@ -27,7 +27,7 @@ ARG TORCH_VARIANT=cpu
 ARG TORCH_VERSION=2.13.0
 # Keep Ray on the head, the workers and the machine that runs `ray up` / `ray job submit`
 # at one version.
-ARG RAY_VERSION=2.60.1
+ARG RAY_VERSION=2.61.0
 # uid 1000 matches the default login user of most cloud images (ubuntu, ec2-user), so the
 # files that `ray up` bind-mounts into the container are readable without sudo.
 ARG APP_UID=1000

@@ -67,7 +67,7 @@ setup_commands:
   - >-
     ~/.venvs/afterstate/bin/pip install --index-url https://download.pytorch.org/whl/cpu
     torch==2.13.0
-  - ~/.venvs/afterstate/bin/pip install -e ~/afterstate-rl "ray[default]==2.60.1"
+  - ~/.venvs/afterstate/bin/pip install -e ~/afterstate-rl "ray[default]==2.61.0"
 head_setup_commands: []
 worker_setup_commands: []
 

@@ -50,7 +50,7 @@ def run_loop(runtime: Any) -> dict[str, Any]:
                     raise RunInterrupted(stop.requested, runtime.env_step, runtime.run_dir, runtime.save())
                 if not runtime.advance():
                     continue
-                bar.update(runtime.env_step - bar.n)
+                bar.update(min(runtime.env_step, rt.total_steps) - bar.n)  # a last phase may pass the total: the bar ends at it
                 due = runtime.schedule.tick(runtime.env_step)
                 states = runtime.checkpoint_states() if due.checkpoint else None
                 if due.evaluate:

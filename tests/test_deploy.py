@@ -424,6 +424,11 @@ def test_dockerfile_base_user_install_and_variants():
     assert "HOME=/home/" in env, "ray up's docker runner reads HOME from the image"
     for instr, a in instructions:
         assert not (instr in ("ENV", "ARG") and re.search(r"(TOKEN|SECRET|PASSWORD|KEY)=", a))
+    # One Ray version: the image's, the package's pin, and what deploy/README.md and ray-local.yaml install.
+    pinned = re.search(r'"ray\[default\]==([0-9.]+)"', (DOCKERFILE.parents[1] / "pyproject.toml").read_text()).group(1)
+    assert args.get("RAY_VERSION") == pinned
+    for doc in (DOCKERFILE.parent / "README.md", DOCKERFILE.parent / "ray-local.yaml"):
+        assert set(re.findall(r"ray\[default\]==([0-9.]+)", doc.read_text())) == {pinned}, doc
     # The package is installed after switching to the non-root user.
     order = [instr for instr, _ in instructions]
     install = next(i for i, (ins, a) in enumerate(instructions) if "pip install ." in a)
@@ -615,7 +620,7 @@ def _run_cluster(root: Path, bin_dir: Path, ray_bin: Path):
         HOME=str(root / "home"),
         PATH=f"{bin_dir}{os.pathsep}{env.get('PATH', '')}",
         RAY_USAGE_STATS_ENABLED="0",
-        # Token authentication on (Ray 2.60): the job API refuses requests without it.
+        # Token authentication on (Ray 2.61): the job API refuses requests without it.
         RAY_AUTH_MODE="token",
         RAY_AUTH_TOKEN=token,
         PYTHONUNBUFFERED="1",

@@ -131,3 +131,13 @@ def test_imagined_last_step_is_terminal():
     planes[0, 6], planes[1, 6] = 8 / 10, 9 / 10  # steps 8 and 9 of a 10-step episode
     next_planes = planes_dynamics(planes, torch.zeros(2, 13), 10)
     assert planes_terminated(next_planes).tolist() == [False, True]
+
+
+def test_gymnasium_makes_the_env_without_an_import_of_the_package_first():
+    import subprocess
+    import sys
+
+    code = ("import gymnasium as gym; env = gym.make('afterstate_rl.envs:afterstate_rl/PaintGym-v0', canvas_size=16, dataset_limit=8); "
+            "obs, _ = env.reset(seed=0); print(obs['canvas'].shape)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "(16, 16, 3)", done.stderr
