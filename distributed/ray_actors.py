@@ -33,6 +33,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import os
+import warnings
 import threading
 import time
 from pathlib import Path
@@ -60,7 +61,9 @@ POLL_EMPTY_S = 0.05  # polling period while MBPO's policy learner waits for imag
 
 
 def _reconstructed() -> bool:
-    return ray.get_runtime_context().was_current_actor_reconstructed
+    with warnings.catch_warnings():  # Ray's own property reads a deprecated attribute of its own and warns each actor's log
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return ray.get_runtime_context().was_current_actor_reconstructed
 
 
 def to_cpu(state: Any) -> Any:

@@ -262,8 +262,9 @@ class RayRuntime:
                             lost_updates_min=lost[0], lost_updates_max=lost[1])
             self.pids[key] = l["pid"]
         if not any(e["event"] == "actors placed" for e in self.events):
-            self._event(bar, "actors placed", worker_nodes=[w["node"] for w in workers],
-                        learners={role: {"node": l["node"], "device": l["device"]} for role, l in learners.items()})
+            short = {n: n[:12] for n in {w["node"] for w in workers} | {l["node"] for l in learners.values()}}  # as `ray status` abbreviates
+            self._event(bar, "actors placed", worker_nodes=[short[w["node"]] for w in workers],
+                        learners={role: {"node": short[l["node"]], "device": l["device"]} for role, l in learners.items()})
         if replay["inserted"] < self.env_step:  # never silently: the metrics would rewind
             self._event(bar, "env step went back", from_step=self.env_step, to_step=replay["inserted"])
         self.env_step = replay["inserted"]
