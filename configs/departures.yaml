@@ -41,14 +41,14 @@ departures:
 
   - id: delta-state-dynamics
     paper: "D.2: the dynamics model is an autoencoder that reconstructs the next state s₁ (decoder output = state size), MSE"
-    here: "the same encoder-decoder predicts the normalised change Δs = s₁ − s from normalised inputs (running statistics)"
+    here: "the same encoder-decoder predicts the normalised change Δs = s₁ − s from normalised inputs (running statistics); dynamics_target selects s₁ for the actor-critics, AS-DQN's candidate model predicts Δs only"
     why: "a residual target is the usual choice for MLP dynamics models (PETS, MBPO) and keeps small steps learnable"
-    key: null
-    value: null
-    paper_value: null
+    key: dynamics_target
+    value: delta
+    paper_value: next_state
     applies: {algo: [as-sac, as-td3, as-ddpg, as-dqn], models: [learned]}
     unless: {env: [afterstate_rl/PaintGym-v0]}
-    measured: "not measured (the s₁-predicting form is not built)"
+    measured: "not measured"
 
   - id: update-ratio
     paper: "Table 4 gives no update ratio; D says a MuJoCo or Pendulum seed takes about 1 hour"

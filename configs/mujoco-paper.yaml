@@ -17,6 +17,10 @@ task:
 algo:
   algo: as-sac
   reward_in_actor: false
+  # The paper's model forms (configs/departures.yaml): the dynamics model reconstructs s₁ (D.2),
+  # and V′ is bootstrapped at every imagined next state (no termination function is assumed).
+  dynamics_target: next_state
+  imagined_termination: value
   gamma: 0.99
   batch_size: 256
   actor_lr: 1.0e-3

@@ -214,6 +214,9 @@ class RunConfig:
                                   f"items to choose from: use one of {', '.join(discrete)}")
             raise ConfigError(f"algo={self.algo.algo!r} chooses among candidate items; env={self.task.env!r} has continuous "
                               f"actions: use one of {', '.join(a for a in algorithms() if a not in discrete)}")
+        if self.task.is_paint and self.algo.dynamics_target != "delta":
+            raise ConfigError(f"dynamics_target={self.algo.dynamics_target!r} is the state-vector world model's; PaintGym's cVAE "
+                              "predicts the next canvas itself")
         if self.task.is_paint and self.algo.imagined_termination == "learned":
             raise ConfigError("imagined_termination='learned' is the vector world model's classifier; PaintGym's episodes end at "
                               "a known step: use known")

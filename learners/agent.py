@@ -50,7 +50,8 @@ def make_model(config: AlgoConfig, shape: ObsShape, act_dim: int, task: TaskSpec
             reward_net = ConvEnsembleCritic(1, shape[0], shape[1], act_dim, config.hidden_sizes, config.encoder)
         return PaintWorldModel(shape, act_dim, task.episode_steps, config.model_latent, transition_reward=task.gt_transition_reward,
                                maps_at=config.model_maps, reward_net=reward_net, objective=config.model_objective)
-    return WorldModel(shape[0], act_dim, config.model_hidden, config.model_latent, termination=config.imagined_termination == "learned")
+    return WorldModel(shape[0], act_dim, config.model_hidden, config.model_latent, termination=config.imagined_termination == "learned",
+                      target=config.dynamics_target)
 
 
 def _place(module: nn.Module | None, shape: ObsShape, device: torch.device) -> nn.Module | None:

@@ -13,7 +13,8 @@ ENCODERS = ("small", "resnet18")  # conv encoders for image observations (conv_n
 MODEL_MAPS = ("stroke", "full")  # PaintWorldModel decoders (learners/paint_model.py)
 MODEL_OBJECTIVES = ("hybrid", "elbo")  # PaintWorldModel losses: Sohn et al.'s hybrid, or the ELBO alone
 FP32_PRECISIONS = ("ieee", "bf16", "autocast-bf16")  # torch's names (torch.backends.mkldnn.matmul.fp32_precision), and autocast
-REWARD_MODELS = ("exact", "learned")  # PaintWorldModel f_rew: the task's reward of the predicted canvas, or a learned net
+REWARD_MODELS = ("exact", "learned")
+DYNAMICS_TARGETS = ("delta", "next_state")  # learners.world_model.WorldModel's (kept equal there)  # PaintWorldModel f_rew: the task's reward of the predicted canvas, or a learned net
 
 
 def cpu_has_bf16() -> bool:
@@ -85,6 +86,7 @@ class AlgoConfig:
     imagined_termination: str = "known"
     model_hidden: int = 256
     model_latent: int = 32
+    dynamics_target: str = "delta"  # the MLP world model's output: "delta" (Δs = s₁ − s) or "next_state" (s₁, the paper's D.2)
     encoder: str = "small"  # image observations only: "small" (CPU) or "resnet18" (the paper's)
     # DQN family (dqn, as-dqn): ε-greedy over the candidates, ε decaying linearly with updates
     epsilon_start: float = 1.0
@@ -127,6 +129,7 @@ class AlgoConfig:
             raise ValueError(f"fp32_precision={self.fp32_precision!r} needs a CPU with bfloat16 matrix instructions (AMX or AVX512-BF16), "
                              "which this one lacks; use 'ieee'")
         _check_choice("imagined_termination", self.imagined_termination, IMAGINED_TERMINATIONS)
+        _check_choice("dynamics_target", self.dynamics_target, DYNAMICS_TARGETS)
         _check_choice("encoder", self.encoder, ENCODERS)
         _check_choice("model_maps", self.model_maps, MODEL_MAPS)
         _check_choice("model_objective", self.model_objective, MODEL_OBJECTIVES)

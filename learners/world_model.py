@@ -3,8 +3,9 @@
 Both learned models are encoder Linear(s+a, 256)-ReLU-Linear(256, 32) then decoder
 Linear(32, 256)-ReLU-Linear(256, out). Inputs are normalised: the observation by running
 mean/std of replay observations (actions are already in [-1, 1]). The dynamics model predicts
-the *change* Δs = s₁ − s, normalised by running statistics of Δs, and returns s + Δs; the
-reward model predicts the normalised reward. Losses are MSE in the normalised units, so every
+the *change* Δs = s₁ − s, normalised by running statistics of Δs, and returns s + Δs (or, with
+dynamics_target=next_state, the paper's form, the normalised s₁ itself); the reward model
+predicts the normalised reward. Losses are MSE in the normalised units, so every
 output dimension weighs the same. Running statistics live in buffers: they travel with the
 weights (state_dict) and are updated only by `loss` (i.e. by the model learner).
 """
@@ -18,6 +19,7 @@ from torch import nn
 from torch.nn import functional as F
 
 ModelFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+DYNAMICS_TARGETS = ("delta", "next_state")
 
 
 class RunningNorm(nn.Module):
@@ -65,8 +67,14 @@ class WorldModel(nn.Module):
     Shapes: obs (B, obs_dim), action (B, act_dim) in [-1, 1]; next_obs (B, obs_dim); reward (B,).
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, latent: int = 32, termination: bool = False) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, latent: int = 32, termination: bool = False,
+                 target: str = "delta") -> None:
         super().__init__()
+        if target not in DYNAMICS_TARGETS:
+            raise ValueError(f"dynamics target {target!r} is not one of {', '.join(DYNAMICS_TARGETS)}")
+        # "delta": the decoder predicts the normalised change Δs = s₁ − s; "next_state": the
+        # normalised s₁ itself, as the paper's autoencoder reconstructs it (D.2).
+        self.target = target
         self.obs_norm = RunningNorm(obs_dim)
         self.delta_norm = RunningNorm(obs_dim)
         self.reward_norm = RunningNorm(1)
@@ -93,15 +101,20 @@ class WorldModel(nn.Module):
         next_obs, reward, _ = self.latent_step(obs, action)
         return next_obs, reward
 
+    def _next_obs(self, obs: torch.Tensor, decoded: torch.Tensor) -> torch.Tensor:
+        if self.target == "next_state":
+            return self.obs_norm.denormalize(decoded)
+        return obs + self.delta_norm.denormalize(decoded)
+
     def transition(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """f_trans(s, a) alone."""
-        return obs + self.delta_norm.denormalize(self.dynamics(self._inputs(obs, action)))
+        return self._next_obs(obs, self.dynamics(self._inputs(obs, action)))
 
     def latent_step(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(f_trans(s, a), f_rew(s, a), z = enc_trans(s, a)): one encoder pass for the Latent critics."""
         x = self._inputs(obs, action)
         z = self.dynamics.encoder(x)
-        next_obs = obs + self.delta_norm.denormalize(self.dynamics.decoder(z))
+        next_obs = self._next_obs(obs, self.dynamics.decoder(z))
         return next_obs, self.reward_norm.denormalize(self.reward_model(x)).squeeze(-1), z
 
     def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor,
@@ -113,7 +126,8 @@ class WorldModel(nn.Module):
         self.delta_norm.update(delta)
         self.reward_norm.update(reward.unsqueeze(-1))
         x = self._inputs(obs, action)
-        dynamics_loss = F.mse_loss(self.dynamics(x), self.delta_norm.normalize(delta))
+        target = self.obs_norm.normalize(next_obs) if self.target == "next_state" else self.delta_norm.normalize(delta)
+        dynamics_loss = F.mse_loss(self.dynamics(x), target)
         reward_loss = F.mse_loss(self.reward_model(x).squeeze(-1), self.reward_norm.normalize(reward.unsqueeze(-1)).squeeze(-1))
         metrics = {"dynamics_loss": dynamics_loss.detach(), "reward_loss": reward_loss.detach()}
         loss = dynamics_loss + reward_loss

@@ -289,3 +289,23 @@ def test_learned_termination_needs_a_learned_world_model():
         AlgoConfig(algo="as-sac", models="ground-truth", imagined_termination="learned")
     with pytest.raises(ValueError, match="imagined_termination='learned'"):
         AlgoConfig(algo="mbpo-as", imagined_termination="learned")
+
+
+def test_the_next_state_world_model_predicts_s1_itself_as_the_papers_autoencoder():
+    """dynamics_target=next_state (D.2): the decoder's output is the normalised s₁, with no
+    skip from s; delta (the default): s + the denormalised Δs."""
+    from afterstate_rl.learners.world_model import WorldModel
+
+    obs, action = torch.tensor([[3.0, -1.0]]), torch.zeros(1, 1)
+    for target, expected in (("next_state", torch.zeros(1, 2)), ("delta", obs)):
+        model = WorldModel(2, 1, 8, 4, target=target)
+        decoder = model.dynamics.decoder[-1]
+        with torch.no_grad():
+            decoder.weight.zero_()
+            decoder.bias.zero_()  # decodes 0: the normalised mean of its target (running stats at their start: mean 0, var 1)
+        assert torch.allclose(model.transition(obs, action), expected, atol=1e-5), target
+        _, metrics = model.loss(obs, action, torch.zeros(1), obs + 1.0)
+        assert torch.isfinite(metrics["dynamics_loss"])
+    assert AlgoConfig(algo="as-sac", dynamics_target="next_state").dynamics_target == "next_state"
+    with pytest.raises(ValueError, match="dynamics_target='s1' is not one of delta, next_state"):
+        AlgoConfig(algo="as-sac", dynamics_target="s1")

@@ -4,8 +4,8 @@ afterstate critic `policy_learner.AfterstateValue`; the maths `losses` (Eq. 2, E
 
 from __future__ import annotations
 
-from afterstate_rl.learners.algorithms.spec import (ACTOR_KEYS, AFTERSTATE_ACTOR_KEYS, AFTERSTATE_KEYS, PAINT_MODEL_KEYS, SAC_KEYS,
-                                                    WORLD_MODEL_KEYS, AlgorithmSpec, afterstate_label, plain_label)
+from afterstate_rl.learners.algorithms.spec import (ACTOR_KEYS, AFTERSTATE_ACTOR_KEYS, AFTERSTATE_KEYS, MLP_WORLD_MODEL_KEYS, PAINT_MODEL_KEYS,
+                                                    SAC_KEYS, WORLD_MODEL_KEYS, AlgorithmSpec, afterstate_label, plain_label)
 from afterstate_rl.learners.policy_learner import SACRule
 
 
@@ -33,7 +33,8 @@ def afterstate_spec(name: str, family: str, summary: str, keys: tuple[str, ...],
     """An afterstate actor-critic: its family's keys, the afterstate and world-model keys, Table 2's variants."""
     variants = {f"{name}{suffix}" if suffix else name: keys_ for suffix, keys_ in afterstate_variants().items()}
     bare = variants.pop(name)
-    return AlgorithmSpec(name, family, summary, (*keys, *AFTERSTATE_KEYS, *AFTERSTATE_ACTOR_KEYS, *WORLD_MODEL_KEYS, *PAINT_MODEL_KEYS),
+    return AlgorithmSpec(name, family, summary,
+                         (*keys, *AFTERSTATE_KEYS, *AFTERSTATE_ACTOR_KEYS, *WORLD_MODEL_KEYS, *MLP_WORLD_MODEL_KEYS, *PAINT_MODEL_KEYS),
                          afterstate_label, afterstate=True, variants={name: bare, **variants}, **kw)
 
 

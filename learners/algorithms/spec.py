@@ -32,6 +32,7 @@ TD3_KEYS = ("target_noise", "target_noise_clip", "policy_delay")
 AFTERSTATE_KEYS = ("critic_input",)  # what V sees
 AFTERSTATE_ACTOR_KEYS = ("reward_in_actor", "imagined_termination")  # an afterstate actor's objective
 WORLD_MODEL_KEYS = ("models", "model_hidden", "model_latent", "model_lr")  # f_trans and f_rew, learned or ground truth
+MLP_WORLD_MODEL_KEYS = ("dynamics_target",)  # the state-vector actor-critics' WorldModel (AS-DQN's candidate model has its own)
 # PaintGym's cVAE: read only on PaintGym with learned models (distributed.config checks the task).
 PAINT_MODEL_KEYS = ("model_maps", "model_objective", "reward_model")
 DQN_KEYS = ("epsilon_start", "epsilon_final", "epsilon_decay_updates", "double_q")
@@ -144,6 +145,8 @@ def afterstate_label(spec: AlgorithmSpec, settings: Settings, env: str) -> str:
             suffixes.append("RewardNet")
         if env == PAINT_ENV_ID and settings("model_objective") == "elbo":  # PaintGym's cVAE trained on the ELBO alone
             suffixes.append("ELBO")
+    if settings("dynamics_target") == "next_state":  # the paper's D.2 form of the MLP world model
+        suffixes.append("NextState")
     if settings("imagined_termination") in ("value", "learned"):  # V alone, or the world model's classifier, at imagined ends
         suffixes.append({"value": "ValueTerm", "learned": "LearnedTerm"}[settings("imagined_termination")])
     return "-".join([spec.name.upper(), *suffixes])
