@@ -316,12 +316,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                 _print_plan(config, run_dir, resume, _key_sources(args))
                 return 0
             config, run_dir, resume = _train_config(args)
-            if config.runtime.runtime == "ray":
-                from afterstate_rl.distributed.ray_runtime import RayRuntime
+            try:
+                if config.runtime.runtime == "ray":
+                    from afterstate_rl.distributed.ray_runtime import RayRuntime
 
-                runtime = RayRuntime(config, run_dir, resume=resume)
-            else:
-                runtime = LocalRuntime(config, run_dir, resume=resume)
+                    runtime = RayRuntime(config, run_dir, resume=resume)
+                else:
+                    runtime = LocalRuntime(config, run_dir, resume=resume)
+            except KeyboardInterrupt:  # while envs, data sets and networks are built: nothing has trained
+                print(f"afterstate: stopped before the run started (Ctrl-C while it was being built): nothing was trained in "
+                      f"{run_dir}; run the same command again (or --resume {run_dir}, which starts a run without checkpoints again)",
+                      file=sys.stderr)
+                return 130
             last = runtime.run()
             print(f"run folder: {run_dir}  env steps: {runtime.env_step}  last eval return: {last.get('eval_return')}")
         elif args.command == "sweep":

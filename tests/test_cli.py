@@ -235,3 +235,15 @@ def test_an_unreachable_ray_address_fails_at_once_in_one_line_and_makes_no_folde
     err = capsys.readouterr().err
     assert clock.monotonic() - began < 30 and not run.exists()
     assert len(err.strip().splitlines()) == 1 and "no Ray cluster answers at address '127.0.0.1:1'" in err
+
+
+def test_ctrl_c_while_the_run_is_built_says_nothing_trained(tmp_path, capsys, monkeypatch):
+    from afterstate_rl.distributed import local
+
+    def interrupted(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(local.LocalRuntime, "__init__", interrupted)
+    assert main(["train", "--algo", "sac", "--run-dir", str(tmp_path / "run"), "--steps", "3000"]) == 130
+    err = capsys.readouterr().err
+    assert "stopped before the run started" in err and "Traceback" not in err and "second interrupt" not in err
