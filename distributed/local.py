@@ -22,7 +22,7 @@ from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpo
 from afterstate_rl.distributed.config import ConfigError, RunConfig
 from afterstate_rl.distributed.run_loop import run_loop
 from afterstate_rl.distributed.replay import load_replay, make_replay
-from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, RunLock, check_resumable, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
+from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.envs.kinds import available_memory
@@ -121,12 +121,7 @@ class LocalRuntime:
         self.exact_resume = False
         if collector_state is not None:
             self.exact_resume = self.collector.load_state(collector_state)
-        self.lock = RunLock.acquire(self.run_dir)  # before anything is written to it
-        try:
-            self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
-        except BaseException:
-            self.lock.release()
-            raise
+        self.lock, self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
         self.started = time.perf_counter()
 
     # ----- checkpoints ---------------------------------------------------------------------

@@ -29,7 +29,7 @@ from afterstate_rl.distributed.local import NonFiniteEnvError, check_memory
 from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, MBPOModelActor, ReplayActor, WeightStore, learner_state_path
 from afterstate_rl.distributed.replay import load_replay
 from afterstate_rl.distributed.resources import ResourceError, actor_requests, check_address, check_resources, placement_bundles
-from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, RunLock, check_resumable, checkpoint_meta, open_run_folder, write_evaluation
+from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import build, configure_torch, make_policy
@@ -87,12 +87,7 @@ class RayRuntime:
             check_resumable(self.run_dir, config, self.env_step)
         else:
             self.policy = make_policy(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec)  # the driver's copy, for evaluation
-        self.lock = RunLock.acquire(self.run_dir)  # before anything is written to it
-        try:
-            self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
-        except BaseException:
-            self.lock.release()
-            raise
+        self.lock, self.metrics = open_run_folder(self.run_dir, config, self.env_step if resume else None)
         self.started = time.perf_counter()
         self.events: list[dict] = []
 

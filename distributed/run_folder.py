@@ -158,15 +158,20 @@ def check_resumable(run_dir: Path, config: RunConfig, env_step: int) -> None:
                           f"train. Continue it further with --resume {run_dir} --steps N, N > {env_step}")
 
 
-def open_run_folder(run_dir: Path, config: RunConfig, resume_step: int | None) -> MetricsLog:
-    """Prepare the run folder and write config.yaml. A resumed run (resume_step, the checkpoint's
-    env step, already validated) keeps its metrics up to that step, and its config.yaml takes
-    what the resume changed (`--steps`), so that a later plain `--resume` goes on from there."""
-    metrics = MetricsLog(run_dir / "metrics.parquet", resume_step=resume_step)  # reads (and may refuse) before writing
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_run_config(run_dir, config)
-    (run_dir / "eval").mkdir(exist_ok=True)
-    return metrics
+def open_run_folder(run_dir: Path, config: RunConfig, resume_step: int | None) -> tuple["RunLock", MetricsLog]:
+    """Take the folder's lock, then prepare it and write config.yaml; the lock is released again
+    if that fails. A resumed run (resume_step, the checkpoint's env step, already validated)
+    keeps its metrics up to that step, and its config.yaml takes what the resume changed
+    (`--steps`), so that a later plain `--resume` goes on from there."""
+    lock = RunLock.acquire(run_dir)  # before anything is written to it
+    try:
+        metrics = MetricsLog(run_dir / "metrics.parquet", resume_step=resume_step)  # reads (and may refuse) before writing
+        write_run_config(run_dir, config)
+        (run_dir / "eval").mkdir(exist_ok=True)
+    except BaseException:
+        lock.release()
+        raise
+    return lock, metrics
 
 
 def checkpoint_meta(config: RunConfig, kind: TaskKind) -> dict[str, Any]:

@@ -34,7 +34,8 @@ def test_train_and_sweep_build_the_same_config_for_every_name(name, tmp_path):
 def test_a_bare_afterstate_name_is_the_papers_base_form_and_ar_is_named():
     assert RunConfig.from_flat({"algo": "as-sac"}).algo.reward_in_actor is False
     assert variant_keys("as-sac-ar")["reward_in_actor"] is True
-    assert {VARIANTS[n]["algo"] for n in VARIANTS} == set(algorithms())
+    table = variant_table()  # now: a plugin module collected after this one registers more
+    assert {table[n]["algo"] for n in table} == set(algorithms())
 
 
 def test_an_unknown_name_suggests_the_close_ones(tmp_path):

@@ -88,10 +88,10 @@ def _unknown(name: str, table: dict[str, Any]) -> UnknownVariantError:
 def algorithm_spec(algo: str) -> AlgorithmSpec:
     """The spec of an `algo` value (a registered name, or `package.module:name`)."""
     bare = _import_prefix(algo)
-    specs = algorithms()
-    if bare not in specs:
-        raise _unknown(algo, {n: None for n in specs})
-    return specs[bare]
+    _load_built_in()
+    if bare not in _REGISTRY:  # read in place: configs ask for their spec often
+        raise _unknown(algo, {n: None for n in _REGISTRY})
+    return _REGISTRY[bare]
 
 
 def variant_keys(name: str, extra: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
