@@ -176,13 +176,14 @@ departures:
     applies: {env: [afterstate_rl/PaintGym-v0]}
     measured: "BENCHMARKS.md, After the PaintGym fixes (τ); the others not measured"
 
-  - id: wgan-online-discriminator
-    paper: "the WGAN reward of Learning to Paint (the paper's prior work) is read from a Polyak target discriminator (τ 1e-3)"
-    here: "rewards come from the online discriminator"
-    why: "not built yet"
-    key: null
-    value: null
+  - id: wgan-discriminator
+    paper: "the reward D(C_{t+1}, I) − D(C_t, I) of the prior works (Huang et al. 2019), without D's architecture or training"
+    here: "Learning to Paint's: WGAN-GP (λ 10), Adam 3e-4 β (0.5, 0.999), one D step per agent update on the batch's painted canvases, rewards recomputed at update time from a Polyak target D (τ 1e-3; 1.0 reads the online D)"
+    why: "the paper names the reward and leaves D to its prior work"
+    key: wgan_target_tau
+    value: 0.001
     paper_value: null
+    fills_in: true
     applies: {env: [afterstate_rl/PaintGym-v0], reward: [wgan]}
     measured: "not measured"
 

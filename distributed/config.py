@@ -27,7 +27,7 @@ RUNTIMES = ("local", "ray")
 # Task keys that only some tasks read: set to anything but their default elsewhere, they would be
 # silently ignored, so RunConfig refuses them. The algorithm keys' readers come from the
 # algorithm registry (each spec's `keys`).
-_PAINT_KEYS = ("canvas_size", "strokes_per_step", "dataset", "data_path", "dataset_limit", "reward")
+_PAINT_KEYS = ("canvas_size", "strokes_per_step", "dataset", "data_path", "dataset_limit", "reward", "wgan_target_tau")
 _RECSIM_KEYS = ("categories", "candidates", "catalogue_size", "score_skip", "interest_step", "item_spread", "interest_update")
 DEFAULT_MODEL_WARMUP = 50
 # RuntimeConfig's keys that only the Ray runtime reads (refused under runtime: local when changed).
@@ -250,9 +250,6 @@ class RunConfig:
             raise ConfigError(f"model_warmup_updates={wanted}: the rate limiter lets the model learner run at most "
                               f"{self._reachable_model_lead()} updates ahead of the policy learner (limiter_tolerance="
                               f"{self.rate_limiter()[1]:g} sampled transitions); lower model_warmup_updates or raise limiter_tolerance")
-        if self.task.is_paint and self.task.reward == "wgan" and self.runtime.runtime == "ray":
-            raise ConfigError("reward='wgan' runs on runtime='local' only: the Ray env workers would need the "
-                              "discriminator, which is trained alongside, broadcast to them")
         if self.task.is_paint and self.algo.critic_input in ("state-latent", "latent"):
             raise ConfigError(f"critic_input={self.algo.critic_input!r} is not available on PaintGym: the cVAE's latent is inferred "
                               "from the next canvas, which imagination does not have; use state-afterstate or afterstate")

@@ -180,11 +180,10 @@ class LocalRuntime:
 
     def _update(self, window: _Window) -> None:
         batch = self.replay.sample(self.config.algo.batch_size, self.rng).to(self.device)
-        if self.learned_reward is not None:
-            batch = self.learned_reward.relabel(batch)  # the reward as the current learned reward gives it
-        metrics = self.agent.update(batch)
-        if self.learned_reward is not None:
-            metrics.update(self.learned_reward.update(batch))
+        if self.learned_reward is not None:  # the reward as the current learned reward gives it, which then steps too
+            metrics = self.learned_reward.train_with(self.agent.update, batch)
+        else:
+            metrics = self.agent.update(batch)
         for k, v in metrics.items():
             window.losses[k] = window.losses.get(k, 0.0) + v
         window.loss_count += 1

@@ -9,6 +9,11 @@ whole replay at each fit and serves the policy LearnerActor imagined batches fro
 
     ReplayActor --contents--> MBPOModelActor --imagined Batches, ensemble weights--> policy LearnerActor
 
+A reward the task trains alongside the agent (PaintGym's WGAN discriminator) lives in the policy
+learner: it recomputes each sampled batch's rewards with it, steps it once per update, keeps it
+in its full state (so restarts and checkpoints carry it), and publishes the weights that pay
+rewards as "reward", which env workers load for the rewards they store and report.
+
 Weights travel through a WeightStore: a publisher hands it a CPU state dict with a version (the
 publisher's update count), the store `ray.put`s it once (so the store, which outlives learner
 restarts, owns the object) and consumers receive the ref and fetch it only when the version is
@@ -304,6 +309,8 @@ class EnvWorker:
         self.policy = make_policy(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
         torch.manual_seed(seed)
         self.actor_weights = Subscription(store, "actor")
+        self.reward = kind.learned_reward()  # the envs' own reward object (PaintGym's WGAN), loaded as the policy learner publishes it
+        self.reward_weights = Subscription(store, "reward") if self.reward is not None else None
         self.clock = Clock()
         self._lock = threading.Lock()
         self._finished: list[float] = []
@@ -313,6 +320,8 @@ class EnvWorker:
         state = self.actor_weights.newer()
         if state is not None:
             self.policy.actor.load_state_dict(state)
+        if self.reward_weights is not None and (state := self.reward_weights.newer()) is not None:
+            self.reward.load_weights(state)
 
     def run(self) -> int:
         """Collect until the replay holds `total_steps` transitions or `stop` is called."""
@@ -349,7 +358,8 @@ class EnvWorker:
             finished, self._finished = self._finished, []
         return {"env_steps": self.collector.env_steps, "epoch": self.epoch, "collected_total": self.inserted_base + self.collector.env_steps,
                 "inserted_base": self.inserted_base, "acknowledged_total": self.inserted_base + self.acknowledged, "episode_returns": finished, "pid": os.getpid(),
-                "node": ray.get_runtime_context().get_node_id(), "version": self.actor_weights.version, **self.clock.fractions()}
+                "node": ray.get_runtime_context().get_node_id(), "version": self.actor_weights.version,
+                "reward_version": self.reward_weights.version if self.reward_weights is not None else None, **self.clock.fractions()}
 
 
 @ray.remote(num_cpus=0.5, max_concurrency=4)
@@ -369,6 +379,9 @@ class LearnerActor:
         kind = task_kind(config.task, config.runtime.seed)
         make = make_model_learner if role == "model" else make_policy_learner
         self.learner = make(config.algo, kind.obs_shape, kind.act_dim, kind.spec, self.device)
+        # The learned reward (None for most tasks) shares its discriminator with kind.spec's
+        # transition reward, so the agent's imagined rewards read the same weights.
+        self.reward = kind.learned_reward() if role == "policy" else None
         rt = config.runtime
         self.publish_every = rt.model_publish_every if role == "model" else rt.publish_every
         self.state_every = rt.publish_every  # updates between two full-state publications: at most this many are lost in a restart
@@ -377,7 +390,7 @@ class LearnerActor:
         # resumed checkpoint's there), never from a constructor argument Ray may have freed.
         published = ray.get(store.get.remote(f"{role}_state"))
         if published is not None:
-            self.learner.load_state_dict(ray.get(published[1][0]))
+            self._load_state(ray.get(published[1][0]))
         self.restored_updates = self.learner.updates
         self.lost_updates: tuple[int, int] | None = None
         if _reconstructed():  # what the previous incarnation did past the state restored here
@@ -399,11 +412,25 @@ class LearnerActor:
         self._lock = threading.RLock()  # re-entered: run() holds it while _publish() reads state_dict()
         self._stop = threading.Event()
 
+    def _full_state(self) -> dict:
+        """The learner's state dict, with the learned reward's under "reward" when there is one."""
+        state = self.learner.state_dict()
+        if self.reward is not None:
+            state["reward"] = self.reward.state_dict()
+        return state
+
+    def _load_state(self, state: dict) -> None:
+        if self.reward is not None:
+            self.reward.load_state_dict(state["reward"])
+        self.learner.load_state_dict({k: v for k, v in state.items() if k != "reward"})
+
     def _publish(self) -> None:
         version = self.learner.updates
         self.store.publish.remote(self.learner.publishes, version, to_cpu(self.learner.weights()))
+        if self.reward is not None:
+            self.store.publish.remote("reward", version, to_cpu(self.reward.weights()))
         if version % self.state_every == 0:
-            self.store.publish.remote(f"{self.role}_state", version, to_cpu(self.learner.state_dict()))
+            self.store.publish.remote(f"{self.role}_state", version, to_cpu(self._full_state()))
 
     def _take_model(self, force: bool) -> None:
         state = self.model_weights.newer(force)
@@ -484,7 +511,10 @@ class LearnerActor:
                 if imagined_batch is not None:
                     batch = mixed_batch(batch.to(self.device), imagined_batch, self.real_rows)
                 with self._lock:
-                    metrics = self.learner.update(batch)
+                    if self.reward is not None:  # the rewards as the current discriminator pays them, then its own step
+                        metrics = self.reward.train_with(self.learner.update, batch.to(self.device))
+                    else:
+                        metrics = self.learner.update(batch)
                     self.update_cpu_s += time.thread_time() - cpu_start
                     for k, v in metrics.items():
                         self.losses[k] = self.losses.get(k, 0.0) + float(v)
@@ -495,9 +525,14 @@ class LearnerActor:
         return self.learner.updates
 
     def state(self) -> dict:
-        """This learner's state dict (merged into checkpoints by the coordinator)."""
+        """This learner's state dict, the learned reward's under "reward" (merged into checkpoints by the coordinator)."""
         with self._lock:
-            return to_cpu(self.learner.state_dict())
+            return to_cpu(self._full_state())
+
+    def reward_state(self) -> dict | None:
+        """The learned reward's state dict as of now (what the driver evaluates with), or None."""
+        with self._lock:
+            return None if self.reward is None else to_cpu(self.reward.state_dict())
 
     def current_weights(self) -> tuple[int, dict]:
         """(updates, the weights it publishes) as of now, not as of its last publication."""

@@ -60,6 +60,7 @@ class RayRuntime:
         self.kind = task_kind(config.task, rt.seed)
         check_memory(self.kind, rt.buffer_size, config.envs_per_worker, dataset_copies=2)  # the driver's and the replay actor's, one node
         self.eval_env = self.kind.make_eval_env(rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
+        self.reward = self.kind.learned_reward()  # the eval env's: loaded from the policy learner's before each evaluation
         self.roles = ("model", "policy") if config.algo.has_model_learner else ("policy",)
         # The learners that sample the replay, each under the rate limiter: MBPO's model learner
         # reads the whole replay at each fit instead (MBPOModelActor).
@@ -76,6 +77,8 @@ class RayRuntime:
             agent = build(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec)
             load_agent_state(agent, ckpt)  # proves the state fits before anything is started or written
             self.initial_parts = self._newer_learner_states(agent, ckpt)
+            if self.reward is not None and "reward" not in self.initial_parts["policy"]:
+                self.initial_parts["policy"]["reward"] = ckpt.runtime["wgan"]
             self.resumed = {"checkpoint": ckpt.path.name, "checkpoint_policy_updates": int(ckpt.agent["counters"]["policy_updates"]),
                             **{f"{role}_updates": int(part["counters"][f"{role}_updates"]) for role, part in self.initial_parts.items()}}
             self.policy = agent.policy
@@ -107,7 +110,8 @@ class RayRuntime:
             try:
                 newer = torch.load(path, map_location="cpu", weights_only=True)
                 if newer["counters"][f"{role}_updates"] > parts[role]["counters"][f"{role}_updates"]:
-                    candidate = merge_states(*(newer if r == role else parts[r] for r in ("policy", "model")))
+                    learner_part = {k: v for k, v in newer.items() if k != "reward"}  # the learned reward's state is not the agent's
+                    candidate = merge_states(*(learner_part if r == role else parts[r] for r in ("policy", "model")))
                     agent.load_state_dict(candidate)  # proves it fits this agent
                     parts[role] = newer
             except Exception as exc:  # a foreign or damaged file: the checkpoint's state is used, and said so
@@ -277,6 +281,10 @@ class RayRuntime:
         else:
             version, actor = ray.get(self.learners["policy"].current_weights.remote(), timeout=CALL_TIMEOUT_S)
         self.policy.actor.load_state_dict(actor)
+        if self.reward is not None:  # the eval env pays the rewards the policy learner's discriminator gives
+            reward = states["policy"]["reward"] if states is not None else ray.get(self.learners["policy"].reward_state.remote(),
+                                                                                    timeout=CALL_TIMEOUT_S)
+            self.reward.load_state_dict(reward)
         evaluation = self.kind.evaluate(self.policy.act_deterministic, self.eval_env, self.config.runtime.seed + EVAL_SEED_OFFSET)
         record = write_evaluation(self.run_dir, f"step_{self.env_step:012d}", self.kind, evaluation,
                                   env_step=self.env_step, actor_version=version)
@@ -290,9 +298,12 @@ class RayRuntime:
     def save(self, states: dict[str, dict] | None = None, stats: dict | None = None) -> Path:
         parts = states if states is not None else self._learner_states()
         stats = stats if stats is not None else getattr(self, "stats", None)  # the newest poll's
-        agent_state = merge_states(parts["policy"], parts.get("model"))
+        policy_part = {k: v for k, v in parts["policy"].items() if k != "reward"}
+        agent_state = merge_states(policy_part, parts.get("model"))
         runtime_state = {"env_step": self.env_step, **self.schedule.state_dict(), "last_eval": self.last_eval, "runtime": "ray",
                          "wall_time": self.wall_time()}
+        if "reward" in parts["policy"]:  # where the local runtime keeps it too
+            runtime_state["wgan"] = parts["policy"]["reward"]
         if stats is not None:  # every counter, for the record (a resume restores the learners' own from agent_state)
             runtime_state["counters"] = json.dumps({
                 "replay": {k: stats["replay"][k] for k in ("inserted", "samples", "inserted_by_source", "consumer_updates", "duplicates_dropped")},

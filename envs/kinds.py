@@ -392,7 +392,7 @@ class TaskKind(Protocol):
     def evaluate(self, act: Act, env: gym.vector.VectorEnv, seed: int, frames: list | None = None) -> Evaluation: ...
     def learner_obs(self, obs: Any) -> np.ndarray: ...  # observations as the env returns them -> as the learners see them
     def save_figure(self, path: Path, evaluation: Evaluation) -> None: ...
-    def learned_reward(self) -> Any | None: ...  # update(batch) -> metrics, state_dict(), load_state_dict()
+    def learned_reward(self) -> Any | None: ...  # relabel(batch), update(batch) -> metrics, weights()/load_weights() (env workers), state_dict()
 
 
 class VectorTask:
@@ -514,7 +514,7 @@ class CanvasTask:
         self.config, self.device, self.seed = config, device, seed
         self.episode_steps = config.episode_steps
         # reward="wgan": one discriminator, trained alongside, rewards the envs and imagined steps.
-        self.wgan = paint.WGANReward(device) if config.reward == "wgan" else None
+        self.wgan = paint.WGANReward(device, target_tau=config.wgan_target_tau) if config.reward == "wgan" else None
         self.spec = config.spec()
         if self.wgan is not None:
             self.spec = dataclasses.replace(self.spec, gt_transition_reward=self._wgan_planes_reward)
@@ -621,14 +621,27 @@ class PlanesWGAN:
     def update(self, batch: Any) -> dict[str, torch.Tensor]:
         return self.wgan.update(batch.next_obs[:, :3], batch.obs[:, 3:6])
 
+    def train_with(self, agent_update: Callable[[Any], dict], batch: Any) -> dict:
+        """One learning step of both runtimes: the batch relabelled with the current reward, the
+        agent's update on it, then the discriminator's own step on it; their metrics together."""
+        batch = self.relabel(batch)
+        return {**agent_update(batch), **self.update(batch)}
+
     def relabel(self, batch: Any) -> Any:
-        """The batch with its rewards recomputed by the current discriminator from the stored
+        """The batch with its rewards recomputed by the current (target) discriminator from the stored
         (C, C₁, I), as Learning to Paint does: every agent learns the same, current reward (the
         one stored at collection came from an older discriminator, and AS agents' imagined
         rewards come from the current one)."""
         with torch.no_grad():
             reward = self.wgan.reward(batch.obs[:, :3], batch.next_obs[:, :3], batch.obs[:, 3:6])
         return dataclasses.replace(batch, reward=reward.to(batch.reward.dtype))
+
+    def weights(self) -> dict:
+        """What env workers load to pay their rewards (the target discriminator)."""
+        return self.wgan.target_weights()
+
+    def load_weights(self, state: dict) -> None:
+        self.wgan.load_target_weights(state)
 
     def state_dict(self) -> dict:
         return self.wgan.state_dict()

@@ -158,6 +158,8 @@ class TaskConfig:
         evaluation paints the held-out test split.
     reward: "l2" (normalised L2 progress) or "wgan" (D(C₁, I) − D(C, I), the discriminator
         trained alongside, as Huang et al.).
+    wgan_target_tau: with reward "wgan", the Polyak rate of the target discriminator that pays
+        the rewards (Learning to Paint's 1e-3; 1.0: the online discriminator).
 
     RecSim only (``env: afterstate_rl/RecSim-v0``; 20-step episodes; envs.recsim.RecSimParams):
     categories (n), candidates (K), catalogue_size (M), score_skip, interest_step (y),
@@ -176,6 +178,7 @@ class TaskConfig:
     data_path: str | None = None
     dataset_limit: int | None = None
     reward: str = "l2"
+    wgan_target_tau: float = 1e-3
     # RecSim's keys, with envs.recsim.RecSimParams' defaults (one place for the values)
     categories: int = recsim.RecSimParams.categories
     candidates: int = recsim.RecSimParams.candidates
@@ -205,6 +208,11 @@ class TaskConfig:
                 raise ValueError(f"strokes_per_step must be >= 1, got {self.strokes_per_step}")
             if self.reward not in paint.REWARDS:
                 raise ValueError(f"reward={self.reward!r} is not one of {', '.join(paint.REWARDS)}")
+            if not 0 < self.wgan_target_tau <= 1:
+                raise ValueError(f"wgan_target_tau={self.wgan_target_tau!r} must be in (0, 1] (1: rewards from the online discriminator)")
+            if self.reward != "wgan" and self.wgan_target_tau != TaskConfig.wgan_target_tau:
+                raise ValueError(f"wgan_target_tau={self.wgan_target_tau!r} would be ignored: it applies to reward: wgan only, "
+                                 f"and this run has reward={self.reward!r}; remove it or set reward=wgan")
             if self.dataset not in paint.DATASETS:
                 raise ValueError(f"dataset={self.dataset!r} is not one of {', '.join(paint.DATASETS)}")
             if self.dataset in ("mnist", "cub", "folder") and not self.data_path:

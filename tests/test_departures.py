@@ -56,7 +56,7 @@ def test_a_departure_is_active_only_where_it_applies_and_the_run_is_not_at_the_p
     assert {"paint-exact-reward", "paint-hybrid-objective", "paint-action-penalty"} <= ids(paint)
     paper_paint = ids({**paint, "reward_model": "learned", "model_objective": "elbo", "action_penalty": 0.0})
     assert not {"paint-exact-reward", "paint-hybrid-objective", "paint-action-penalty"} & paper_paint
-    assert "wgan-online-discriminator" in ids({**paint, "reward": "wgan"}) and "wgan-online-discriminator" not in ids(paint)
+    assert "wgan-discriminator" in ids({**paint, "reward": "wgan"}) and "wgan-discriminator" not in ids(paint)
     assert "delta-state-dynamics" not in ids(paint)  # the cVAE predicts the canvas itself
     assert "ant-observation" in ids({"algo": "sac", "env": "Ant-v5"}) and "mbpo-hopper-settings" in ids({"algo": "mbpo", "env": "Hopper-v5"})
 

@@ -152,11 +152,43 @@ def test_wgan_reward_trains_alongside_and_is_checkpointed(tmp_path, capsys):
     for a, b in zip(wgan.wgan.discriminator.state_dict().values(), resumed.kind.learned_reward().wgan.discriminator.state_dict().values()):
         assert torch.equal(a, b)
     assert main(["eval", str(tmp_path), "--episodes", "2"]) == 0
-    base = ["train", "--env", "afterstate_rl/PaintGym-v0", "--no-progress", "--run-dir", str(tmp_path / "ray")]
-    assert main([*base, "--runtime", "ray", "--set", "reward=wgan"]) == 2
-    assert "reward='wgan' runs on runtime='local' only" in capsys.readouterr().err
+    base = ["train", "--env", "afterstate_rl/PaintGym-v0", "--no-progress", "--run-dir", str(tmp_path / "bad")]
     assert main([*base, "--set", "reward=gan"]) == 2
     assert "reward='gan' is not one of l2, wgan" in capsys.readouterr().err
+    assert main([*base, "--set", "wgan_target_tau=0.01"]) == 2  # the l2 reward has no discriminator
+    assert "wgan_target_tau=0.01 would be ignored: it applies to reward: wgan only" in capsys.readouterr().err
+    assert main([*base, "--set", "reward=wgan", "--set", "wgan_target_tau=0"]) == 2
+    assert "wgan_target_tau=0.0 must be in (0, 1]" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_wgan_rewards_come_from_a_polyak_target_discriminator():
+    """Learning to Paint's form: D trains, a target D' ← τ·D + (1 − τ)·D' pays the rewards; τ 1
+    is the online D."""
+    import torch
+
+    from afterstate_rl.envs.paint.wgan import WGANReward
+
+    torch.manual_seed(0)
+    fake, target = torch.rand(8, 3, 16, 16), torch.rand(8, 3, 16, 16)
+    slow, online = WGANReward(target_tau=0.1), WGANReward(target_tau=1.0)
+    online.load_state_dict(slow.state_dict())
+    before = [p.clone() for p in slow.target.parameters()]
+    slow.update(fake, target)
+    online.update(fake, target)
+    for b, d, t in zip(before, slow.discriminator.parameters(), slow.target.parameters()):
+        assert torch.allclose(t, 0.9 * b + 0.1 * d, atol=1e-6)
+    assert any(not torch.equal(t, d) for d, t in zip(slow.discriminator.parameters(), slow.target.parameters()))
+    for d, t in zip(online.discriminator.parameters(), online.target.parameters()):
+        assert torch.allclose(t, d, atol=1e-7)
+    canvas = torch.rand(8, 3, 16, 16)
+    with torch.no_grad():
+        by_target = slow.target(canvas, target) - slow.target(fake, target)
+    assert torch.allclose(slow.reward(fake, canvas, target), by_target, atol=1e-6)
+    assert not torch.allclose(slow.reward(fake, canvas, target), online.reward(fake, canvas, target), atol=1e-6)
+    again = WGANReward(target_tau=0.1)
+    again.load_state_dict(slow.state_dict())  # the target is in the state: a resume pays the same rewards
+    assert torch.allclose(again.reward(fake, canvas, target), slow.reward(fake, canvas, target), atol=1e-7)
 
 
 def test_paint_run_stopped_mid_episode_and_resumed_is_the_run_never_stopped(tmp_path):
@@ -234,7 +266,7 @@ def test_batchnorm_networks_act_and_bootstrap_per_sample():
 def test_every_agent_learns_the_current_wgan_reward(algo, tmp_path):
     """Learning to Paint recomputes the WGAN reward from the stored canvases at update time: the
     batch an agent learns from carries D's reward as D is now, not the one paid at collection."""
-    config = _config(algo=algo, reward="wgan", total_steps=80, eval_interval=80, checkpoint_interval=80)
+    config = _config(algo=algo, reward="wgan", wgan_target_tau=0.05, total_steps=80, eval_interval=80, checkpoint_interval=80)
     runtime = LocalRuntime(config, tmp_path)
     seen = []
     update = runtime.agent.update

@@ -71,21 +71,43 @@ def test_resume_continues_with_the_replay_of_the_checkpoint(tiny, ray_local, tmp
     assert min(r["replay_size"] for r in resumed_rows) > held  # started from the checkpoint's replay, not empty
 
 
-def test_paintgym_through_the_ray_runtime(ray_local, tmp_path):
-    """PaintGym's env runs inside the Ray env workers unchanged; the replay actor stores canvases once."""
+def test_paintgym_with_the_wgan_reward_through_the_ray_runtime(ray_local, tmp_path):
+    """PaintGym's env runs inside the Ray env workers unchanged; the replay actor stores canvases
+    once. The WGAN discriminator trains in the policy learner, one step per agent update (each on
+    the batch relabelled with it, as in one process: test_paint_train), the checkpoint carries it
+    where the local runtime keeps it, and the env workers pay rewards with its published target."""
+    import torch
+
+    from afterstate_rl.envs import task_kind
+
     run = tmp_path / "run"
     paint = {"canvas_size": 32, "dataset_limit": 48, "num_envs": 4, "max_episode_steps": 10, "batch_size": 16,
              "hidden_sizes": [32, 32], "buffer_size": 2000, "warmup_steps": 80, "eval_episodes": 4, "eval_interval": 240,
-             "log_interval": 120, "checkpoint_interval": 240}
+             "log_interval": 120, "checkpoint_interval": 240, "reward": "wgan", "wgan_target_tau": 0.05}
     args = ["train", "--algo", "as-ddpg", "--env", "afterstate_rl/PaintGym-v0", "--steps", "240", "--run-dir", str(run),
             "--runtime", "ray", "--num-workers", "2", "--no-progress", *as_sets({**paint, **RAY_TINY, "chunk_size": 16})]
     assert main(args) == 0
     last = pq.read_table(run / "metrics.parquet").to_pylist()[-1]
     assert last["env_step"] >= 240 and last["policy_updates"] > 0 and last["model_updates"] > 0
     assert last["replay_size"] == last["env_step"]
+    assert last["wgan_distance"] is not None and last["wgan_penalty"] is not None
+    state = torch.load(list_checkpoints(run)[-1] / "state.pt", weights_only=True)
+    wgan = state["runtime"]["wgan"]
+    assert wgan["updates"] == state["agent"]["counters"]["policy_updates"] > 0  # D stepped once per agent update
+    assert "reward" not in state["agent"]
+    moved = [not torch.equal(d, t) for d, t in zip(wgan["discriminator"].values(), wgan["target"].values())]
+    assert any(moved)  # the target trails the online D
     record = json.loads(sorted((run / "eval").glob("step_*.json"))[-1].read_text())
     assert "relative_l2" in record and sorted((run / "eval").glob("step_*.png"))
-    assert main(["eval", str(run), "--episodes", "2"]) == 0  # the checkpoint (canvas replay included) reads back
+    # The final evaluation scored the canvases with the checkpoint's discriminator, not an untrained one.
+    kind = task_kind(RunConfig.from_flat({"env": "afterstate_rl/PaintGym-v0", **{k: v for k, v in paint.items() if k in (
+        "canvas_size", "dataset_limit", "max_episode_steps", "reward", "wgan_target_tau")}}).task, 0)
+    kind.learned_reward().load_state_dict(wgan)
+    with torch.no_grad():
+        targets = torch.from_numpy(kind.images.test[:4]).permute(0, 3, 1, 2).float() / 255.0
+        real = kind.wgan.discriminator(targets, targets).mean()
+    assert record["discriminator_target"] == pytest.approx(float(real), abs=1e-5)
+    assert main(["eval", str(run), "--episodes", "2"]) == 0  # the checkpoint (canvas replay, D) reads back
 
 
 def test_the_policy_learner_waits_for_the_model_warmup_and_never_outruns_the_lag_bound(ray_local, tmp_path):
