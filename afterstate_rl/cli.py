@@ -20,6 +20,7 @@ from afterstate_rl.distributed.interrupts import RunInterrupted
 from afterstate_rl.distributed.metrics import MetricsError
 from afterstate_rl.distributed.report import ReportError, write_report
 from afterstate_rl.distributed.resources import ClusterUnreachableError, ResourceError
+from afterstate_rl.distributed.storage import RunStore, StorageError, is_store_uri, local_path
 from afterstate_rl.distributed.sweep import GRID_KEYS, Grid, clear_partial_run, load_grid, parse_seeds, plan_sweep, run_sweep
 from afterstate_rl.envs import TASKS, TaskConfig
 from afterstate_rl.envs.paint import DatasetError
@@ -57,8 +58,9 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--config", type=Path, help="YAML preset (flat keys or task/algo/runtime sections; default: none, the built-in defaults)")
     train.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                        help="override any config key; repeatable")
-    train.add_argument("--run-dir", type=Path, help="run folder (default runs/<algo>-<env>-s<seed>-<time>)")
-    train.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue this run folder from its latest checkpoint")
+    train.add_argument("--run-dir", help="run folder: a path, or a store URI (s3://bucket/prefix, gs://..., file://...) the run is "
+                                         "mirrored to at every checkpoint (default runs/<algo>-<env>-s<seed>-<time>)")
+    train.add_argument("--resume", metavar="RUN_DIR", help="continue this run folder (a path or a store URI) from its latest checkpoint")
     train.add_argument("--no-progress", action="store_true", help="no progress bar (default: a progress bar)")
     train.add_argument("--dry-run", action="store_true",
                        help="print every key's value and where it came from (default, preset, flag), and the run's plan; then exit")
@@ -75,7 +77,7 @@ def _parser() -> argparse.ArgumentParser:
     keys.add_argument("--algo", help="only the algorithm keys this algorithm or variant reads")
     keys.add_argument("--env", help="only the task keys this task reads")
     ev = sub.add_parser("eval", help="evaluate a run's latest checkpoint")
-    ev.add_argument("run_dir", type=Path)
+    ev.add_argument("run_dir", help="a run folder: a path or a store URI")
     ev.add_argument("--episodes", type=int, default=10, help="deterministic episodes (default 10)")
     ev.add_argument("--seed", type=int, help="eval seed (default: the run's eval seed)")
     ev.add_argument("--video", type=Path, nargs="?", const=DEFAULT_VIDEO, metavar="PATH",
@@ -307,10 +309,35 @@ def _sweep(args: argparse.Namespace) -> int:
     return 1 if result.failed else 0
 
 
+def _run_locations(args: argparse.Namespace) -> RunStore | None:
+    """`--run-dir` / `--resume` as local Paths; for a store URI, its RunStore (checked, and for a
+    resume the run pulled into its local copy), whose local copy the paths then name."""
+    store = None
+    if args.resume is not None and is_store_uri(args.resume):
+        store = RunStore(args.resume)
+        store.check(must_hold_run=True)
+        store.pull()
+        args.resume = store.local
+    elif args.resume is not None:
+        args.resume = local_path(args.resume)
+    if args.run_dir is not None and is_store_uri(args.run_dir):
+        store = RunStore(args.run_dir)
+        if not args.dry_run:
+            store.check(must_hold_run=False)
+        if (store.local / "config.yaml").exists():
+            raise ConfigError(f"the local copy {store.local} of {store.uri} holds a run the store does not: continue it with "
+                              f"--resume {store.uri} (it is pushed there), or remove the local copy")
+        args.run_dir = store.local
+    elif args.run_dir is not None:
+        args.run_dir = local_path(args.run_dir)
+    return store
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "train":
+            store = _run_locations(args)
             if args.dry_run:  # nothing is written: no lock, no restart of a folder without checkpoints
                 config, run_dir, resume = _train_config(args, dry_run=True)
                 _print_plan(config, run_dir, resume, _key_sources(args))
@@ -320,16 +347,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if config.runtime.runtime == "ray":
                     from afterstate_rl.distributed.ray_runtime import RayRuntime
 
-                    runtime = RayRuntime(config, run_dir, resume=resume)
+                    runtime = RayRuntime(config, run_dir, resume=resume, store=store)
                 else:
-                    runtime = LocalRuntime(config, run_dir, resume=resume)
+                    runtime = LocalRuntime(config, run_dir, resume=resume, store=store)
             except KeyboardInterrupt:  # while envs, data sets and networks are built: nothing has trained
                 print(f"afterstate: stopped before the run started (Ctrl-C while it was being built): nothing was trained in "
                       f"{run_dir}; run the same command again (or --resume {run_dir}, which starts a run without checkpoints again)",
                       file=sys.stderr)
                 return 130
             last = runtime.run()
-            print(f"run folder: {run_dir}  env steps: {runtime.env_step}  last eval return: {last.get('eval_return')}")
+            where = f"{store.uri} (local copy {run_dir})" if store is not None else run_dir
+            print(f"run folder: {where}  env steps: {runtime.env_step}  last eval return: {last.get('eval_return')}")
         elif args.command == "sweep":
             return _sweep(args)
         elif args.command == "config":
@@ -346,8 +374,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"{args.run_dir} at env step {r['env_step']}: return {r['mean']:.2f} ± {r['std']:.2f} over {r['episodes']} episodes",
                       flush=True)
 
-            record = evaluate_run(args.run_dir, args.episodes, args.seed, args.video, default_video=DEFAULT_VIDEO, on_result=show)
-            print(f"wrote {record['written']}")
+            store = RunStore(args.run_dir) if is_store_uri(args.run_dir) else None
+            if store is not None:
+                store.check(must_hold_run=True)
+                store.pull()
+            run_dir = store.local if store is not None else local_path(args.run_dir)
+            record = evaluate_run(run_dir, args.episodes, args.seed, args.video, default_video=DEFAULT_VIDEO, on_result=show)
+            if store is not None:
+                store.push()
+            print(f"wrote {record['written']}" + (f" (and to {store.uri})" if store is not None else ""))
     except RunInterrupted as exc:
         print(f"afterstate: {exc}", file=sys.stderr)
         return exc.exit_code
@@ -360,7 +395,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except NonFiniteEnvError as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)
         return 1
-    except ClusterUnreachableError as exc:
+    except (ClusterUnreachableError, StorageError) as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:  # disk full, read-only, not a directory, permission: the environment, not the input

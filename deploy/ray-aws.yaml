@@ -5,7 +5,7 @@
 #   ray dashboard deploy/ray-aws.yaml          # SSH tunnel: dashboard + job API on 127.0.0.1:8265
 #   ray job submit --address http://127.0.0.1:8265 --working-dir . -- \
 #       afterstate train --algo as-sac --env Pendulum-v1 --steps 20000 --seed 0 \
-#       --run-dir /app/runs/as-sac-s0
+#       --run-dir s3://your-bucket/afterstate/as-sac-s0   # mirrored at every checkpoint: outlives `ray down`
 #   ray attach deploy/ray-aws.yaml             # a shell in the head container
 #   ray down deploy/ray-aws.yaml               # terminate every node
 #

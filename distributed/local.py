@@ -24,6 +24,7 @@ from afterstate_rl.distributed.run_loop import run_loop
 from afterstate_rl.distributed.replay import load_replay, make_replay
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
+from afterstate_rl.distributed.storage import RunStore, run_location
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.envs.kinds import available_memory
 from afterstate_rl.learners import Agent, MBPOAgent, build, configure_torch
@@ -88,10 +89,13 @@ class _Window:
 
 
 class LocalRuntime:
-    """Trains one agent in this process. `resume=True` continues the run folder's latest checkpoint."""
+    """Trains one agent in this process. `resume=True` continues the run folder's latest checkpoint.
+    `run_dir`: a path or a store URI (distributed.storage), or the local copy of `store`."""
 
-    def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False) -> None:
-        self.config, self.run_dir = config, Path(run_dir)
+    def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False, store: RunStore | None = None) -> None:
+        if store is None:
+            run_dir, store = run_location(run_dir, resume)
+        self.config, self.run_dir, self.store = config, Path(run_dir), store
         rt, task = config.runtime, config.task
         configure_torch(rt.torch_threads)
         torch.manual_seed(rt.seed)

@@ -31,6 +31,7 @@ from afterstate_rl.distributed.replay import load_replay
 from afterstate_rl.distributed.resources import ResourceError, actor_requests, check_address, check_resources, placement_bundles
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
+from afterstate_rl.distributed.storage import RunStore, run_location
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import build, configure_torch, make_policy
 from afterstate_rl.learners.agent_state import merge_states, split_state
@@ -51,9 +52,11 @@ def _start_failure(name: str, exc: Exception) -> None:
 class RayRuntime:
     """Train one agent as Ray actors; `resume=True` continues the run folder's latest checkpoint."""
 
-    def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False) -> None:
+    def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False, store: RunStore | None = None) -> None:
+        if store is None:  # a path or a store URI (distributed.storage): the actors write the local copy, on this node
+            run_dir, store = run_location(run_dir, resume)
         # Absolute before any actor sees it: an actor's working directory is not the driver's.
-        self.config, self.run_dir = config, Path(run_dir).resolve()
+        self.config, self.run_dir, self.store = config, Path(run_dir).resolve(), store
         rt = config.runtime
         check_address(rt.address, rt.resource_wait_s)  # before anything is made: an unreachable cluster leaves no folder
         configure_torch(rt.torch_threads)

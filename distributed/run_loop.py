@@ -15,6 +15,8 @@ from typing import Any, Protocol
 from tqdm import tqdm
 
 from afterstate_rl.distributed.interrupts import RunInterrupted, StopRequests
+from afterstate_rl.distributed.checkpoint import list_checkpoints
+from afterstate_rl.distributed.storage import StorageError
 
 POSTFIX_EVERY_S = 1.0  # progress-bar statistics at most this often
 
@@ -36,8 +38,26 @@ class Phases(Protocol):
     def stop(self, failed: bool) -> None: ...  # after the loop, however it ended (the Ray actors)
 
 
+def _push(runtime: Any) -> None:
+    """Mirror the run folder to its store (`runtime.store`, distributed.storage), if it has one.
+    A store that fails stops the run here, right after a checkpoint: StorageError says where the
+    local copy is and how to go on."""
+    store = getattr(runtime, "store", None)
+    if store is None:
+        return
+    try:
+        store.push()
+    except StorageError as exc:
+        newest = list_checkpoints(runtime.run_dir)[-1:]
+        raise StorageError(f"{exc}. The run stopped at env step {runtime.env_step}; its local copy {runtime.run_dir} holds "
+                           f"everything written so far (newest checkpoint {newest[0].name if newest else 'none'}, and the "
+                           f"replay's log): continue with --resume {store.uri} once the store answers (the newer local copy "
+                           f"is used and pushed), or with --resume {runtime.run_dir} here") from None
+
+
 def run_loop(runtime: Any) -> dict[str, Any]:
-    """Run `runtime` (a `Phases`) to its total_steps; its last metrics row."""
+    """Run `runtime` (a `Phases`) to its total_steps; its last metrics row. With a run store,
+    the folder is pushed to it after the start, after every checkpoint and at the end."""
     rt = runtime.config.runtime
     bar = runtime.bar = tqdm(total=rt.total_steps, initial=runtime.env_step, unit="step", disable=not rt.progress, dynamic_ncols=True)
     started, failed, last_postfix = False, True, 0.0
@@ -45,6 +65,7 @@ def run_loop(runtime: Any) -> dict[str, Any]:
         try:
             runtime.start()
             started = True
+            _push(runtime)
             while True:
                 if stop.requested:  # between two phases: the agent and replay are whole
                     raise RunInterrupted(stop.requested, runtime.env_step, runtime.run_dir, runtime.save())
@@ -60,6 +81,7 @@ def run_loop(runtime: Any) -> dict[str, Any]:
                     runtime.log(due.evaluate)
                 if due.checkpoint:
                     runtime.save(states)
+                    _push(runtime)
                 if rt.progress and runtime.metrics.rows and time.perf_counter() - last_postfix > POSTFIX_EVERY_S:
                     bar.set_postfix(_postfix(runtime.metrics.rows[-1], runtime.last_eval), refresh=False)
                     last_postfix = time.perf_counter()
@@ -74,7 +96,11 @@ def run_loop(runtime: Any) -> dict[str, Any]:
                 runtime.stop(failed)
             bar.close()
             runtime.metrics.close()
-            runtime.lock.release()
+            try:
+                if started and not failed:  # a failed run's newest checkpoint was pushed when it was written
+                    _push(runtime)  # the last rows and the final (or interrupted run's) checkpoint
+            finally:
+                runtime.lock.release()
     return runtime.metrics.rows[-1] if runtime.metrics.rows else {}
 
 
