@@ -56,6 +56,8 @@ docker:
     # initialization_commands below, owned by the ssh user = the image's uid 1000).
     - -v /home/ubuntu/afterstate-runs:/app/runs
     - -v /home/ubuntu/afterstate-data:/app/data
+    # The local copy of a run whose --run-dir is a store URI (s3://...): on the node's disk too.
+    - -e AFTERSTATE_STAGING=/app/runs/.staging
 
 head_node_type: head.cpu
 
@@ -66,6 +68,10 @@ available_node_types:
     resources: {"CPU": 2}
     node_config:
       InstanceType: m6i.2xlarge
+      # The driver on the head mirrors `--run-dir s3://bucket/prefix` runs to S3: give the head an
+      # instance profile allowed s3:ListBucket, GetObject, PutObject and DeleteObject on that
+      # bucket (credentials come from the role, never from this file or the run folder).
+      # IamInstanceProfile: {Name: afterstate-rl-runs}
       BlockDeviceMappings:
         - DeviceName: /dev/sda1
           Ebs:

@@ -1,0 +1,229 @@
+"""A sizing model of a PaintGym run on the Ray runtime: each component's cost per unit of work,
+measured here, and what they predict for a cluster.
+
+Measured, one thread each, at a preset's canvas size (`--preset`, 64² CPU or the paper's 128²):
+- env worker: env steps/s of one EnvWorker's collector (its envs and its actor's forward pass),
+  for each number of workers (num_envs split over them);
+- replay actor: CPU seconds per inserted transition (with and without the write-ahead log) and per
+  sampled batch;
+- weight broadcast: bytes of the actor's weights and seconds per publication (one `ray.put` and
+  one fetch);
+- driver: seconds of one stats round trip to an actor (the driver polls every worker's, the
+  replay's and the learners' every POLL_S);
+- learners: seconds per policy update and per model update (CPU here; `--gpu-update-s` gives a
+  GPU learner's, e.g. from benchmarks.paint.gpu: "not measured" otherwise).
+
+The model (`predict`): with u = updates_per_step, W env workers, C cores in all,
+    env workers supply        W · r_env                      env steps/s
+    the learners take at most 1 / (u · max(t_policy, t_model))   (each learner its own core or GPU)
+    the replay absorbs        1 / (c_insert + u · k · c_sample)   (k learners that sample)
+    the driver keeps up while W · t_poll < POLL_S
+    the cores hold            C / (1 / r_env + u · (t_policy + t_model) + c_insert + u · k · c_sample)
+                              (CPU learners only; a GPU learner's update costs its driver core ~0)
+and the run goes at the smallest of these (the rate limiter ties env steps to updates); that term
+is the first bottleneck. `python -m benchmarks.ray.sizing --cluster CPUS_PER_NODE NODES GPUS`
+prints the prediction for a cluster from the costs measured here.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from benchmarks.harness import finish, interleaved_medians, parse, parser, rate_of
+
+PRESETS = {"64": "configs/paint-synthetic.yaml", "128": "configs/paint-mnist.yaml"}
+POLL_S = 0.5  # the Ray runtime's driver poll period (distributed.ray_runtime.POLL_S)
+
+
+def _config(preset: str, tiny: bool, overrides: dict[str, Any]) -> Any:
+    from afterstate_rl.distributed import RunConfig
+    from afterstate_rl.distributed.config import read_yaml_config
+
+    flat = {**read_yaml_config(Path(PRESETS[preset])), **overrides}
+    if preset == "128":  # the paper's MNIST; the costs do not depend on the images: the synthetic set stands in
+        flat.update(dataset="synthetic", data_path=None)
+    if tiny:
+        flat.update(canvas_size=32, num_envs=4, batch_size=8, hidden_sizes=[32], encoder="small", buffer_size=2000)
+    return RunConfig.from_flat(flat)
+
+
+def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (1, 2, 4), overrides: dict | None = None) -> dict[str, Any]:
+    """Every component's cost for `preset`'s run; an env worker's rate for each number of
+    `workers` (num_envs split over them: fewer lanes each, a smaller batch per actor pass)."""
+    import ray
+
+    from afterstate_rl.distributed.ray_actors import WeightStore, to_cpu
+    from afterstate_rl.distributed.replay import make_replay
+    from afterstate_rl.distributed.replay_log import ChunkId, LoggedReplay, ReplayLog
+    from afterstate_rl.envs import task_kind
+    from afterstate_rl.learners import configure_torch, make_model_learner, make_policy, make_policy_learner
+
+    configure_torch(1)
+    base = _config(preset, tiny, overrides or {})
+    algo = base.algo
+    kind = task_kind(base.task, 0)
+    n, rounds = (2, 2) if tiny else (10, 3)
+    policy = make_policy(algo, kind.obs_shape, kind.act_dim, kind.spec)
+
+    # env worker: its envs and its actor, as EnvWorker.run collects (chunks of insert_chunk transitions)
+    env_rates, lanes_of = {}, {}
+    for w in workers:
+        config = base.replace(runtime="ray", num_workers=w)
+        lanes = lanes_of[str(w)] = config.envs_per_worker
+        collector = kind.collector(kind.make_vector(lanes, 0), 0)
+        steps = max(1, config.insert_chunk // lanes)
+        collector.collect(None, steps)
+        env_rates[str(w)] = interleaved_medians({"env": rate_of(lambda: collector.collect(policy.act, steps), steps * lanes)},
+                                                n, rounds)["env"]["median"]
+    rt = config.runtime
+
+    # replay actor: inserts (with and without the log) and samples
+    chunk = collector.collect(policy.act, steps)
+    results: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        capacity = max(rt.buffer_size // 10, 4 * len(chunk) * (n + 1) * rounds, algo.batch_size * 4)
+        plain = LoggedReplay(make_replay(kind.storage(lanes), capacity))
+        logged = LoggedReplay(make_replay(kind.storage(lanes), capacity), log=ReplayLog(Path(tmp) / "log"))
+        seq = {"plain": 0, "logged": 0}
+
+        def insert(name: str, replay: Any) -> None:
+            replay.insert(ChunkId(0, 0, seq[name]), chunk)
+            seq[name] += 1
+
+        inserts = interleaved_medians({"plain": rate_of(lambda: insert("plain", plain), len(chunk)),
+                                       "logged": rate_of(lambda: insert("logged", logged), len(chunk))}, n, rounds)
+        logged.log.close()
+        rng = np.random.default_rng(0)
+        k = rt.sample_batches
+        sample = interleaved_medians({"sample": rate_of(lambda: plain.buffer.sample(algo.batch_size, rng, k), k)}, n, rounds)
+        results["replay"] = {"insert_s_per_transition": 1 / inserts["plain"]["median"],
+                             "insert_s_per_transition_logged": 1 / inserts["logged"]["median"],
+                             "sample_s_per_batch": 1 / sample["sample"]["median"], "batch_size": algo.batch_size}
+
+        # learners: one update each on a sampled batch
+        policy_learner = make_policy_learner(algo, kind.obs_shape, kind.act_dim, kind.spec)
+        model_learner = make_model_learner(algo, kind.obs_shape, kind.act_dim, kind.spec)
+        batch = plain.buffer.sample(algo.batch_size, rng)
+        reward = kind.learned_reward()  # PaintGym's WGAN: its relabelling and its step are the policy learner's
+        step = (lambda: reward.train_with(policy_learner.update, batch)) if reward is not None else (lambda: policy_learner.update(batch))
+        contenders = {"policy": rate_of(step)}
+        if model_learner is not None:
+            contenders["model"] = rate_of(lambda: model_learner.update(batch))
+        heavy = base.task.canvas_size >= 128  # ResNet-18 at 128² on one CPU thread: seconds per update
+        updates = interleaved_medians(contenders, 1 if heavy else max(1, n // 2), 2 if heavy else rounds, warmup=1)
+        results["learners"] = {f"{role}_update_s": 1 / r["median"] for role, r in updates.items()}
+
+    # weight broadcast and the driver's poll: through Ray, in this process and one actor
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=2, include_dashboard=False)
+    try:
+        weights = to_cpu(policy.actor.state_dict())
+        nbytes = sum(t.numel() * t.element_size() for t in weights.values())
+        publish = interleaved_medians({"publish": rate_of(lambda: ray.get(ray.put(weights)))}, n, rounds, warmup=1)
+        store = WeightStore.remote()
+        poll = interleaved_medians({"poll": rate_of(lambda: ray.get(store.stats.remote()))}, n * 5, rounds, warmup=2)
+        ray.kill(store)
+    finally:
+        if started:
+            ray.shutdown()
+    results["broadcast"] = {"actor_bytes": nbytes, "publish_s": 1 / publish["publish"]["median"], "publish_every": rt.publish_every}
+    results["driver"] = {"poll_s_per_actor": 1 / poll["poll"]["median"], "poll_period_s": POLL_S}
+    results["env_worker"] = {"env_steps_per_s": env_rates, "lanes": lanes_of}
+    results["run"] = {"preset": PRESETS[preset], "canvas_size": config.task.canvas_size, "strokes_per_step": config.task.strokes_per_step,
+                      "updates_per_step": rt.updates_per_step, "batch_size": algo.batch_size, "encoder": algo.encoder,
+                      "learners_sampling": 2 if model_learner is not None else 1, "reward": config.task.reward}
+    return results
+
+
+def predict(costs: dict[str, Any], workers: int, cores: float, gpu_update_s: float | None = None,
+            replay_log: bool = True) -> dict[str, Any]:
+    """Env steps/s and updates/s the costs predict for `workers` env workers on `cores` cores in
+    all, and the first bottleneck. `gpu_update_s`: one GPU learner update (then the learners'
+    CPU costs drop out of the core budget)."""
+    u = costs["run"]["updates_per_step"]
+    k = costs["run"]["learners_sampling"]
+    learners = costs["learners"]
+    t_policy = gpu_update_s if gpu_update_s is not None else learners["policy_update_s"]
+    t_model = gpu_update_s if gpu_update_s is not None else learners.get("model_update_s", 0.0)
+    replay = costs["replay"]
+    c_insert = replay["insert_s_per_transition_logged" if replay_log else "insert_s_per_transition"]
+    c_sample = replay["sample_s_per_batch"]
+    rates = costs["env_worker"]["env_steps_per_s"]
+    r_env = rates[str(workers)] if str(workers) in rates else min(rates.values())  # a number not measured: the fewest lanes
+    per_step_cpu = 1 / r_env + c_insert + u * k * c_sample + (0.0 if gpu_update_s is not None else u * (t_policy + t_model))
+    bounds = {
+        "env workers": workers * r_env,
+        "learners": 1 / (u * max(t_policy, t_model)),
+        "replay actor": 1 / (c_insert + u * k * c_sample),
+        "cores": cores / per_step_cpu,
+    }
+    driver_workers = costs["driver"]["poll_period_s"] / costs["driver"]["poll_s_per_actor"] - 4  # the replay, the store, two learners
+    if workers > driver_workers:
+        bounds["driver"] = driver_workers / workers * min(bounds.values())
+    first = min(bounds, key=bounds.get)
+    rate = bounds[first]
+    return {"workers": workers, "cores": cores, "env_steps_per_s": rate, "updates_per_s": rate * u, "bottleneck": first,
+            "bounds": bounds, "workers_to_feed_learners": math.ceil(bounds["learners"] / r_env)}
+
+
+def measured_rates(preset: str, workers: tuple[int, ...], steps: int, tiny: bool, overrides: dict) -> dict[str, Any]:
+    """The Ray runtime's rates with each number of env workers (benchmarks.ray.throughput's runs)."""
+    from benchmarks.ray.throughput import local_and_ray
+
+    base = {**_config(preset, tiny, overrides).to_flat(), "total_steps": steps, "warmup_steps": min(1000, steps // 3),
+            "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": max(32, steps // 20), "checkpoint_interval": 10 * steps,
+            "progress": False, "runtime": "local"}
+    base = {k: v for k, v in base.items() if k not in _ray_only()}
+    with tempfile.TemporaryDirectory() as tmp:
+        return local_and_ray(base, Path(tmp), min(1000, steps // 3) + max(32, steps // 10), workers)
+
+
+def _ray_only() -> tuple[str, ...]:
+    from afterstate_rl.distributed.config import RAY_ONLY_KEYS
+
+    return RAY_ONLY_KEYS
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    p = parser(__doc__, json_default="benchmarks/results/ray_sizing.json")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="64", help="canvas size: 64 (paint-synthetic) or 128 (paint-mnist)")
+    p.add_argument("--reward", choices=["l2", "wgan"], default="l2")
+    p.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4], help="env workers to predict (and measure) for")
+    p.add_argument("--check", action="store_true", help="also run the Ray runtime with each --workers and compare")
+    p.add_argument("--steps", type=int, default=2400, help="with --check: env steps of each run")
+    p.add_argument("--cluster", type=float, nargs=3, metavar=("CPUS_PER_NODE", "NODES", "GPUS"),
+                   help="predict for this cluster instead of this machine")
+    p.add_argument("--gpu-update-s", type=float, help="seconds per GPU learner update (default: not measured: CPU learners)")
+    args = parse(p, argv, "benchmarks.ray.sizing")
+    overrides = {"reward": args.reward} if args.reward != "l2" else {}
+    costs = measure(args.preset, args.tiny, tuple(args.workers), overrides)
+    import os
+
+    cores = args.cluster[0] * args.cluster[1] if args.cluster else float(len(os.sched_getaffinity(0)))
+    gpu = args.gpu_update_s if (args.cluster is None or args.cluster[2] > 0) else None
+    predictions = {str(w): predict(costs, w, cores, gpu) for w in args.workers}
+    results: dict[str, Any] = {"costs": costs, "cores": cores, "gpu_update_s": gpu if gpu is not None else "not measured",
+                               "predicted": predictions}
+    for w, pr in predictions.items():
+        print(f"{w} env workers on {cores:g} cores: {pr['env_steps_per_s']:.1f} env steps/s, {pr['updates_per_s']:.2f} updates/s "
+              f"predicted; first bottleneck: {pr['bottleneck']}")
+    if args.check:
+        measured = measured_rates(args.preset, tuple(args.workers), args.steps if not args.tiny else 480, args.tiny, overrides)
+        results["measured"] = measured
+        for w in args.workers:
+            got, want = measured[f"ray_{w}_workers"]["env_steps_per_s"], predictions[str(w)]["env_steps_per_s"]
+            results["predicted"][str(w)]["measured_env_steps_per_s"] = got
+            results["predicted"][str(w)]["error"] = want / got - 1
+            print(f"{w} env workers: measured {got:.1f} env steps/s, predicted {want:.1f} ({want / got - 1:+.0%})")
+    return finish(args, results)
+
+
+if __name__ == "__main__":
+    main()
