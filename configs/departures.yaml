@@ -209,10 +209,10 @@ departures:
 
   - id: ant-observation
     paper: "D.2 sizes Ant's state at 27 dimensions (no contact forces)"
-    here: "Ant-v5 observes Gymnasium's default 105 dimensions, contact forces included"
-    why: "Gymnasium's v5 default; include_cfrc_ext_in_observation=False is not passed yet"
-    key: null
-    value: null
-    paper_value: null
+    here: "Ant-v5 observes Gymnasium's default 105 dimensions, contact forces included, unless env_kwargs says otherwise; the paper sweeps (configs/sweeps/mujoco-paper.yaml, mbpo-paper.yaml) pass the paper's 27"
+    why: "Gymnasium's v5 default"
+    key: env_kwargs
+    value: {}
+    paper_value: {include_cfrc_ext_in_observation: false}
     applies: {env: [Ant-v5]}
     measured: "not measured"

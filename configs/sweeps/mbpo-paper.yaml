@@ -4,8 +4,8 @@
 # CLUSTER: hours of GPU time per run. Per task, the original's budget (epochs of 1000 env steps) and
 # rollout-length schedule (mbpo/examples/config/mujoco/*.py; learners.mbpo.ROLLOUT_SCHEDULES):
 # Hopper 125 epochs, k 1 -> 15 over epochs 20 -> 100; Walker2d 300, k 1; HalfCheetah 400, k 1;
-# Ant 300, k 1 -> 25 over 20 -> 100. Not as the original: Ant-v5's observation keeps its contact
-# forces (the original truncated Ant's observation to 27 dimensions), and the envs are v5.
+# Ant 300, k 1 -> 25 over 20 -> 100, its observation cut to 27 dimensions as the original's (no
+# contact forces). Not as the original: the envs are v5.
 #   afterstate sweep configs/sweeps/mbpo-paper.yaml --address auto --out /app/runs/mbpo-paper
 #   afterstate report /app/runs/mbpo-paper --columns MBPO,MBPO-AS
 config: configs/mbpo-hopper.yaml
@@ -14,5 +14,5 @@ envs:
   Hopper-v5: {total_steps: 125000, rollout_schedule: [20, 100, 1, 15]}
   Walker2d-v5: {total_steps: 300000, rollout_schedule: [20, 150, 1, 1]}
   HalfCheetah-v5: {total_steps: 400000, rollout_schedule: [20, 150, 1, 1]}
-  Ant-v5: {total_steps: 300000, rollout_schedule: [20, 100, 1, 25]}
+  Ant-v5: {total_steps: 300000, rollout_schedule: [20, 100, 1, 25], env_kwargs: {include_cfrc_ext_in_observation: false}}
 seeds: 3

@@ -3,5 +3,13 @@
 #   afterstate sweep configs/sweeps/mujoco-paper.yaml --address auto --out /app/runs/mujoco-paper
 config: configs/mujoco-paper.yaml
 algos: [sac, as-sac, as-sac-ar, td3, as-td3]
-envs: [Ant-v5, HalfCheetah-v5, Hopper-v5, Humanoid-v5, Pusher-v5, Reacher-v5, Swimmer-v5, Walker2d-v5]
+envs:
+  Ant-v5: {env_kwargs: {include_cfrc_ext_in_observation: false}}  # D.2's 27 dimensions, no contact forces
+  HalfCheetah-v5:
+  Hopper-v5:
+  Humanoid-v5:
+  Pusher-v5:
+  Reacher-v5:
+  Swimmer-v5:
+  Walker2d-v5:
 seeds: 5
