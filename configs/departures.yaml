@@ -37,7 +37,7 @@ departures:
     value: known
     paper_value: value
     applies: {algo: [as-sac, as-td3, as-ddpg, mbpo-as]}
-    measured: "not measured (the Walker2d/Hopper known-vs-value ablation is not run)"
+    measured: "Hopper-v5, CPU budget, 3 seeds: known 1708 ± 556, learned 2102 ± 984, value (the paper's) 737 ± 161 final return (docs/benchmarks/mujoco.md, Imagined termination); Walker2d not measured yet"
 
   - id: delta-state-dynamics
     paper: "D.2: the dynamics model is an autoencoder that reconstructs the next state s₁ (decoder output = state size), MSE"
