@@ -1,6 +1,6 @@
 # MBPO on Hopper-v5, a CPU CUT of configs/mbpo-hopper.yaml (the original settings, for a GPU) for
 # a 2-core machine: the question is sample efficiency, so env steps and the model stay as the
-# original's and the work per env step is cut. benchmarks/mbpo.py measured the parts on one
+# original's and the work per env step is cut. benchmarks/speed/mbpo.py measured the parts on one
 # thread of a loaded 2-core box: SAC ~70 updates/s (mbpo) and ~30/s (mbpo-as), one model-fit
 # epoch ~0.16 s per 1000 training rows, rollouts ~25K transitions/s.
 #   afterstate train --config configs/mbpo-hopper-cpu.yaml [--algo mbpo-as | --algo mbpo-as-ar]

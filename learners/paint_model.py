@@ -12,7 +12,7 @@ State planes (B, 7, H, W): canvas C, target I, step plane (envs.paint.observatio
     shuffle, grow the map to one opacity A per stroke (sigmoids) at full resolution. The strokes
     of a step are composited in order, as the env paints them. No convolution runs at full
     resolution and nothing of the canvas passes through a layer.
-  "full" (the first decoder, kept as the reference for benchmarks/paint_model.py): a Linear
+  "full" (the first decoder, kept as the reference for benchmarks/paint/model.py): a Linear
     from (z, a) to the 8×-downsampled map, a convolution and three nearest-upsampling
     convolutions (64, 32, 16, 8 channels), then a 3×3 convolution that also sees C, to an
     opacity map A and a per-pixel colour map k.
@@ -25,7 +25,7 @@ State planes (B, 7, H, W): canvas C, target I, step plane (envs.paint.observatio
     pipeline used at test time, here the prior mean z = 0 that imagination decodes. The reason
     is the one they give: the recognition network q sees C₁, which prediction never has, and a
     decoder trained on q's samples alone predicts badly from the prior. Measured
-    (benchmarks/paint_model.py): with the ELBO alone z carries ~16 nats of the stroke, and the
+    (benchmarks/paint/model.py): with the ELBO alone z carries ~16 nats of the stroke, and the
     z = 0 prediction's held-out error stops falling at half the no-change error, while the
     posterior's reconstruction keeps improving; the hybrid objective halves that error.
   "elbo": BCE(Ĉ₁(z ~ q), C₁) + β·KL(q ‖ N(0, I)) alone, the earlier objective.
@@ -114,6 +114,11 @@ class PaintWorldModel(nn.Module):
         maps = self.output(torch.cat([self.decoder(hidden), canvas], 1))
         opacity, colour = torch.sigmoid(maps[:, :1]), torch.sigmoid(maps[:, 1:])
         return canvas * (1 - opacity) + opacity * colour
+
+    def decode(self, z: torch.Tensor, canvas: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The next canvas Ĉ₁ decoded from a latent z of one's choosing (the posterior mean, say):
+        what `next_obs` computes at z = 0."""
+        return self._decode(z, canvas, action)
 
     def _next_planes(self, obs: torch.Tensor, canvas: torch.Tensor) -> torch.Tensor:
         return next_planes(obs, canvas, self.episode_steps)

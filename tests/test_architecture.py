@@ -5,7 +5,10 @@
   distributed, learners and envs (so envs never imports learners or distributed, and learners
   never imports distributed);
 - nothing but `python -m afterstate_rl` (afterstate_rl/__main__.py) imports the CLI: not envs,
-  learners, distributed, the afterstate_rl package itself, nor benchmarks/.
+  learners, distributed, the afterstate_rl package itself, nor benchmarks/;
+- benchmarks/ is a package (`python -m benchmarks.<topic>.<script>`) on top of everything: it
+  imports only itself, envs, learners and distributed, nothing of ours imports it, and it reaches
+  into no private name of ours (no `obj._x`, no `from ... import _x`).
 
 Every import in a file counts, function-level (lazy) imports included: a lazy import hides a
 cycle from Python at import time, not from the design.
@@ -33,6 +36,9 @@ LAYERS = {  # the folder's modules -> the packages (and their subpackages) they 
     "afterstate_rl.learners": {"afterstate_rl.learners", "afterstate_rl.envs"},
     "afterstate_rl.distributed": {"afterstate_rl.distributed", "afterstate_rl.learners", "afterstate_rl.envs"},
 }
+BENCHMARKS = {"benchmarks": "benchmarks"}  # not installed: run from the repository root
+BENCHMARKS_MAY_IMPORT = {"benchmarks", "afterstate_rl.envs", "afterstate_rl.learners", "afterstate_rl.distributed"}
+PRIVATE_ALLOWED = {"_dynamo"}  # torch._dynamo.disable: torch's, the one way to keep a call eager under torch.compile
 CLI = "afterstate_rl.cli"
 CLI_IMPORTERS = {"afterstate_rl.__main__"}
 
@@ -257,17 +263,54 @@ def test_layer_rules(layer, repo_graph):
     assert not bad, f"{layer} may import only {', '.join(sorted(LAYERS[layer]))}:\n" + "\n".join(f"    {e}" for e in bad)
 
 
-def test_nothing_imports_the_cli(repo_graph):
-    modules, graph = repo_graph
+@pytest.fixture(scope="module")
+def full_graph():
+    """The package's modules and benchmarks/'s, in one graph."""
+    return import_graph(ROOT, {**ROOTS, **BENCHMARKS})
+
+
+def test_nothing_imports_the_cli(full_graph):
+    modules, graph = full_graph
     bad = cli_violations(graph)
-    for path in sorted((ROOT / "benchmarks").rglob("*.py")):  # scripts, not modules of ours
-        script = Module(f"benchmarks.{path.stem}", path, False)
-        bad += cli_violations({script.name: module_edges(script, modules, ROOT)})
+    for name, module in modules.items():
+        if not name.startswith("benchmarks"):
+            continue
         # importlib.import_module("afterstate_rl.cli"), ["python", "-m", "afterstate_rl.cli"], ...
-        bad += [Edge(script.name, CLI, str(path.relative_to(ROOT)), n.lineno, repr(n.value))
-                for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, ast.Constant) and isinstance(n.value, str)
+        bad += [Edge(name, CLI, str(module.path.relative_to(ROOT)), n.lineno, repr(n.value))
+                for n in ast.walk(ast.parse(module.path.read_text())) if isinstance(n, ast.Constant) and isinstance(n.value, str)
                 and (n.value == CLI or n.value.startswith(CLI + "."))]
     assert not bad, "only afterstate_rl/__main__.py may import the CLI:\n" + "\n".join(f"    {e}" for e in bad)
+
+
+def test_benchmarks_are_a_package_on_top(full_graph):
+    modules, graph = full_graph
+    scripts = [n for n in modules if n.startswith("benchmarks.")]
+    assert "benchmarks.harness" in scripts and any(n.count(".") == 2 for n in scripts), "benchmarks/ moved: this test reads nothing"
+    assert not [p for p in (ROOT / "benchmarks").rglob("*.py") if not (p.parent / "__init__.py").exists()], "a folder of benchmarks/ without __init__.py"
+    bad = layer_violations(graph, "benchmarks", BENCHMARKS_MAY_IMPORT)
+    bad += [e for name, edges in graph.items() if not name.startswith("benchmarks") for e in edges if e.target.startswith("benchmarks")]
+    assert not bad, "benchmarks may import only " + ", ".join(sorted(BENCHMARKS_MAY_IMPORT)) + ", and nothing imports them:\n" + \
+        "\n".join(f"    {e}" for e in bad)
+    cycles = find_cycles(graph)
+    assert not cycles, "\n".join(describe(c) for c in cycles)
+
+
+def private_uses(path: Path, root: Path = ROOT) -> list[str]:
+    """`x._name` attributes and `from ... import _name` of a file (dunders are not private)."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = [node.attr] if isinstance(node, ast.Attribute) else [a.name for a in node.names] if isinstance(node, ast.ImportFrom) else []
+        found += [f"{path.relative_to(root)}:{node.lineno}: {n}" for n in names
+                  if n.startswith("_") and not (n.startswith("__") and n.endswith("__")) and n not in PRIVATE_ALLOWED]
+    return found
+
+
+def test_benchmarks_use_public_names_only(tmp_path):
+    bad = [use for path in sorted((ROOT / "benchmarks").rglob("*.py")) for use in private_uses(path)]
+    assert not bad, "benchmarks reach into private names:\n" + "\n".join(f"    {b}" for b in bad)
+    probe = tmp_path / "probe.py"  # the check itself sees both forms
+    probe.write_text("from m import _hidden\nx = agent._update\ny = torch._dynamo\nz = a.__class__\n")
+    assert sorted(u.rsplit(": ", 1)[1] for u in private_uses(probe, tmp_path)) == ["_hidden", "_update"]
 
 
 # --- the graph builder and cycle finder themselves, on a synthetic tree ------------------------

@@ -349,7 +349,7 @@ def test_hybrid_cvae_loss_is_the_elbo_plus_the_reconstruction_of_what_imaginatio
 
 def test_hybrid_cvae_predicts_the_next_canvas_better_than_the_elbo_alone():
     """With the ELBO alone the decoder learns to read the stroke from z, which prediction (z = 0)
-    does not have; the hybrid objective trains the prediction itself (benchmarks/paint_model.py)."""
+    does not have; the hybrid objective trains the prediction itself (benchmarks/paint/model.py)."""
     from afterstate_rl.distributed import make_replay
     from afterstate_rl.envs import task_kind
     from afterstate_rl.learners.model_learner import ModelLearner

@@ -8,44 +8,46 @@ of random-policy transitions. The phases: sampling (replay → batch tensors), t
 and the model update. Beside them: the whole `Agent.update` timed in one loop, and the share of
 its wall time that no aten operator accounts for in torch.profiler (Python and dispatch overhead).
 
-    python benchmarks/update_profile.py [--updates 300] [--json benchmarks/results/update_profile.json]
+    python -m benchmarks.speed.update_profile [--updates 300] [--json benchmarks/results/update_profile.json]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from collections import defaultdict
 from contextlib import contextmanager
 
 import numpy as np
-import torch
-from throughput import BATCH, HIDDEN, TASK, agent_and_replay, random_transitions
-
-from afterstate_rl.learners import losses
+from afterstate_rl.learners import configure_torch, losses
 from afterstate_rl.learners.optim import polyak
+
+from benchmarks.harness import finish, parse, parser, rate_of
+from benchmarks.speed.throughput import (
+    BATCH,
+    HIDDEN,
+    TASK,
+    agent_and_replay,
+    random_transitions,
+)
 
 ALGOS = ("sac", "td3", "ddpg", "as-sac", "as-sac-ar", "as-td3", "as-ddpg")
 
 
-def profile(algo: str, data: dict, updates: int) -> dict:
+def profile(algo: str, data: dict, updates: int, profiled: int = 50) -> dict:
     agent, replay = agent_and_replay(algo, data)
     rng = np.random.default_rng(0)
     policy, model = agent.policy_learner, agent.model_learner
     for _ in range(20):
         agent.update(replay.sample(BATCH, rng).to("cpu"))
 
-    start = time.perf_counter()
-    for _ in range(updates):
-        agent.update(replay.sample(BATCH, rng).to("cpu"))
-    whole = (time.perf_counter() - start) / updates
+    whole = 1.0 / rate_of(lambda: agent.update(replay.sample(BATCH, rng).to("cpu")))(updates)
 
-    from torch.profiler import ProfilerActivity, profile as torch_profile
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
 
     with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
         start = time.perf_counter()
-        for _ in range(50):
+        for _ in range(profiled):
             agent.update(replay.sample(BATCH, rng).to("cpu"))
         profiled_wall = time.perf_counter() - start
     # Self CPU time of every aten operator: the time spent computing rather than in Python and dispatch.
@@ -94,28 +96,25 @@ def profile(algo: str, data: dict, updates: int) -> dict:
             "overhead_share": max(0.0, 1.0 - aten / profiled_wall)}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--updates", type=int, default=300)
-    parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
-    parser.add_argument("--json")
-    args = parser.parse_args()
-    from afterstate_rl.learners import configure_torch
-
+def main(argv: list[str] | None = None) -> dict:
+    p = parser(__doc__)
+    p.add_argument("--updates", type=int, default=300)
+    p.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
+    args = parse(p, argv, __spec__.name)
+    if args.tiny:
+        args.updates, args.algos = 3, ["sac", "as-sac"]
     configure_torch(1)
-    data = random_transitions(20_000)
-    results = {"date": time.strftime("%Y-%m-%d"), "task": TASK, "batch": BATCH, "hidden": list(HIDDEN), "threads": 1, "algos": {}}
+    data = random_transitions(600 if args.tiny else 20_000, envs=2 if args.tiny else 16)
+    results = {"task": TASK, "batch": BATCH, "hidden": list(HIDDEN), "threads": 1, "tiny": args.tiny, "algos": {}}
     for algo in args.algos:
-        r = profile(algo, data, args.updates)
+        r = profile(algo, data, args.updates, profiled=3 if args.tiny else 50)
         results["algos"][algo] = r
         total = sum(r["phases_s"].values())
         print(f"{algo}: {r['updates_per_s']:.1f} updates/s ({r['whole_update_s'] * 1e3:.2f} ms); "
               f"not in aten operators (Python, dispatch): {r['overhead_share']:.0%}")
         for name, seconds in r["phases_s"].items():
             print(f"  {name:34s} {seconds * 1e3:6.2f} ms  {seconds / total:5.1%}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
+    return finish(args, results)
 
 
 if __name__ == "__main__":

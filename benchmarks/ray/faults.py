@@ -7,12 +7,12 @@ once before the first scheduled checkpoint and once right after a resume. Every 
 whether the run finished, transitions lost, learner updates lost, duplicate transitions in the
 final replay, and whether a counter of the metrics ever went back.
 
-    python benchmarks/faults.py --json benchmarks/results/faults.json
+    python -m benchmarks.ray.faults --json benchmarks/results/faults.json
+    python -m benchmarks.ray.faults --tiny --json /tmp/f.json   # the smoke test: the replay killed once
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
@@ -24,10 +24,11 @@ import time
 from pathlib import Path
 
 import pyarrow.parquet as pq
-
 from afterstate_rl.distributed import RunConfig
 from afterstate_rl.distributed.checkpoint import list_checkpoints
 from afterstate_rl.distributed.replay import ReplayBuffer
+
+from benchmarks.harness import finish, parse, parser
 
 BASE = {"algo": "as-sac", "runtime": "ray", "num_envs": 2, "num_workers": 2, "chunk_size": 32, "sample_batches": 2,
         "publish_every": 20, "warmup_steps": 200, "batch_size": 64, "hidden_sizes": [64, 64], "model_hidden": 64,
@@ -63,8 +64,8 @@ def outcome(run: Path, total: int) -> dict:
     went_back = [k for k in ("env_step", "replay_size", "policy_updates", "model_updates")
                  if [r[k] for r in rows if r.get(k) is not None] != sorted(r[k] for r in rows if r.get(k) is not None)]
     buffer = ReplayBuffer.load(list_checkpoints(run)[-1] / "replay.arrow")
-    n = len(buffer)
-    stored = [tuple(o) + tuple(a) for o, a in zip(buffer._data["obs"][:n].tolist(), buffer._data["action"][:n].tolist())]
+    rows = buffer.contents()
+    stored = [tuple(o) + tuple(a) for o, a in zip(rows["obs"].tolist(), rows["action"].tolist())]
     return {"finished": rows[-1]["env_step"] >= total, "env_step": rows[-1]["env_step"],
             "duplicates": len(stored) - len(set(stored)), "counters_went_back": went_back or None}
 
@@ -131,11 +132,13 @@ def kill_driver(cluster, when: str, workdir: Path) -> dict:
             "restored_from_log": event["restored_from_log"]}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--json", type=Path, default=Path("benchmarks/results/faults.json"))
-    parser.add_argument("--targets", nargs="*", default=list(TARGETS))
-    args = parser.parse_args()
+def main(argv: list[str] | None = None) -> dict:
+    p = parser(__doc__, json_default="benchmarks/results/faults.json")
+    p.add_argument("--targets", nargs="*", default=list(TARGETS))
+    p.add_argument("--when", nargs="*", default=["before first checkpoint", "after resume"], choices=["before first checkpoint", "after resume"])
+    args = parse(p, argv, __spec__.name)
+    if args.tiny:
+        args.targets, args.when = ["replay"], ["before first checkpoint"]
     import ray
     from ray.cluster_utils import Cluster
 
@@ -148,7 +151,7 @@ def main() -> None:
     try:
         with tempfile.TemporaryDirectory() as tmp:
             for target in args.targets:
-                for when in ("before first checkpoint", "after resume"):
+                for when in args.when:
                     started = time.perf_counter()
                     try:
                         row = kill_driver(cluster, when, Path(tmp)) if target == "driver" else kill_actor(cluster, target, when, Path(tmp))
@@ -157,8 +160,7 @@ def main() -> None:
                     row = {"killed": target, "when": when, **row, "wall_s": round(time.perf_counter() - started, 1)}
                     print(json.dumps(row), flush=True)
                     results.append(row)
-                    args.json.parent.mkdir(parents=True, exist_ok=True)
-                    args.json.write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "cases": results}, indent=1))
+                    finish(args, {"tiny": args.tiny, "cases": results})  # after every case: a crash keeps the ones before
     finally:
         ray.shutdown()
         cluster.shutdown()
@@ -167,6 +169,7 @@ def main() -> None:
     for r in results:
         print(f"| {r['killed']} | {r['when']} | {r.get('finished')} | {r.get('transitions_lost')} | {r.get('updates_lost')} | "
               f"{r.get('duplicates')} | {r.get('counters_went_back') or 'no'} |")
+    return finish(args, {"tiny": args.tiny, "cases": results})
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Where one PaintGym AS-DDPG update's time goes: one thread, 64×64, batch 32, configs/paint-synthetic.yaml.
 
-Fills a canvas replay with random strokes, then times (best of --repeats rounds of --n calls, after
-warm-up) the whole `Agent.update`, the model update (cVAE ELBO step), the policy update (critic +
+Fills a canvas replay with random strokes, then times (median of --repeats interleaved rounds of
+--n calls, after warm-up; the figures of 2026-12-16 took the best round) the whole `Agent.update`, the model update (cVAE ELBO step), the policy update (critic +
 actor + targets) and their parts, on the same batch. `--set` changes preset keys (e.g.
 model_maps=full, the first decoder), so variants are measured in one process, side by side.
 Under `fp32_precision` (e.g. autocast-bf16) only the whole, model and policy updates run at that
@@ -9,28 +9,34 @@ precision: the finer parts call the learner's pieces directly, in float32.
 
 Beside the times, the floating-point work of one whole update (torch.utils.flop_counter: the
 convolutions, their backward passes and the matmuls) and the rate of a 2048×2048 float32 matmul
-on the same thread: the update's work divided by that rate is what the update would take if
+on the same thread (`benchmarks.harness.sgemm_gflops`): the update's work divided by that rate is what the update would take if
 every operator ran at this core's matmul speed, a floor no exact float32 change can beat.
 
-    python benchmarks/paint_update.py --json benchmarks/results/paint_update.json
-    python benchmarks/paint_update.py --set model_maps=full
+    python -m benchmarks.paint.update --json benchmarks/results/paint_update.json
+    python -m benchmarks.paint.update --set model_maps=full
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 import yaml
 
+from benchmarks.harness import (
+    finish,
+    interleaved_medians,
+    parse,
+    parser,
+    rate_of,
+    sgemm_gflops,
+)
+
 PRESET = "configs/paint-synthetic.yaml"
 
 
-def timings(overrides: dict[str, str], n: int, repeats: int) -> dict[str, float]:
+def timings(overrides: dict[str, str], n: int, repeats: int, steps: int = 40) -> dict[str, float]:
     from afterstate_rl.distributed import RunConfig, make_replay
     from afterstate_rl.distributed.config import flatten_yaml
     from afterstate_rl.envs import task_kind
@@ -40,7 +46,7 @@ def timings(overrides: dict[str, str], n: int, repeats: int) -> dict[str, float]
     flat.update(overrides)
     config = RunConfig.from_flat(flat)
     kind = task_kind(config.task)
-    chunk = kind.collector(kind.make_vector(16, 0), 0).collect(None, 40)
+    chunk = kind.collector(kind.make_vector(16, 0), 0).collect(None, steps)
     replay = make_replay(kind.storage(16), len(chunk))
     replay.add(chunk)
     torch.manual_seed(0)
@@ -85,46 +91,30 @@ def timings(overrides: dict[str, str], n: int, repeats: int) -> dict[str, float]
     with FlopCounterMode(display=False) as counter:
         agent.update(batch)
     result = {"gflop per whole update": counter.get_total_flops() / 1e9}
-    for name, fn in parts.items():
-        fn()
-        best = float("inf")
-        for _ in range(repeats):
-            start = time.perf_counter()
-            for _ in range(n):
-                fn()
-            best = min(best, (time.perf_counter() - start) / n)
-        result[name] = best
+    rates = interleaved_medians({name: rate_of(fn) for name, fn in parts.items()}, n, repeats, warmup=1)
+    result.update({name: 1.0 / r["median"] for name, r in rates.items()})  # seconds per call
     return result
 
 
-def sgemm_gflops(side: int = 2048, calls: int = 10) -> float:
-    """GFLOP/s of a float32 side × side matmul, best of 3 rounds of `calls`."""
-    a, b = torch.randn(side, side), torch.randn(side, side)
-    a @ b
-    best = float("inf")
-    for _ in range(3):
-        start = time.perf_counter()
-        for _ in range(calls):
-            a @ b
-        best = min(best, (time.perf_counter() - start) / calls)
-    return 2 * side**3 / best / 1e9
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", action="append")
-    parser.add_argument("--n", type=int, default=10)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--json", type=Path)
-    args = parser.parse_args()
+def main(argv: list[str] | None = None) -> dict:
+    p = parser(__doc__)
+    p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", action="append")
+    p.add_argument("--n", type=int, default=10)
+    p.add_argument("--repeats", type=int, default=3)
+    args = parse(p, argv, __spec__.name)
     from afterstate_rl.learners import configure_torch
 
     configure_torch(1)
-    variants = [dict(item.split("=", 1) for item in group) for group in (args.set or [[]])]
-    results = {"date": time.strftime("%Y-%m-%d"), "threads": 1, "sgemm_gflops": sgemm_gflops(), "variants": []}
-    print(f"float32 matmul 2048x2048 on this thread: {results['sgemm_gflops']:.0f} GFLOP/s")
+    groups = args.set or [[]]
+    steps, sgemm = 40, (2048, 10)
+    if args.tiny:  # 32×32 canvases, one call of each part
+        args.n, args.repeats, steps, sgemm = 1, 1, 4, (256, 10)
+        groups = [["canvas_size=32", "num_envs=4", *group] for group in groups]
+    variants = [dict(item.split("=", 1) for item in group) for group in groups]
+    results = {"threads": 1, "tiny": args.tiny, "sgemm_side": sgemm[0], "sgemm_gflops": sgemm_gflops(*sgemm), "variants": []}
+    print(f"float32 matmul {sgemm[0]}x{sgemm[0]} on this thread: {results['sgemm_gflops']:.0f} GFLOP/s")
     for overrides in variants:
-        parts = timings(overrides, args.n, args.repeats)
+        parts = timings(overrides, args.n, args.repeats, steps)
         results["variants"].append({"overrides": overrides, "seconds": parts})
         print(f"overrides {overrides or 'none (the preset)'}")
         gflop = parts.pop("gflop per whole update")
@@ -135,8 +125,7 @@ def main() -> None:
         results["variants"][-1].update(gflop_per_update=gflop, achieved_gflops=gflop / whole, floor_s_at_sgemm_rate=floor)
         print(f"  work: {gflop:.2f} GFLOP per whole update, {gflop / whole:.0f} GFLOP/s achieved; "
               f"at the matmul rate it would take {floor:.3f} s")
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=1))
+    return finish(args, results)
 
 
 if __name__ == "__main__":

@@ -7,11 +7,11 @@ the figure of merit is the final canvas's L2 relative to the blank canvas's, L_T
 better; 1 = no better than a blank canvas), mean ± std over seeds of the last evaluation. The
 last Fig. 3 grid of each run is copied next to its result.
 
-    python benchmarks/paint_learning.py --seeds 3 --jobs 2 --steps 16000
-    python benchmarks/paint_learning.py --report      # the table, and OUT/curves.png (mean ± std band over seeds)
-    python benchmarks/paint_learning.py --small --seeds 3 --steps 4000 --variants as-ddpg ddpg as-ddpg-gt \
+    python -m benchmarks.learning.paint --seeds 3 --jobs 2 --steps 16000
+    python -m benchmarks.learning.paint --report      # the table, and OUT/curves.png (mean ± std band over seeds)
+    python -m benchmarks.learning.paint --small --seeds 3 --steps 4000 --variants as-ddpg ddpg as-ddpg-gt \
         --out benchmarks/results/paint_learning_small
-    python benchmarks/paint_learning.py --small --seeds 1 --variants as-ddpg-gt --set gamma=0.9 --out /tmp/probe
+    python -m benchmarks.learning.paint --small --seeds 1 --variants as-ddpg-gt --set gamma=0.9 --out /tmp/probe
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sweep import missing_runs, run_all, sweep_parser
+
+from benchmarks.learning.sweep import missing_runs, run_all, sweep_parser
 
 PRESET = "configs/paint-synthetic.yaml"
 # --small: the same task cut down until a CPU can show learning in minutes: 32×32 canvases,
@@ -38,7 +39,6 @@ def run_config(variant: str, seed: int, out: str, steps: int, overrides: dict | 
     """The RunConfig of one run: the preset, the variant, then `overrides` (default: those saved in
     OUT/overrides.json by --small and --set)."""
     import yaml
-
     from afterstate_rl.distributed import RunConfig
     from afterstate_rl.distributed.config import flatten_yaml
 
@@ -55,7 +55,6 @@ def run_config(variant: str, seed: int, out: str, steps: int, overrides: dict | 
 def _job(args: tuple[str, int, str, int]) -> None:
     variant, seed, out, steps = args
     import torch
-
     from afterstate_rl.distributed import LocalRuntime
 
     torch.set_num_threads(1)

@@ -20,56 +20,57 @@
    original's model side (a fit every 250 env steps to early stopping, 100K rollout start
    states), where the fits are most of the work.
 
-    python benchmarks/ray_throughput.py [--steps 4000] [--json out.json]
-    python benchmarks/ray_throughput.py --paint [--steps 2400] [--paint-workers 1 2 4] [--json out.json]
-    python benchmarks/ray_throughput.py --mbpo [--steps 9000] [--algo mbpo] [--mbpo-model cut|original] [--json out.json]
+Rates are medians of interleaved rounds (`benchmarks.harness`); the figures up to 2026-12-16 were
+each one timed window of a few seconds.
+
+    python -m benchmarks.ray.throughput [--steps 4000] [--json out.json]
+    python -m benchmarks.ray.throughput --paint [--steps 2400] [--paint-workers 1 2 4] [--json out.json]
+    python -m benchmarks.ray.throughput --mbpo [--steps 9000] [--algo mbpo] [--mbpo-model cut|original] [--json out.json]
+    python -m benchmarks.ray.throughput --tiny --json /tmp/r.json   # the smoke test: every part, tiny
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import ray
 import torch
-
 from afterstate_rl.distributed import LocalRuntime, RunConfig, make_replay
 from afterstate_rl.distributed.ray_actors import EnvWorker, ReplayActor, WeightStore
 from afterstate_rl.distributed.ray_runtime import RayRuntime
 from afterstate_rl.envs import make_vector, task_kind
 from afterstate_rl.learners import Policy
 
+from benchmarks.harness import Contender, finish, interleaved_medians, parse, rate_of
+from benchmarks.harness import parser as harness_parser
+
 HALFCHEETAH = {"env": "HalfCheetah-v5", "algo": "as-sac", "num_envs": 16}
 PAINT_PRESET = "configs/paint-synthetic.yaml"
 MBPO_PRESET = "configs/mbpo-hopper-cpu.yaml"
 
 
-def _rate(fn, seconds: float) -> float:
-    """Calls of `fn` (each returning the transitions it moved) per second, over `seconds`."""
-    start, n = time.perf_counter(), 0
-    while time.perf_counter() - start < seconds:
-        n += fn()
-    return n / (time.perf_counter() - start)
+def pipelined(submit, per_call: int) -> Contender:
+    """A contender of Ray calls `submit()` kept two in flight, as env workers and learners keep them:
+    run(n) makes n calls and returns transitions/s."""
+
+    def run(n: int) -> float:
+        inflight, start = [], time.perf_counter()
+        for _ in range(n):
+            inflight.append(submit())
+            if len(inflight) >= 2:
+                ray.get(inflight.pop(0))
+        ray.get(inflight)
+        return n * per_call / (time.perf_counter() - start)
+
+    return run
 
 
-def _pipelined(submit, per_call: int, seconds: float) -> float:
-    """Transitions/s of Ray calls `submit()` kept two in flight."""
-    inflight, start, n = [], time.perf_counter(), 0
-    while time.perf_counter() - start < seconds:
-        inflight.append(submit())
-        if len(inflight) >= 2:
-            ray.get(inflight.pop(0))
-            n += per_call
-    ray.get(inflight)
-    return (n + per_call * len(inflight)) / (time.perf_counter() - start)
-
-
-def replay_rates(flat: dict, chunk_steps: int, batch: int = 256, batches: int = 8, seconds: float = 4.0) -> dict:
+def replay_rates(flat: dict, chunk_steps: int, batch: int = 256, batches: int = 8, calls: int = 200, rounds: int = 3) -> dict:
     """In-process and Ray insert/sample rates of the task's replay, chunks of real collected rows."""
     config = RunConfig.from_flat({**flat, "runtime": "ray", "samples_per_insert": 0, "num_workers": 1, "warmup_steps": 0,
                                   "batch_size": batch})
@@ -79,13 +80,10 @@ def replay_rates(flat: dict, chunk_steps: int, batch: int = 256, batches: int = 
     local = make_replay(kind.storage(config.envs_per_worker), config.runtime.buffer_size)
     rng = np.random.default_rng(0)
     out = {"chunk": len(chunk)}
-
-    def add() -> int:
-        local.add(chunk)
-        return len(chunk)
-
-    out["local_insert"] = _rate(add, seconds)
-    out["local_sample"] = _rate(lambda: (local.sample(batch, rng, batches), batch * batches)[1], seconds)
+    local_rates = interleaved_medians({"local_insert": rate_of(lambda: local.add(chunk), len(chunk)),
+                                       "local_sample": rate_of(lambda: local.sample(batch, rng, batches), batch * batches)},
+                                      calls, rounds, warmup=1)
+    out.update({k: v["median"] for k, v in local_rates.items()})
     chunk_ref = ray.put(chunk)  # put once, as an env worker's chunk is shipped
     for logged in (False, True):  # the write-ahead log's cost: the same inserts with and without it
         with tempfile.TemporaryDirectory() as tmp:
@@ -93,31 +91,26 @@ def replay_rates(flat: dict, chunk_steps: int, batch: int = 256, batches: int = 
             ray.get(actor.stats.remote())
             seq = iter(range(10**9))  # chunk ids: each insert a new chunk, as an env worker numbers them
             key = "ray_insert" if logged else "ray_insert_no_log"
-            out[key] = _pipelined(lambda: actor.insert.remote(chunk_ref, (0, 0, next(seq))), len(chunk), seconds)
+            runs = {key: pipelined(lambda: actor.insert.remote(chunk_ref, (0, 0, next(seq))), len(chunk))}
             if logged:
-                out["ray_sample"] = _pipelined(lambda: actor.sample.remote("policy", batch, batches), batch * batches, seconds)
+                runs["ray_sample"] = pipelined(lambda: actor.sample.remote("policy", batch, batches), batch * batches)
+            out.update({k: v["median"] for k, v in interleaved_medians(runs, calls, rounds, warmup=1).items()})
             ray.kill(actor)
     return out
 
 
-def raw_env_rate(vector_steps: int = 300) -> float:
+def collection_rates(vector_steps: int = 300) -> dict[str, float]:
+    """Env steps/s of the raw vector env (16 HalfCheetah envs, random actions) and of the local
+    runtime's collector (policy actions, into replay), interleaved."""
     env = make_vector("HalfCheetah-v5", 16, 0)
     env.reset(seed=0)
-    actions = np.random.default_rng(0).uniform(-1, 1, (vector_steps, 16, 6)).astype(np.float32)
-    start = time.perf_counter()
-    for a in actions:
-        env.step(a)
-    return vector_steps * 16 / (time.perf_counter() - start)
-
-
-def local_collector_rate(vector_steps: int = 300) -> float:
-    config = RunConfig.from_flat({**HALFCHEETAH, "warmup_steps": 0, "progress": False, "buffer_size": vector_steps * 16 + 1})
+    actions = np.random.default_rng(0).uniform(-1, 1, (16, 6)).astype(np.float32)
+    config = RunConfig.from_flat({**HALFCHEETAH, "warmup_steps": 0, "progress": False, "buffer_size": 2 * vector_steps * 16 + 1})
     with tempfile.TemporaryDirectory() as tmp:
         runtime = LocalRuntime(config, tmp)
-        start = time.perf_counter()
-        for _ in range(vector_steps):
-            runtime.collect(1)  # one vector step into replay, as the local loop does
-        return vector_steps * 16 / (time.perf_counter() - start)
+        runs = {"raw_env_steps_per_s": rate_of(lambda: env.step(actions), 16),
+                "local_collector_env_steps_per_s": rate_of(lambda: runtime.collect(1), 16)}  # one vector step into replay, as the local loop does
+        return {k: v["median"] for k, v in interleaved_medians(runs, vector_steps, 1).items()}
 
 
 def env_workers_rate(seconds: float = 8.0) -> dict:
@@ -173,11 +166,13 @@ def local_and_ray(base: dict, tmp: Path, after: int, workers: tuple[int, ...] = 
     return out
 
 
-def runtime_rates(steps: int) -> dict:
+def runtime_rates(steps: int, tiny: bool = False) -> dict:
     base = {**HALFCHEETAH, "total_steps": steps, "warmup_steps": 1000, "eval_interval": 10 * steps, "eval_episodes": 1,
             "eval_max_episode_steps": 10, "log_interval": 256, "checkpoint_interval": 10 * steps, "progress": False}
+    if tiny:
+        base.update(TINY_RUN)
     with tempfile.TemporaryDirectory() as tmp:
-        return local_and_ray(base, Path(tmp), 1500)
+        return local_and_ray(base, Path(tmp), 160 if tiny else 1500)
 
 
 def paint_rates(steps: int, workers: tuple[int, ...] = (2,)) -> dict:
@@ -185,6 +180,11 @@ def paint_rates(steps: int, workers: tuple[int, ...] = (2,)) -> dict:
             "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": 128, "checkpoint_interval": 10 * steps, "progress": False}
     with tempfile.TemporaryDirectory() as tmp:
         return local_and_ray(base, Path(tmp), 1200, workers)
+
+
+# --tiny: runs of a few hundred env steps with small networks (the smoke test; no figure comes from it).
+TINY_RUN = {"num_envs": 4, "warmup_steps": 64, "batch_size": 32, "hidden_sizes": [32, 32], "model_hidden": 32, "log_interval": 32,
+            "buffer_size": 5000}
 
 
 # --mbpo-model original: the original MBPO's model side (a fit every 250 env steps to early
@@ -202,7 +202,6 @@ def mbpo_rates(steps: int, algo: str, model_side: dict) -> dict:
 
 def _preset(path: str) -> dict:
     import yaml
-
     from afterstate_rl.distributed.config import flatten_yaml
 
     return flatten_yaml(yaml.safe_load(Path(path).read_text()), path)
@@ -213,10 +212,23 @@ def _fractions(r: dict) -> str:
     return ", ".join(f"{k.removesuffix('_fraction')} {r[k]:.2f}" for k in keys if r[k] is not None)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
+@contextmanager
+def ray_session(num_cpus: int, num_gpus: float = 0):
+    """Ray on this machine with `num_cpus` logical CPUs (and `num_gpus`), or the instance already up
+    (a test's); only one started here is shut down."""
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=num_cpus, num_gpus=num_gpus, include_dashboard=False)
+    try:
+        yield
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = harness_parser(__doc__)
     parser.add_argument("--steps", type=int, default=4000)
-    parser.add_argument("--json")
     parser.add_argument("--paint", action="store_true", help="only the PaintGym runtimes (4.)")
     parser.add_argument("--paint-workers", type=int, nargs="+", default=[2], metavar="N",
                         help="with --paint: the Ray runtime with each of these numbers of env workers")
@@ -225,33 +237,30 @@ def main() -> None:
     parser.add_argument("--algo", default="mbpo", choices=["mbpo", "mbpo-as"], help="with --mbpo: which of the two")
     parser.add_argument("--mbpo-model", default="cut", choices=["cut", "original"],
                         help="with --mbpo: the preset's model side, or the original's (a fit every 250 steps to early stopping, 100K rollouts)")
-    args = parser.parse_args()
+    args = parse(parser, argv, __spec__.name)
+    if args.tiny and (args.mbpo or args.paint):
+        parser.error("--tiny runs the default measurements (replay, collection, runtimes) only")
     if args.mbpo:
         torch.set_num_threads(1)
-        ray.init(num_cpus=2, include_dashboard=False)
         steps = args.steps if args.steps != parser.get_default("steps") else 9000
         model_side = ORIGINAL_MODEL_SIDE if args.mbpo_model == "original" else {}
-        result = {"date": time.strftime("%Y-%m-%d"), "preset": MBPO_PRESET, "algo": args.algo, "steps": steps, "model_side": model_side,
-                  "mbpo": mbpo_rates(steps, args.algo, model_side)}
-        ray.shutdown()
+        with ray_session(2):
+            result = {"preset": MBPO_PRESET, "algo": args.algo, "steps": steps, "model_side": model_side,
+                      "mbpo": mbpo_rates(steps, args.algo, model_side)}
         local, remote = result["mbpo"]["local"], result["mbpo"]["ray"]
         print(f"{args.algo} local: {local['env_steps_per_s']:.1f} env steps/s, {local['updates_per_s']:.1f} policy updates/s")
         print(f"{args.algo} ray, 1 env worker: {remote['env_steps_per_s']:.1f} env steps/s "
               f"({remote['env_steps_per_s'] / local['env_steps_per_s']:.2f}x local), {remote['updates_per_s']:.1f} policy updates/s "
               f"({remote['updates_per_s'] / local['updates_per_s']:.2f}x); fit lag mean {remote.get('model_fit_lag_env_steps_mean')} "
               f"max {remote.get('model_fit_lag_env_steps_max')} env steps; actors: {_fractions(remote)}")
-        if args.json:
-            Path(args.json).write_text(json.dumps(result, indent=2))
-        return
+        return finish(args, result)
     torch.set_num_threads(1)
     # Logical CPUs: env workers and the replay take 0.25 each, the two learners 0.5 each (ray_runtime).
     # Past 2 workers this oversubscribes the 2 cores of this machine, which is what it measures.
     logical_cpus = max(2, int(np.ceil(0.25 * (max(args.paint_workers) + 1) + 1.0))) if args.paint else 2
-    ray.init(num_cpus=logical_cpus, include_dashboard=False)
-    results: dict = {"date": time.strftime("%Y-%m-%d")}
+    with ray_session(logical_cpus):
+        results = measure(args)
     if args.paint:
-        results["paint"] = paint_rates(args.steps, tuple(args.paint_workers))
-        ray.shutdown()
         local = results["paint"]["local"]
         print(f"PaintGym local: {local['env_steps_per_s']:.1f} env steps/s, {local['updates_per_s']:.2f} policy updates/s")
         for n in args.paint_workers:
@@ -259,17 +268,6 @@ def main() -> None:
             print(f"PaintGym ray, {n} env workers: {remote['env_steps_per_s']:.1f} env steps/s "
                   f"({remote['env_steps_per_s'] / local['env_steps_per_s']:.2f}x local), {remote['updates_per_s']:.2f} policy "
                   f"updates/s ({remote['updates_per_s'] / local['updates_per_s']:.2f}x); ray actors: {_fractions(remote)}")
-    else:
-        paint = {"env": "afterstate_rl/PaintGym-v0", "canvas_size": 64, "num_envs": 16, "buffer_size": 50_000}
-        results["replay"] = {"humanoid": replay_rates({"env": "Humanoid-v5", "num_envs": 8, "buffer_size": 200_000}, 125),
-                             "paint64": replay_rates(paint, 16)}
-    if args.replay:
-        ray.shutdown()
-    elif not args.paint:
-        results["collection"] = {"raw_env_steps_per_s": raw_env_rate(), "local_collector_env_steps_per_s": local_collector_rate(),
-                                 "env_workers": env_workers_rate()}
-        results["runtimes"] = runtime_rates(args.steps)
-        ray.shutdown()
     if not args.paint:
         for name, r in results["replay"].items():
             print(f"replay {name} (chunks of {r['chunk']}): insert ray {r['ray_insert']:,.0f}/s (without its log "
@@ -287,8 +285,23 @@ def main() -> None:
         print(f"ray (limiter 1 update/step): {rt['ray']['env_steps_per_s']:.1f} env steps/s, {rt['ray']['updates_per_s']:.1f} policy "
               f"updates/s ({rt['ray']['updates_per_s'] / rt['local']['updates_per_s']:.2f}x local); actors: {_fractions(rt['ray'])}; "
               f"model lag mean {rt['ray'].get('model_lag_mean')}, max {rt['ray'].get('model_lag_max')}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2))
+    return finish(args, results)
+
+
+def measure(args) -> dict:
+    """What the flags ask for, on the Ray instance up now."""
+    results: dict = {"tiny": args.tiny}
+    if args.paint:
+        results["paint"] = paint_rates(args.steps, tuple(args.paint_workers))
+        return results
+    paint = {"env": "afterstate_rl/PaintGym-v0", "canvas_size": 32 if args.tiny else 64, "num_envs": 16, "buffer_size": 50_000}
+    sizes = {"calls": 3, "rounds": 1, "batch": 8, "batches": 2} if args.tiny else {"calls": 200, "rounds": 3}
+    results["replay"] = {"humanoid": replay_rates({"env": "Humanoid-v5", "num_envs": 8, "buffer_size": 200_000}, 4 if args.tiny else 125, **sizes),
+                         "paint64": replay_rates(paint, 2 if args.tiny else 16, **sizes)}
+    if not args.replay:
+        results["collection"] = {**collection_rates(10 if args.tiny else 300), "env_workers": env_workers_rate(1.0 if args.tiny else 8.0)}
+        results["runtimes"] = runtime_rates(400 if args.tiny else args.steps, args.tiny)
+    return results
 
 
 if __name__ == "__main__":

@@ -10,25 +10,21 @@ batch 32), and, at each quarter of the updates, on the held-out set:
   - the same error decoding the posterior mean (z from q, which sees the next canvas);
   - the posterior's KL to the prior, in nats: how much of the stroke z carries.
 
-    python benchmarks/paint_model.py --updates 2400 --json benchmarks/results/paint_model_objectives.json
-    python benchmarks/paint_model.py --variants full stroke --objectives elbo --updates 600
+    python -m benchmarks.paint.model --updates 2400 --json benchmarks/results/paint_model_objectives.json
+    python -m benchmarks.paint.model --variants full stroke --objectives elbo --updates 600
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import time
-from pathlib import Path
-
 import numpy as np
 import torch
-
 from afterstate_rl.distributed import RunConfig, make_replay
 from afterstate_rl.envs import task_kind
 from afterstate_rl.learners import configure_torch
 from afterstate_rl.learners.model_learner import ModelLearner
 from afterstate_rl.learners.paint_model import MAPS, OBJECTIVES, PaintWorldModel
+
+from benchmarks.harness import finish, parse, parser, rate_of
 
 
 @torch.no_grad()
@@ -38,32 +34,33 @@ def held_out_errors(model: PaintWorldModel, held) -> dict[str, float]:
     mean, log_var = model.posterior_params(canvas, next_canvas, held.action)
     return {
         "canvas_mse": float((model.next_obs(held.obs, held.action)[:, :3] - next_canvas).pow(2).mean()),
-        "posterior_mean_mse": float((model._decode(mean, canvas, held.action) - next_canvas).pow(2).mean()),
+        "posterior_mean_mse": float((model.decode(mean, canvas, held.action) - next_canvas).pow(2).mean()),
         "kl_nats": float(model.kl_to_prior(mean, log_var)),
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--updates", type=int, default=600)
-    parser.add_argument("--steps", type=int, default=250, help="vector steps of random strokes to collect (16 envs each)")
-    parser.add_argument("--variants", nargs="+", default=["stroke"], choices=list(MAPS))
-    parser.add_argument("--objectives", nargs="+", default=["elbo", "hybrid"], choices=list(OBJECTIVES))
-    parser.add_argument("--json", type=Path)
-    args = parser.parse_args()
+def main(argv: list[str] | None = None) -> dict:
+    p = parser(__doc__)
+    p.add_argument("--updates", type=int, default=600)
+    p.add_argument("--steps", type=int, default=250, help="vector steps of random strokes to collect (16 envs each)")
+    p.add_argument("--variants", nargs="+", default=["stroke"], choices=list(MAPS))
+    p.add_argument("--objectives", nargs="+", default=["elbo", "hybrid"], choices=list(OBJECTIVES))
+    args = parse(p, argv, __spec__.name)
+    canvas, held = 64, 512
+    if args.tiny:  # 32×32, 4 updates, 64 held out
+        canvas, held, args.updates, args.steps = 32, 64, 4, 8
     configure_torch(1)
-    config = RunConfig.from_flat({"env": "afterstate_rl/PaintGym-v0", "algo": "as-ddpg", "canvas_size": 64, "num_envs": 16,
+    config = RunConfig.from_flat({"env": "afterstate_rl/PaintGym-v0", "algo": "as-ddpg", "canvas_size": canvas, "num_envs": 16,
                                   "max_episode_steps": 50, "batch_size": 32, "buffer_size": 10_000, "action_penalty": 0.01})
     kind = task_kind(config.task)
     chunk = kind.collector(kind.make_vector(16, 0), 0).collect(None, args.steps)
     n = len(chunk)
-    held = 512
     train = make_replay(kind.storage(16), n)
     train.add(type(chunk)({k: v[: n - held] for k, v in chunk.rows.items()}, chunk.lanes, chunk.source))
     test = make_replay(kind.storage(16), held)
     test.add(type(chunk)({k: v[n - held:] for k, v in chunk.rows.items()}, chunk.lanes, chunk.source))
     held_batch = test.sample(held, np.random.default_rng(1)).to("cpu")
-    results = {"date": time.strftime("%Y-%m-%d"), "transitions": n, "held_out": held, "updates": args.updates, "variants": {}}
+    results = {"tiny": args.tiny, "canvas_size": canvas, "transitions": n, "held_out": held, "updates": args.updates, "variants": {}}
     unchanged = float((held_batch.obs[:, :3] - held_batch.next_obs[:, :3]).pow(2).mean())
     results["mse_of_predicting_no_change"] = unchanged
     for maps_at in args.variants:
@@ -76,16 +73,11 @@ def main() -> None:
             for quarter in range(4):
                 for _ in range((quarter + 1) * args.updates // 4 - quarter * args.updates // 4):
                     batch = train.sample(32, rng).to("cpu")  # one at a time: 2,400 batches of 64×64 planes would be 18 GB
-                    start = time.perf_counter()
-                    learner.update(batch)
-                    seconds += time.perf_counter() - start
+                    seconds += 1.0 / rate_of(lambda batch=batch: learner.update(batch))(1)
                 curve.append({"updates": learner.updates, **held_out_errors(model, held_batch)})
             with torch.no_grad():
                 obs32, act32 = held_batch.obs[:32], held_batch.action[:32]
-                start = time.perf_counter()
-                for _ in range(20):
-                    model.next_obs(obs32, act32)
-                imagine = (time.perf_counter() - start) / 20
+                imagine = 1.0 / rate_of(lambda: model.next_obs(obs32, act32))(20)  # seconds per imagination
             final = curve[-1]
             row = {"update_s": seconds / args.updates, "imagine_s": imagine, "held_out_canvas_mse": final["canvas_mse"],
                    "mse_of_predicting_no_change": unchanged, "curve": curve}
@@ -96,8 +88,7 @@ def main() -> None:
             for point in curve:
                 print(f"  {point['updates']:6d} updates: z = 0 {point['canvas_mse']:.5f}, posterior mean {point['posterior_mean_mse']:.5f}, "
                       f"KL {point['kl_nats']:.1f}", flush=True)
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=1))
+    return finish(args, results)
 
 
 if __name__ == "__main__":

@@ -14,25 +14,31 @@ Collector: LocalRuntime.collect(1) (policy forward + vector-env step + replay in
 raw Gymnasium vector env of the same task stepped with precomputed random actions, in
 interleaved blocks, on HalfCheetah-v5, Hopper-v5 and Pendulum-v1.
 
-    python benchmarks/throughput.py [--updates 300] [--rounds 3] [--envs 16] [--json out.json]
-    python benchmarks/throughput.py --device cuda --algos sac as-sac   # a GPU's updates/s (eager), SB3 on it too
+    python -m benchmarks.speed.throughput [--updates 300] [--rounds 3] [--envs 16] [--json out.json]
+    python -m benchmarks.speed.throughput --device cuda --algos sac as-sac   # a GPU's updates/s (eager), SB3 on it too
+    python -m benchmarks.speed.throughput --tiny --json /tmp/t.json       # the smoke test's seconds
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import platform
 import time
 
 import numpy as np
 import torch
-
 from afterstate_rl.distributed import LocalRuntime, RunConfig
 from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
-from afterstate_rl.learners.algorithms import variant_table
 from afterstate_rl.envs import Chunk, make_vector, real_next_obs
-from afterstate_rl.learners import AlgoConfig, build
+from afterstate_rl.learners import AlgoConfig, build, configure_torch
+from afterstate_rl.learners.algorithms import variant_table
+
+from benchmarks.harness import (
+    finish,
+    interleaved_medians,
+    parse,
+    parser,
+    rate_of,
+    sgemm_gflops,
+)
 
 TASK = "HalfCheetah-v5"
 BATCH = 256
@@ -75,18 +81,10 @@ def ours_round(algo: str, data: dict, device: str = "cpu"):
     """A callable running `n` updates of `algo` and returning updates/s; agent and replay persist.
     On a GPU each round ends with a synchronisation, so the rate counts finished updates."""
     agent, replay = agent_and_replay(algo, data, device)
-    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    sync = torch.cuda.synchronize if device.startswith("cuda") else None
     rng = np.random.default_rng(0)
-
-    def run(n: int) -> float:
-        start = time.perf_counter()
-        for _ in range(n):
-            agent.update(replay.sample(BATCH, rng).to(device))  # exactly what LocalRuntime._update does per update
-        sync()
-        return n / (time.perf_counter() - start)
-
-    run(20)
-    return run
+    # exactly what the local runtime does per update: sample, then Agent.update
+    return rate_of(lambda: agent.update(replay.sample(BATCH, rng).to(device)), sync=sync)
 
 
 def sb3_round(data: dict, device: str = "cpu"):
@@ -106,33 +104,12 @@ def sb3_round(data: dict, device: str = "cpu"):
         model.replay_buffer.add(data["obs"][j:j + 1], data["next_obs"][j:j + 1], data["action"][j:j + 1],
                                 data["reward"][j:j + 1], data["terminated"][j:j + 1], [{}])
 
-    def run(updates: int) -> float:
+    def run(updates: int) -> float:  # one call of train() for all n updates, as SB3 runs them
         start = time.perf_counter()
         model.train(gradient_steps=updates, batch_size=BATCH)
         return updates / (time.perf_counter() - start)
 
-    run(20)
     return run
-
-
-def interleaved_medians(runs: dict, n: int, rounds: int) -> dict[str, dict]:
-    """Every callable of `runs` once per round, `rounds` rounds: {name: {median, rounds}}."""
-    rates: dict[str, list[float]] = {name: [] for name in runs}
-    for _ in range(rounds):
-        for name, run in runs.items():
-            rates[name].append(run(n))
-    return {name: {"median": float(np.median(r)), "rounds": r} for name, r in rates.items()}
-
-
-def sgemm_gflops() -> float:
-    a, b = torch.randn(256, 256), torch.randn(256, 256)
-    for _ in range(50):
-        a @ b
-    reps = 2000
-    start = time.perf_counter()
-    for _ in range(reps):
-        a @ b
-    return 2 * 256**3 * reps / (time.perf_counter() - start) / 1e9
 
 
 def sac_update_gflop(obs_dim: int, act_dim: int) -> float:
@@ -157,11 +134,8 @@ def collector_rates(task: str, num_envs: int, steps: int, rounds: int) -> dict:
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (steps, num_envs, env.single_action_space.shape[0])).astype(np.float32)
 
-    def raw(n: int) -> float:
-        start = time.perf_counter()
-        for a in actions[:n]:
-            env.step(a)
-        return n * num_envs / (time.perf_counter() - start)
+    steps_taken = iter(range(10**12))
+    raw = rate_of(lambda: env.step(actions[next(steps_taken) % steps]), units=num_envs)
 
     import tempfile
 
@@ -172,18 +146,11 @@ def collector_rates(task: str, num_envs: int, steps: int, rounds: int) -> dict:
         return LocalRuntime(config, tmp)
 
     def collecting(rt: LocalRuntime):
-        def run(n: int) -> float:
-            start = time.perf_counter()
-            for _ in range(n):
-                rt.collect(1)  # one vector step into replay, as the local loop does with train_every 1
-            return n * num_envs / (time.perf_counter() - start)
-        return run
+        return rate_of(lambda: rt.collect(1), units=num_envs)  # one vector step into replay, as the local loop does
 
     with tempfile.TemporaryDirectory() as policy_dir, tempfile.TemporaryDirectory() as random_dir:
         runs = {"raw": raw, "ours": collecting(runtime(policy_dir, False)), "ours_random_actions": collecting(runtime(random_dir, True))}
-        for run in runs.values():
-            run(20)
-        rates = interleaved_medians(runs, steps, rounds)
+        rates = interleaved_medians(runs, steps, rounds, warmup=min(20, steps))
     raw_rate = rates["raw"]["median"]
     return {"raw_env_steps_per_s": raw_rate, "collector_env_steps_per_s": rates["ours"]["median"],
             "ratio": rates["ours"]["median"] / raw_rate,
@@ -192,36 +159,41 @@ def collector_rates(task: str, num_envs: int, steps: int, rounds: int) -> dict:
             "rounds": {k: v["rounds"] for k, v in rates.items()}}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--updates", type=int, default=300, help="updates per contender per round")
-    parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--algos", nargs="*", default=list(CONTENDERS), help="update contenders (none: the collector only)")
-    parser.add_argument("--envs", type=int, default=16)
-    parser.add_argument("--env-steps", type=int, default=300, help="vector steps per collector block")
-    parser.add_argument("--device", default="cpu", help="where the learners run (cuda: updates only, no collector)")
-    parser.add_argument("--json", help="also write the results here")
-    args = parser.parse_args()
-    from afterstate_rl.learners import configure_torch
+# --tiny: seconds, for the smoke test; no figure comes from it.
+TINY = {"updates": 4, "rounds": 1, "algos": ["sac", "as-sac"], "envs": 2, "env_steps": 5, "transitions": 600,
+        "collector_tasks": ["Pendulum-v1"], "sgemm_calls": 20}
 
+
+def main(argv: list[str] | None = None) -> dict:
+    p = parser(__doc__)
+    p.add_argument("--updates", type=int, default=300, help="updates per contender per round")
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--algos", nargs="*", default=list(CONTENDERS), help="update contenders (none: the collector only)")
+    p.add_argument("--envs", type=int, default=16)
+    p.add_argument("--env-steps", type=int, default=300, help="vector steps per collector block")
+    p.add_argument("--device", default="cpu", help="where the learners run (cuda: updates only, no collector)")
+    args = parse(p, argv, __spec__.name)
+    size = {"transitions": 20_000, "collector_tasks": list(COLLECTOR_TASKS), "sgemm_calls": 2000}
+    if args.tiny:
+        size.update(TINY)
+        args.updates, args.rounds, args.algos, args.envs, args.env_steps = (TINY[k] for k in ("updates", "rounds", "algos", "envs", "env_steps"))
     configure_torch(1)  # what every runtime process does: one thread, denormals flushed
-    data = random_transitions(20_000)
-    results: dict = {"date": time.strftime("%Y-%m-%d"), "torch": torch.__version__, "cpu": platform.processor() or platform.machine(),
-                     "threads": 1, "batch": BATCH, "hidden": list(HIDDEN), "rounds": args.rounds, "updates_per_round": args.updates,
-                     "device": args.device}
+    data = random_transitions(size["transitions"], envs=2 if args.tiny else 16)
+    results: dict = {"threads": 1, "batch": BATCH, "hidden": list(HIDDEN), "rounds": args.rounds, "updates_per_round": args.updates,
+                     "device": args.device, "tiny": args.tiny}
     runs = {}
     sb3 = sb3_round(data, args.device) if args.algos else None
     if sb3 is not None:
         runs["sb3_sac"] = sb3
     for algo in args.algos:
         runs[algo] = ours_round(algo, data, args.device)
-    results["updates_per_s"] = interleaved_medians(runs, args.updates, args.rounds) if runs else {}
-    results["sgemm_gflops"] = sgemm_gflops()
+    results["updates_per_s"] = interleaved_medians(runs, args.updates, args.rounds, warmup=min(20, args.updates)) if runs else {}
+    results["sgemm_gflops"] = sgemm_gflops(256, size["sgemm_calls"])
     flop = sac_update_gflop(data["obs"].shape[1], data["action"].shape[1])
     results["sac_update_gflop"] = flop
     results["sac_compute_limit"] = results["sgemm_gflops"] / flop
     on_cpu = args.device == "cpu"
-    results["collector"] = {task: collector_rates(task, args.envs, args.env_steps, args.rounds) for task in COLLECTOR_TASKS} if on_cpu else {}
+    results["collector"] = {task: collector_rates(task, args.envs, args.env_steps, args.rounds) for task in size["collector_tasks"]} if on_cpu else {}
 
     rates = {k: v["median"] for k, v in results["updates_per_s"].items()}
     sb3_rate = rates.get("sb3_sac")
@@ -237,9 +209,7 @@ def main() -> None:
         print(f"collector {task}, {args.envs} envs: raw vector env {c['raw_env_steps_per_s']:.0f} env steps/s, ours "
               f"{c['collector_env_steps_per_s']:.0f} ({c['ratio']:.2f}x); ours with random actions "
               f"{c['random_actions_env_steps_per_s']:.0f} ({c['random_actions_ratio']:.2f}x)")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
+    return finish(args, results)
 
 
 if __name__ == "__main__":

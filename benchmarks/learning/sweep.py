@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 
 def sweep_parser(seeds: int, steps: int, variants: list[str], out: str) -> argparse.ArgumentParser:

@@ -9,19 +9,19 @@ update's batch, per sample, the gradients with respect to the action of the rewa
 and of the value term g_v = ∂γV/∂a: their norms, cos(g_r, g_v), and cos(g_r, g_r + g_v) (does the
 actor still follow the reward?). One JSON per run, with the run's evaluations.
 
-    python benchmarks/paint_gradients.py --small --variant as-ddpg-gt --steps 4000 --out benchmarks/results/paint_gradients
+    python -m benchmarks.paint.gradients --small --variant as-ddpg-gt --steps 4000 --out benchmarks/results/paint_gradients
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
-from paint_learning import SMALL, run_config
+
+from benchmarks.harness import finish, parse, parser
+from benchmarks.learning.paint import SMALL, run_config
 
 
 def gradient_stats(learner, obs: torch.Tensor, spec) -> dict[str, float]:
@@ -47,17 +47,25 @@ def gradient_stats(learner, obs: torch.Tensor, spec) -> dict[str, float]:
             "reward_bound": float(bound.mean())}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--variant", default="as-ddpg-gt", choices=["as-ddpg", "as-ddpg-gt"])
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--steps", type=int, default=4000)
-    parser.add_argument("--every", type=int, default=50, help="updates between measurements")
-    parser.add_argument("--small", action="store_true")
-    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE")
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/paint_gradients"))
-    args = parser.parse_args()
+# --tiny: the --small cut shrunk to seconds (4 envs, 64 env steps), for the smoke test.
+TINY = {"num_envs": 4, "warmup_steps": 32, "batch_size": 8, "buffer_size": 1000, "dataset_limit": 24, "max_episode_steps": 4}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = parser(__doc__)
+    p.add_argument("--variant", default="as-ddpg-gt", choices=["as-ddpg", "as-ddpg-gt"])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=4000)
+    p.add_argument("--every", type=int, default=50, help="updates between measurements")
+    p.add_argument("--small", action="store_true")
+    p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE")
+    p.add_argument("--out", type=Path, default=Path("benchmarks/results/paint_gradients"), help="the run folder's parent (runs/<name>)")
+    args = parse(p, argv, __spec__.name)
+    if args.tiny:
+        args.small, args.steps, args.every = True, 64, 2
     overrides = dict(SMALL) if args.small else {}
+    if args.tiny:
+        overrides.update(TINY)
     overrides.update(item.split("=", 1) for item in args.set)
     from afterstate_rl.distributed import LocalRuntime
 
@@ -81,16 +89,16 @@ def main() -> None:
     start = time.perf_counter()
     runtime.run()
     evals = [json.loads(p.read_text()) for p in sorted((run_dir / "eval").glob("step_*.json"))]
-    result = {"variant": args.variant, "seed": args.seed, "overrides": overrides, "wall_s": time.perf_counter() - start,
-              "evals": [(e["env_step"], e["relative_l2"]) for e in evals], "gradients": rows}
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"{name}.json").write_text(json.dumps(result, indent=1))
+    result = {"variant": args.variant, "seed": args.seed, "tiny": args.tiny, "run_dir": str(run_dir), "overrides": overrides,
+              "wall_s": time.perf_counter() - start, "evals": [(e["env_step"], e["relative_l2"]) for e in evals], "gradients": rows}
+    args.json = args.json or args.out / f"{name}.json"
     print(f"{name}: L_T/L_0 at evaluations {[round(e[1], 3) for e in result['evals']]}")
     print("update | |g_r| | |g_v| | cos(g_r, g_v) | cos(g_r, g_r+g_v) | imagined r | real r | gain bound | γV")
     for row in rows[:: max(1, len(rows) // 12)]:
         print(f"{row['update']:6d} | {row['reward_grad_norm']:.2e} | {row['value_grad_norm']:.2e} | "
               f"{row['cos_reward_value']:+.2f} | {row['cos_reward_total']:+.2f} | {row['reward']:+.3f} | {row['real_reward']:+.3f} | "
               f"{row['reward_bound']:.3f} | {row['value']:+.3f}")
+    return finish(args, result)
 
 
 if __name__ == "__main__":

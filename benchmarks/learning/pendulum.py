@@ -7,9 +7,9 @@ steps, so returns compare with other libraries. Stable-Baselines3 SAC runs with 
 settings (16 envs, 16 gradient steps per vector step, same learning rates, batch, buffer and
 warm-up) and is evaluated by the same function on the same eval episodes.
 
-    python benchmarks/learning.py --seeds 5 --jobs 2 --out benchmarks/results/learning
-    python benchmarks/learning.py --report --out benchmarks/results/learning   # table only
-    python benchmarks/learning.py --seeds 5 --jobs 1 --variants as-sac-ray   # Ray parity; one at a time
+    python -m benchmarks.learning.pendulum --seeds 5 --jobs 2 --out benchmarks/results/learning
+    python -m benchmarks.learning.pendulum --report --out benchmarks/results/learning   # table only
+    python -m benchmarks.learning.pendulum --seeds 5 --jobs 1 --variants as-sac-ray   # Ray parity; one at a time
 
 Reports per algorithm: final eval return mean ± std over seeds, env steps to first reach a
 mean eval return of -200 (mean ± std over the seeds that reach it, and how many do), and the
@@ -23,7 +23,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sweep import missing_runs, run_all, sweep_parser
+
+from benchmarks.learning.sweep import missing_runs, run_all, sweep_parser
 
 # The as-* variants here are the AR forms (reward_in_actor=True, written out): the results in
 # BENCHMARKS.md were recorded with them, and label them AS-SAC-AR etc. The paper's base form is
@@ -52,7 +53,6 @@ PRESET = "configs/pendulum.yaml"
 def run_ours(variant: str, seed: int, out: Path, steps: int) -> dict:
     import torch
     import yaml
-
     from afterstate_rl.distributed import LocalRuntime, RunConfig
     from afterstate_rl.distributed.config import compose_preset, flatten_yaml
 
@@ -77,12 +77,11 @@ def run_ours(variant: str, seed: int, out: Path, steps: int) -> dict:
 def run_sb3(seed: int, steps: int) -> dict:
     import gymnasium as gym
     import torch
-    from stable_baselines3 import SAC
-    from stable_baselines3.common.env_util import make_vec_env
-
     from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET
     from afterstate_rl.envs import TaskConfig, make_eval_vector
     from afterstate_rl.envs.kinds import evaluate_vector
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.env_util import make_vec_env
 
     torch.set_num_threads(1)
     env = make_vec_env(lambda: gym.make("Pendulum-v1", max_episode_steps=100), n_envs=16, seed=seed)

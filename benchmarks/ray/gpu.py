@@ -6,27 +6,31 @@ CPU, once with `policy_learner_gpus` and `model_learner_gpus` at `--gpus` each (
 GPU). Prints policy updates/s and env steps/s over the window after warm-up, the device each
 learner reported, and the ratio GPU / CPU.
 
-    python benchmarks/ray_gpu.py [--gpus 0.5] [--steps 4000] [--paint-steps 2400] [--json out.json]
+    python -m benchmarks.ray.gpu [--gpus 0.5] [--steps 4000] [--paint-steps 2400] [--json out.json]
+    python -m benchmarks.ray.gpu --tiny --gpus 0 --json /tmp/g.json   # the smoke test: CPU only, tiny runs
 
 `--gpus 0` runs both passes on CPU (a check of the script on a machine without a GPU).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import tempfile
-import time
 from pathlib import Path
 
-import ray
 import yaml
-from ray_throughput import HALFCHEETAH, PAINT_PRESET, window_rates
-
 from afterstate_rl.distributed import RunConfig
 from afterstate_rl.distributed.config import flatten_yaml
 from afterstate_rl.distributed.ray_runtime import RayRuntime
+
+from benchmarks.harness import finish, parse, parser
+from benchmarks.ray.throughput import (
+    HALFCHEETAH,
+    PAINT_PRESET,
+    TINY_RUN,
+    ray_session,
+    window_rates,
+)
 
 
 def one_run(base: dict, gpus: float, after: int) -> dict:
@@ -38,29 +42,35 @@ def one_run(base: dict, gpus: float, after: int) -> dict:
         return {**window_rates(Path(tmp), after), "learners": placed.get("learners")}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--gpus", type=float, default=0.5, help="GPU share of each learner")
-    parser.add_argument("--steps", type=int, default=4000)
-    parser.add_argument("--paint-steps", type=int, default=2400)
-    parser.add_argument("--json")
-    args = parser.parse_args()
-    ray.init(num_cpus=os.cpu_count(), num_gpus=1 if args.gpus else 0, include_dashboard=False)
+def main(argv: list[str] | None = None) -> dict:
+    p = parser(__doc__)
+    p.add_argument("--gpus", type=float, default=0.5, help="GPU share of each learner")
+    p.add_argument("--steps", type=int, default=4000)
+    p.add_argument("--paint-steps", type=int, default=2400)
+    args = parse(p, argv, __spec__.name)
+    if args.tiny and args.gpus:
+        p.error("--tiny is the CPU smoke test: give --gpus 0")
+    with ray_session(os.cpu_count(), num_gpus=1 if args.gpus else 0):
+        return measure(args)
+
+
+def measure(args) -> dict:
     common = {"eval_episodes": 1, "progress": False, "warmup_steps": 1000}
     vector = {**HALFCHEETAH, **common, "total_steps": args.steps, "eval_interval": 10 * args.steps, "eval_max_episode_steps": 10,
               "log_interval": 256, "checkpoint_interval": 10 * args.steps}
     paint = {**flatten_yaml(yaml.safe_load(Path(PAINT_PRESET).read_text()), PAINT_PRESET), **common, "total_steps": args.paint_steps,
              "eval_interval": 10 * args.paint_steps, "log_interval": 128, "checkpoint_interval": 10 * args.paint_steps}
-    results: dict = {"date": time.strftime("%Y-%m-%d"), "gpus_per_learner": args.gpus}
-    for name, base, after in (("as-sac-halfcheetah", vector, 1500), ("as-ddpg-paintgym", paint, 1200)):
+    cases = [("as-sac-halfcheetah", vector, 1500), ("as-ddpg-paintgym", paint, 1200)]
+    if args.tiny:  # HalfCheetah only, a few hundred env steps
+        cases = [("as-sac-halfcheetah", {**vector, **TINY_RUN, "total_steps": 400}, 160)]
+    results: dict = {"gpus_per_learner": args.gpus, "tiny": args.tiny}
+    for name, base, after in cases:
         results[name] = {"cpu": one_run(base, 0.0, after), "gpu": one_run(base, args.gpus, after)}
         cpu, gpu = results[name]["cpu"], results[name]["gpu"]
         print(f"{name}: CPU learners {cpu['updates_per_s']:.1f} updates/s, {cpu['env_steps_per_s']:.0f} env steps/s; "
               f"GPU learners ({gpu['learners']}) {gpu['updates_per_s']:.1f} updates/s, {gpu['env_steps_per_s']:.0f} env steps/s: "
               f"{gpu['updates_per_s'] / cpu['updates_per_s']:.2f}x")
-    ray.shutdown()
-    if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2))
+    return finish(args, results)
 
 
 if __name__ == "__main__":

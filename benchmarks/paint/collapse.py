@@ -2,18 +2,17 @@
 
 For each run folder, the last checkpoint is loaded (agent and replay, in a temporary copy of the
 folder, so the run is not touched), and on --batches batches of 32 replayed states, at a = μ(s),
-`paint_gradients.gradient_stats` measures the imagined reward f_rew(s, μ(s)) beside the renderer's
+`benchmarks.paint.gradients.gradient_stats` measures the imagined reward f_rew(s, μ(s)) beside the renderer's
 real reward of the same stroke, γ·V(s, f_trans(s, μ(s))), the gain bound L(s)/L_0 and the
 gradients of the actor objective's two terms. A run whose actor exploits its model shows an
 imagined reward above the real one; a critic that runs away shows γ·V far above what the actor's
 real strokes achieve. One JSON for all runs (--json).
 
-    python benchmarks/paint_collapse.py benchmarks/results/paint_learning_gamma099/runs/* --json benchmarks/results/paint_collapse.json
+    python -m benchmarks.paint.collapse RUN_FOLDER [RUN_FOLDER ...] --json benchmarks/results/paint_collapse.json
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import tempfile
@@ -21,11 +20,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from paint_gradients import gradient_stats
-
 from afterstate_rl.distributed import LocalRuntime, RunConfig
 from afterstate_rl.distributed.config import read_yaml_config
 from afterstate_rl.envs import task_kind
+
+from benchmarks.harness import finish, parse, parser
+from benchmarks.paint.gradients import gradient_stats
 
 COPIED = ("config.yaml", "metrics.parquet", "checkpoints")
 
@@ -53,12 +53,13 @@ def probe(run_dir: Path, batches: int, seed: int = 0) -> dict[str, float] | None
     return result
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("runs", nargs="+", type=Path, help="paint run folders with a checkpoint")
-    parser.add_argument("--batches", type=int, default=8)
-    parser.add_argument("--json", type=Path)
-    args = parser.parse_args()
+def main(argv: list[str] | None = None) -> dict:
+    p = parser(__doc__)
+    p.add_argument("runs", nargs="+", type=Path, help="paint run folders with a checkpoint")
+    p.add_argument("--batches", type=int, default=8)
+    args = parse(p, argv, __spec__.name)
+    if args.tiny:
+        args.batches = 1
     torch.set_num_threads(1)
     results = {}
     print("run | final L_T/L_0 | imagined r of μ(s) | real r | γV(s, x̂₁) | gain bound | |g_r| | |g_v| | cos(g_r, g_v)")
@@ -73,8 +74,7 @@ def main() -> None:
         results[str(run_dir)] = r
         print(f"{run_dir.name} | {r['final_relative_l2']:.3f} | {r['reward']:+.3f} | {r['real_reward']:+.3f} | {r['value']:+.3f} | "
               f"{r['reward_bound']:.3f} | {r['reward_grad_norm']:.2f} | {r['value_grad_norm']:.2f} | {r['cos_reward_value']:+.2f}", flush=True)
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=1))
+    return finish(args, {"batches": args.batches, "tiny": args.tiny, "runs": results})
 
 
 if __name__ == "__main__":

@@ -7,10 +7,10 @@ oracle (argmax ⟨e_u, e_i⟩, the ceiling) and a uniformly random recommender. 
 OUT/<variant>-s<seed>.json (resumable sweep); --report prints the table and draws Fig. 7
 (OUT/fig7.png: return, reward-model loss, Q-value std over the candidates; mean ± std over seeds).
 
-    python benchmarks/recsim.py --seeds 4 --jobs 2 --steps 200000
-    python benchmarks/recsim.py --report
-    python benchmarks/recsim.py --diagnose            # the final agents' choices against the oracle's
-    python benchmarks/recsim.py --throughput          # batched numpy users against SyncVectorEnv
+    python -m benchmarks.learning.recsim --seeds 4 --jobs 2 --steps 200000
+    python -m benchmarks.learning.recsim --report
+    python -m benchmarks.learning.recsim --diagnose            # the final agents' choices against the oracle's
+    python -m benchmarks.learning.recsim --throughput          # batched numpy users against SyncVectorEnv
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sweep import missing_runs, run_all, sweep_parser
+
+from benchmarks.learning.sweep import missing_runs, run_all, sweep_parser
 
 PRESET = "configs/recsim.yaml"
 VARIANTS = {"dqn": {"algo": "dqn"}, "as-dqn": {"algo": "as-dqn", "critic_input": "afterstate"},
@@ -33,7 +34,6 @@ COLORS = {"dqn": "tab:blue", "as-dqn": "tab:orange", "as-dqn-latent": "tab:green
 
 def run_config(variant: str, seed: int, steps: int):
     import yaml
-
     from afterstate_rl.distributed import RunConfig
     from afterstate_rl.distributed.config import flatten_yaml
 
@@ -47,7 +47,6 @@ def _job(args: tuple[str, int, str, int]) -> None:
     variant, seed, out, steps = args
     import pyarrow.parquet as pq
     import torch
-
     from afterstate_rl.distributed import LocalRuntime
 
     torch.set_num_threads(1)
@@ -163,7 +162,6 @@ def diagnose(out: Path, episodes: int = 200) -> str:
     item, the click probability it gives away per step (p of the oracle's item − p of its own),
     and the scale of Q against its spread over the candidates (OUT/diagnosis.json)."""
     import torch
-
     from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state
     from afterstate_rl.distributed.run_folder import checkpoint_meta, read_run_config
     from afterstate_rl.envs import recsim, task_kind
@@ -210,7 +208,6 @@ def diagnose(out: Path, episodes: int = 200) -> str:
 def throughput(seconds: float = 3.0) -> dict:
     """Env steps/s with random actions: the batched numpy users against a SyncVectorEnv of one-user envs."""
     import gymnasium as gym
-
     from afterstate_rl.envs import recsim
 
     def rate(env: gym.vector.VectorEnv) -> float:

@@ -10,37 +10,29 @@ In one process and one run, on replay filled with random-policy Hopper transitio
 Defaults are the original's sizes (7 members x 4 x 200, batch 256, [256, 256] SAC); the
 measurement itself is short (seconds). Nothing here is a learning result.
 
-    python benchmarks/mbpo.py [--rows 20000] [--rollout 20000] [--k 5] [--updates 200] [--threads 1] [--device cpu] [--json out.json]
+    python -m benchmarks.speed.mbpo [--rows 20000] [--rollout 20000] [--k 5] [--updates 200] [--threads 1] [--device cpu] [--json out.json]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import platform
 import time
 
 import numpy as np
 import torch
-
 from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
 from afterstate_rl.envs import Chunk
 from afterstate_rl.learners import AlgoConfig, Batch, MBPOAgent, build, configure_torch
-from throughput import random_transitions
+
+from benchmarks.harness import finish, parse, rate_of
+from benchmarks.harness import parser as harness_parser
+from benchmarks.speed.throughput import random_transitions
 
 TASK = "Hopper-v5"
 ENVS = 8
 
 
-def timed(fn, repeats: int = 1) -> float:
-    start = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return (time.perf_counter() - start) / repeats
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def main(argv: list[str] | None = None) -> dict:
+    parser = p = harness_parser(__doc__)
     parser.add_argument("--rows", type=int, default=20_000, help="real transitions in replay (the fit's data)")
     parser.add_argument("--rollout", type=int, default=20_000, help="start states per rollout (the original: 100000)")
     parser.add_argument("--k", type=int, default=5, help="rollout length")
@@ -48,18 +40,18 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=200)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--json", type=str, default=None)
-    args = parser.parse_args()
+    args = parse(p, argv, __spec__.name)
+    if args.tiny:
+        args.rows, args.rollout, args.k, args.fit_epochs, args.updates = 1_000, 200, 1, 1, 3
     configure_torch(args.threads)
     torch.manual_seed(0)
     device = torch.device(args.device)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
-    data = random_transitions(args.rows, task=TASK, envs=ENVS)
+    data = random_transitions(args.rows, task=TASK, envs=2 if args.tiny else ENVS)
     obs_dim, act_dim = data["obs"].shape[1], data["action"].shape[1]
     replay = ReplayBuffer(args.rows, transition_fields(obs_dim, act_dim))
     replay.add(Chunk(data, lanes=1))
-    result: dict = {"task": TASK, "device": str(device), "threads": args.threads, "machine": platform.processor() or platform.machine(),
-                    "rows": args.rows, "rollout_batch": args.rollout, "k": args.k}
+    result: dict = {"task": TASK, "device": str(device), "threads": args.threads, "tiny": args.tiny, "rows": args.rows, "rollout_batch": args.rollout, "k": args.k}
     for algo in ("mbpo", "mbpo-as"):
         config = AlgoConfig(algo=algo, rollout_batch_size=args.rollout, model_max_epochs=args.fit_epochs, rollout_schedule=(0, 1, args.k, args.k))
         agent = build(config, obs_dim, act_dim, TASK, device)
@@ -80,17 +72,14 @@ def main() -> None:
             sync()
             stored = int(rolled["rollout_transitions"])
 
-        seconds = timed(roll)
-        row["rollout_transitions_per_s"] = stored / seconds
+        row["rollout_transitions_per_s"] = stored * rate_of(roll)(1)
         with torch.no_grad():
             actions = torch.rand(args.rollout, act_dim, device=device) * 2 - 1
-            forward = timed(lambda: (model.ensemble.sample(starts, actions), sync()), 3)
-        row["ensemble_sample_transitions_per_s"] = args.rollout / forward
+            row["ensemble_sample_transitions_per_s"] = rate_of(lambda: model.ensemble.sample(starts, actions), args.rollout, sync)(3)
         real = Batch.from_mapping(replay.sample_rows(config.batch_size, np.random.default_rng(2)))
         agent.update(real)  # warm-up
         sync()
-        seconds = timed(lambda: (agent.update(real), sync()), args.updates)
-        row["policy_updates_per_s"] = 1.0 / seconds
+        row["policy_updates_per_s"] = rate_of(lambda: (agent.update(real), sync()))(args.updates)
         fit_start = time.perf_counter()
         fitted = model.fitter.fit(*(torch.as_tensor(data[k], device=device) for k in ("obs", "action", "reward", "next_obs")))
         sync()
@@ -100,9 +89,7 @@ def main() -> None:
         print(f"{algo}: rollout {row['rollout_transitions_per_s']:.0f} transitions/s (ensemble sample alone "
               f"{row['ensemble_sample_transitions_per_s']:.0f}/s), policy {row['policy_updates_per_s']:.1f} updates/s, "
               f"fit {row['fit_s_per_epoch']:.2f} s/epoch on {int(row['fit_train_rows'])} rows")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
+    return finish(args, result)
 
 
 if __name__ == "__main__":
