@@ -1,0 +1,183 @@
+"""Every benchmark script, run at its `--tiny` size: it finishes, and its result file carries the
+harness's stamp and plausible numbers (positive rates, the keys BENCHMARKS.md's figures are read
+from). No figure is asserted: tiny runs measure nothing worth quoting, only that the script still
+works after a refactor. The fast scripts run in this process (`main(argv)`), the ones that start Ray
+or compile for tens of seconds run as `python -m ...` and are marked slow."""
+
+from __future__ import annotations
+
+import datetime
+import importlib
+import json
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from benchmarks import harness
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def positive(value) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+
+
+def run_script(module: str, args: list[str], out: Path, subprocess_run: bool = False) -> dict:
+    """Run `module` at --tiny with --json `out`; returns the file it wrote, its stamp checked."""
+    argv = [*args, "--tiny", "--json", str(out)]
+    if subprocess_run:
+        done = subprocess.run([sys.executable, "-m", module, *argv], cwd=ROOT, capture_output=True, text=True, timeout=600, check=False)
+        assert done.returncode == 0, done.stderr[-3000:]
+    else:
+        returned = importlib.import_module(module).main(argv)
+        assert returned == json.loads(out.read_text())
+    result = json.loads(out.read_text())
+    assert set(harness.STAMP_KEYS) <= set(result)
+    assert result["date"] == datetime.date.today().isoformat()
+    assert re.fullmatch(r"[0-9a-f]{40}(-dirty)?", result["commit"])
+    assert result["cpu"] and result["cores"]["machine"] >= 1
+    assert result["torch"] == torch.__version__.split("+")[0] or result["torch"] == torch.__version__
+    assert re.fullmatch(r"\d+\.\d+\.\d+.*", result["ray"])
+    assert result["command"].startswith(f"python -m {module} ") and "--tiny" in result["command"]
+    assert result["tiny"] is True
+    return result
+
+
+# ----- the harness itself ------------------------------------------------------------------------
+
+def test_interleaved_medians_interleave_and_take_the_median():
+    calls = []
+
+    def contender(name, rates):
+        it = iter(rates)
+
+        def run(n):
+            calls.append((name, n))
+            return next(it)
+        return run
+
+    out = harness.interleaved_medians({"a": contender("a", [3.0, 1.0, 2.0]), "b": contender("b", [10.0, 30.0, 20.0])}, 5, 3)
+    assert calls == [("a", 5), ("b", 5)] * 3
+    assert out == {"a": {"median": 2.0, "rounds": [3.0, 1.0, 2.0]}, "b": {"median": 20.0, "rounds": [10.0, 30.0, 20.0]}}
+    with pytest.raises(ValueError):
+        harness.interleaved_medians({}, 0, 1)
+
+
+def test_rate_of_counts_units_per_second():
+    count = []
+    run = harness.rate_of(lambda: count.append(1), units=4)
+    rate = run(10)
+    assert len(count) == 10 and positive(rate)
+    assert positive(harness.sgemm_gflops(32, calls=5, rounds=1))
+
+
+def test_write_result_stamps_and_keeps_the_stamp(tmp_path):
+    path = tmp_path / "sub" / "r.json"
+    written = harness.write_result(path, {"x": 1, "date": "not this"}, "python -m benchmarks.x --tiny")
+    on_disk = json.loads(path.read_text())
+    assert on_disk == written and on_disk["x"] == 1
+    assert on_disk["date"] == datetime.date.today().isoformat() and on_disk["command"] == "python -m benchmarks.x --tiny"
+    assert harness.write_result(None, {"x": 2}, "c")["x"] == 2
+
+
+# ----- the scripts -------------------------------------------------------------------------------
+
+def test_speed_throughput(tmp_path):
+    r = run_script("benchmarks.speed.throughput", [], tmp_path / "r.json")
+    assert {"sac", "as-sac"} <= set(r["updates_per_s"])
+    assert all(positive(v["median"]) and len(v["rounds"]) == r["rounds"] for v in r["updates_per_s"].values())
+    assert positive(r["sgemm_gflops"]) and positive(r["sac_update_gflop"]) and positive(r["sac_compute_limit"])
+    c = r["collector"]["Pendulum-v1"]
+    assert all(positive(c[k]) for k in ("raw_env_steps_per_s", "collector_env_steps_per_s", "ratio", "random_actions_ratio"))
+
+
+def test_speed_update_profile(tmp_path):
+    r = run_script("benchmarks.speed.update_profile", [], tmp_path / "r.json")
+    for algo in ("sac", "as-sac"):
+        a = r["algos"][algo]
+        assert positive(a["updates_per_s"]) and 0.0 <= a["overhead_share"] <= 1.0
+        assert {"sampling", "critic backward", "actor backward"} <= set(a["phases_s"])
+        assert all(v >= 0 for v in a["phases_s"].values())
+    assert "model update" in r["algos"]["as-sac"]["phases_s"] and "model update" not in r["algos"]["sac"]["phases_s"]
+
+
+def test_speed_mbpo(tmp_path):
+    r = run_script("benchmarks.speed.mbpo", [], tmp_path / "r.json")
+    for algo in ("mbpo", "mbpo-as"):
+        row = r[algo]
+        assert all(positive(row[k]) for k in ("policy_updates_per_s", "ensemble_sample_transitions_per_s", "fit_s_per_epoch"))
+        assert row["rollout_transitions_per_s"] >= 0 and row["fit_epochs"] >= 1
+
+
+@pytest.mark.slow
+def test_speed_compile_update(tmp_path):  # torch.compile takes tens of seconds even at tiny sizes
+    r = run_script("benchmarks.speed.compile_update", [], tmp_path / "r.json", subprocess_run=True)
+    assert positive(r["rates"]["eager"]["median"]) and positive(r["rates"]["compiled"]["median"]) and positive(r["compiled_over_eager"])
+
+
+def test_paint_env_speed(tmp_path):
+    r = run_script("benchmarks.paint.env_speed", ["--device", "cpu"], tmp_path / "r.json")
+    (renderer,), (env,), (replay,) = r["renderer"], r["env"], r["replay"]
+    assert all(positive(renderer[k]) for k in ("reference_strokes_per_s", "torch_cpu_strokes_per_s", "torch_cpu_vs_reference"))
+    assert all(positive(env[k]) for k in ("single_env_steps_per_s", "vector_16_env_steps_per_s", "vector_64_env_steps_per_s"))
+    assert replay["bytes_per_transition_at_16_GiB"] >= replay["canvas_bytes"] > 0
+
+
+def test_paint_update(tmp_path):
+    r = run_script("benchmarks.paint.update", [], tmp_path / "r.json")
+    (variant,) = r["variants"]
+    assert {"whole update (model + policy)", "model update (cVAE step)", "critic forward"} <= set(variant["seconds"])
+    assert all(positive(v) for v in variant["seconds"].values())
+    assert positive(variant["gflop_per_update"]) and positive(r["sgemm_gflops"]) and positive(variant["floor_s_at_sgemm_rate"])
+
+
+def test_paint_model(tmp_path):
+    r = run_script("benchmarks.paint.model", [], tmp_path / "r.json")
+    assert set(r["variants"]) == {"stroke/elbo", "stroke/hybrid"}
+    for row in r["variants"].values():
+        assert positive(row["update_s"]) and positive(row["imagine_s"]) and row["held_out_canvas_mse"] >= 0
+        assert [p["updates"] for p in row["curve"]] == [1, 2, 3, 4]
+
+
+def test_paint_gradients_then_collapse(tmp_path):
+    g = run_script("benchmarks.paint.gradients", ["--out", str(tmp_path / "grad")], tmp_path / "g.json")
+    assert g["gradients"] and all(math.isfinite(row["reward_grad_norm"]) and row["value_grad_norm"] >= 0 for row in g["gradients"])
+    assert g["evals"] and all(positive(l2) for _, l2 in g["evals"])
+    c = run_script("benchmarks.paint.collapse", [g["run_dir"]], tmp_path / "c.json")
+    (probe,) = c["runs"].values()
+    assert probe["env_step"] > 0 and positive(probe["reward_bound"]) and math.isfinite(probe["value"])
+
+
+@pytest.mark.slow
+def test_paint_gpu_on_cpu(tmp_path):  # the paper-scale ResNet-18 nets: ~7 s even at 32×32
+    r = run_script("benchmarks.paint.gpu", [], tmp_path / "r.json")
+    assert all(positive(r[k]) for k in ("random_env_steps_per_s", "policy_env_steps_per_s", "updates_per_s"))
+    assert r["canvas"] == 32 and r["peak_gpu_memory_gib"] is None
+
+
+@pytest.mark.slow
+def test_ray_throughput(tmp_path):  # starts Ray and runs both runtimes: tens of seconds
+    r = run_script("benchmarks.ray.throughput", [], tmp_path / "r.json", subprocess_run=True)
+    for replay in r["replay"].values():
+        assert all(positive(replay[k]) for k in ("local_insert", "local_sample", "ray_insert", "ray_insert_no_log", "ray_sample"))
+    assert positive(r["collection"]["raw_env_steps_per_s"]) and positive(r["collection"]["env_workers"]["env_steps_per_s"])
+    assert all(positive(r["runtimes"][k]["updates_per_s"]) for k in ("local", "ray"))
+
+
+@pytest.mark.slow
+def test_ray_gpu_on_cpu(tmp_path):
+    r = run_script("benchmarks.ray.gpu", ["--gpus", "0"], tmp_path / "r.json", subprocess_run=True)
+    case = r["as-sac-halfcheetah"]
+    assert positive(case["cpu"]["updates_per_s"]) and positive(case["gpu"]["updates_per_s"])
+
+
+@pytest.mark.slow
+def test_ray_faults(tmp_path):  # a 2-node cluster and a killed replay actor: about a minute
+    r = run_script("benchmarks.ray.faults", [], tmp_path / "r.json", subprocess_run=True)
+    (case,) = r["cases"]
+    assert case["killed"] == "replay" and case["finished"] is True and case["duplicates"] == 0
