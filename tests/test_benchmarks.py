@@ -17,10 +17,27 @@ from pathlib import Path
 
 import pytest
 import torch
+from afterstate_rl.distributed.sweep import load_grid, plan_sweep, run_trial
+from conftest import TINY, applicable
 
 from benchmarks import harness
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def tiny_sweep(grid: str, algos: list[str], out: Path, steps: int, sets: dict) -> list[Path]:
+    """The trials of configs/sweeps/<grid> for `algos` and seed 0 at `steps` env steps with `sets`
+    on top, run in this process as `afterstate sweep` runs each; their run folders."""
+    folders = []
+    for algo in algos:  # one plan per algorithm: a key of TINY that one algorithm does not read is refused, not dropped
+        g = load_grid(ROOT / "configs" / "sweeps" / grid)
+        g.algos, g.seeds, g.steps = [algo], [0], steps
+        g.sets = {**g.sets, **applicable({**sets, "algo": algo})}
+        g.sets.pop("algo")
+        for trial in plan_sweep(g, out):
+            run_trial(trial.flat, trial.run_dir)
+            folders.append(trial.run_dir)
+    return folders
 
 
 def positive(value) -> bool:
@@ -151,6 +168,44 @@ def test_paint_gradients_then_collapse(tmp_path):
     c = run_script("benchmarks.paint.collapse", [g["run_dir"]], tmp_path / "c.json")
     (probe,) = c["runs"].values()
     assert probe["env_step"] > 0 and positive(probe["reward_bound"]) and math.isfinite(probe["value"])
+    curves = run_script("benchmarks.learning.curves", [g["run_dir"], "--metric", "relative_l2"], tmp_path / "l2.json")
+    (row,) = curves["labels"].values()
+    assert curves["lower_is_better"] and row["final"]["mean"] == pytest.approx(g["evals"][-1][1]) and row["best"]["mean"] <= row["final"]["mean"]
+
+
+def test_speed_recsim_env(tmp_path):
+    r = run_script("benchmarks.speed.recsim_env", [], tmp_path / "r.json")
+    assert all(positive(r["results"]["16"][k]) for k in ("batched_steps_per_s", "sync_vector_steps_per_s", "ratio"))
+
+
+def test_pendulum_grid_then_curves(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)  # the grid names its preset relative to the repository root
+    sets = {**TINY, "warmup_steps": 64, "eval_interval": 100, "checkpoint_interval": 200}
+    tiny_sweep("pendulum-cpu.yaml", ["sac", "as-sac-ar"], tmp_path / "runs", 200, sets)
+    r = run_script("benchmarks.learning.curves", [str(tmp_path / "runs"), "--threshold", "-2000", "--early", "0-200"], tmp_path / "c.json")
+    assert set(r["labels"]) == {"SAC on Pendulum-v1", "AS-SAC-AR on Pendulum-v1"}
+    for row in r["labels"].values():
+        assert row["seeds"] == [0] and math.isfinite(row["final"]["mean"]) and row["best"]["mean"] >= row["final"]["mean"]
+        assert row["steps_to_threshold"]["of"] == 1 and math.isfinite(row["early_area"]["mean"])
+        (steps, values), = row["curves"].values()
+        assert steps == [100, 200] and len(values) == 2
+
+
+def test_recsim_grid_then_diagnose(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    sets = {k: v for k, v in TINY.items() if k != "eval_max_episode_steps"}
+    tiny_sweep("recsim-cpu.yaml", ["dqn", "as-dqn"], tmp_path / "runs", 200, sets)
+    r = run_script("benchmarks.learning.recsim_diagnose", [str(tmp_path / "runs")], tmp_path / "d.json")
+    assert set(r["agents"]) == {"DQN", "AS-DQN"}
+    for (agent,) in r["agents"].values():
+        assert 0.0 <= agent["agreement"] <= 1.0 and math.isfinite(agent["q_mean"]) and agent["q_std"] >= 0
+    assert all(0.0 < v <= 1.5 for v in r["reward_noise_floor"].values())
+
+
+def test_sb3_pendulum(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    r = run_script("benchmarks.learning.sb3_pendulum", [], tmp_path / "r.json")
+    assert r["steps"] and all(math.isfinite(v) for v in r["returns"])
 
 
 @pytest.mark.slow

@@ -341,7 +341,7 @@ def test_a_recsim_run_trains_logs_fig7_metrics_and_resumes_exactly(algo, extra, 
 
 @pytest.mark.slow
 def test_dqn_and_as_dqn_beat_the_random_recommender(tmp_path):
-    """Learning, 2 seeds of 30K env steps each (the 4-seed comparison is benchmarks/learning/recsim.py)."""
+    """Learning, 2 seeds of 30K env steps each (the 4-seed comparison is configs/sweeps/recsim-cpu.yaml)."""
     flat = {**RECSIM_TINY, "num_envs": 16, "batch_size": 128, "hidden_sizes": [128, 64], "updates_per_step": 0.0625,
             "warmup_steps": 2000, "catalogue_size": 1000, "epsilon_decay_updates": 1000, "eval_episodes": 100,
             "eval_interval": 10_000, "checkpoint_interval": 30_000}

@@ -4,7 +4,8 @@ AS-DDPG's actor ascends Q(s, a) = f_rew(s, a) + γ·V(s, f_trans(s, a)) (AR on, 
 With the L2 reward (L_t − L_{t+1}) / L_0, rewards telescope: an ideal V(s, s₁) is
 (L(s₁) − E[L_T | s₁]) / L_0, so its gradient through the canvas cancels all but (1 − γ) of the
 reward's and the actor learns only from how a stroke changes the final canvas. This script trains one
-run (the preset, or --small's cut, through LocalRuntime) and, every --every updates, measures on the
+run of a PaintGym sweep grid (configs/sweeps/paint-synthetic.yaml, or with --small
+paint-synthetic-small.yaml's cut: the keys `afterstate sweep` gives that trial, through LocalRuntime) and, every --every updates, measures on the
 update's batch, per sample, the gradients with respect to the action of the reward term g_r = ∂f_rew/∂a
 and of the value term g_v = ∂γV/∂a: their norms, cos(g_r, g_v), and cos(g_r, g_r + g_v) (does the
 actor still follow the reward?). One JSON per run, with the run's evaluations.
@@ -15,13 +16,26 @@ actor still follow the reward?). One JSON per run, with the run's evaluations.
 from __future__ import annotations
 
 import json
+import tempfile
 import time
 from pathlib import Path
 
 import torch
+from afterstate_rl.distributed.sweep import load_grid, plan_sweep
 
 from benchmarks.harness import finish, parse, parser
-from benchmarks.learning.paint import SMALL, run_config
+
+GRIDS = {False: Path("configs/sweeps/paint-synthetic.yaml"), True: Path("configs/sweeps/paint-synthetic-small.yaml")}
+ALIASES = {"as-ddpg": "as-ddpg-ar", "as-ddpg-gt": "as-ddpg-ar-gt"}  # the names of the first commands: the preset's AR forms
+
+
+def run_config(variant: str, seed: int, steps: int, small: bool, overrides: dict):
+    """The RunConfig `afterstate sweep` gives this trial of the grid, with `overrides` set on top."""
+    grid = load_grid(GRIDS[small])
+    grid.algos, grid.seeds, grid.steps = [ALIASES.get(variant, variant)], [seed], steps
+    grid.sets = {**grid.sets, "eval_interval": max(steps // (5 if small else 3), 1), "checkpoint_interval": steps, **overrides}
+    (trial,) = plan_sweep(grid, Path(tempfile.mkdtemp()))
+    return trial.config
 
 
 def gradient_stats(learner, obs: torch.Tensor, spec) -> dict[str, float]:
@@ -53,7 +67,7 @@ TINY = {"num_envs": 4, "warmup_steps": 32, "batch_size": 8, "buffer_size": 1000,
 
 def main(argv: list[str] | None = None) -> dict:
     p = parser(__doc__)
-    p.add_argument("--variant", default="as-ddpg-gt", choices=["as-ddpg", "as-ddpg-gt"])
+    p.add_argument("--variant", default="as-ddpg-ar-gt", choices=["as-ddpg-ar", "as-ddpg-ar-gt", *ALIASES])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--steps", type=int, default=4000)
     p.add_argument("--every", type=int, default=50, help="updates between measurements")
@@ -63,16 +77,14 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse(p, argv, __spec__.name)
     if args.tiny:
         args.small, args.steps, args.every = True, 64, 2
-    overrides = dict(SMALL) if args.small else {}
-    if args.tiny:
-        overrides.update(TINY)
+    overrides = dict(TINY) if args.tiny else {}
     overrides.update(item.split("=", 1) for item in args.set)
     from afterstate_rl.distributed import LocalRuntime
 
     torch.set_num_threads(1)
     name = "-".join([args.variant, *(s.replace("=", "") for s in args.set), f"s{args.seed}"]) + ("-small" if args.small else "")
     run_dir = args.out / "runs" / name
-    config = run_config(args.variant, args.seed, str(args.out), args.steps, overrides)
+    config = run_config(args.variant, args.seed, args.steps, args.small, overrides)
     runtime = LocalRuntime(config, run_dir)
     from afterstate_rl.envs import task_kind
 
