@@ -64,8 +64,8 @@ def outcome(run: Path, total: int) -> dict:
     went_back = [k for k in ("env_step", "replay_size", "policy_updates", "model_updates")
                  if [r[k] for r in rows if r.get(k) is not None] != sorted(r[k] for r in rows if r.get(k) is not None)]
     buffer = ReplayBuffer.load(list_checkpoints(run)[-1] / "replay.arrow")
-    rows = buffer.contents()
-    stored = [tuple(o) + tuple(a) for o, a in zip(rows["obs"].tolist(), rows["action"].tolist())]
+    held = buffer.contents()
+    stored = [tuple(o) + tuple(a) for o, a in zip(held["obs"].tolist(), held["action"].tolist())]
     return {"finished": rows[-1]["env_step"] >= total, "env_step": rows[-1]["env_step"],
             "duplicates": len(stored) - len(set(stored)), "counters_went_back": went_back or None}
 

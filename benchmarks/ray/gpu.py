@@ -28,7 +28,7 @@ from benchmarks.ray.throughput import (
     HALFCHEETAH,
     PAINT_PRESET,
     TINY_RUN,
-    ray_session,
+    ray_started,
     window_rates,
 )
 
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse(p, argv, __spec__.name)
     if args.tiny and args.gpus:
         p.error("--tiny is the CPU smoke test: give --gpus 0")
-    with ray_session(os.cpu_count(), num_gpus=1 if args.gpus else 0):
+    with ray_started(os.cpu_count(), num_gpus=1 if args.gpus else 0):
         return measure(args)
 
 

@@ -213,7 +213,7 @@ def _fractions(r: dict) -> str:
 
 
 @contextmanager
-def ray_session(num_cpus: int, num_gpus: float = 0):
+def ray_started(num_cpus: int, num_gpus: float = 0):
     """Ray on this machine with `num_cpus` logical CPUs (and `num_gpus`), or the instance already up
     (a test's); only one started here is shut down."""
     started = not ray.is_initialized()
@@ -244,7 +244,7 @@ def main(argv: list[str] | None = None) -> dict:
         torch.set_num_threads(1)
         steps = args.steps if args.steps != parser.get_default("steps") else 9000
         model_side = ORIGINAL_MODEL_SIDE if args.mbpo_model == "original" else {}
-        with ray_session(2):
+        with ray_started(2):
             result = {"preset": MBPO_PRESET, "algo": args.algo, "steps": steps, "model_side": model_side,
                       "mbpo": mbpo_rates(steps, args.algo, model_side)}
         local, remote = result["mbpo"]["local"], result["mbpo"]["ray"]
@@ -258,7 +258,7 @@ def main(argv: list[str] | None = None) -> dict:
     # Logical CPUs: env workers and the replay take 0.25 each, the two learners 0.5 each (ray_runtime).
     # Past 2 workers this oversubscribes the 2 cores of this machine, which is what it measures.
     logical_cpus = max(2, int(np.ceil(0.25 * (max(args.paint_workers) + 1) + 1.0))) if args.paint else 2
-    with ray_session(logical_cpus):
+    with ray_started(logical_cpus):
         results = measure(args)
     if args.paint:
         local = results["paint"]["local"]
