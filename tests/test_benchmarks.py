@@ -56,7 +56,8 @@ def run_script(module: str, args: list[str], out: Path, subprocess_run: bool = F
     result = json.loads(out.read_text())
     assert set(harness.STAMP_KEYS) <= set(result)
     assert result["date"] == datetime.date.today().isoformat()
-    assert re.fullmatch(r"[0-9a-f]{40}(-dirty)?", result["commit"])
+    if (ROOT / ".git").exists():  # a checkout: the commit it ran on (an exported tree has none to name)
+        assert re.fullmatch(r"[0-9a-f]{40}(-dirty)?", result["commit"])
     assert result["cpu"] and result["cores"]["machine"] >= 1
     assert result["torch"] == torch.__version__.split("+")[0] or result["torch"] == torch.__version__
     assert re.fullmatch(r"\d+\.\d+\.\d+.*", result["ray"])
