@@ -225,6 +225,40 @@ def test_ray_throughput(tmp_path):  # starts Ray and runs both runtimes: tens of
     assert all(positive(r["runtimes"][k]["updates_per_s"]) for k in ("local", "ray"))
 
 
+def test_ray_sizing_measures_every_component_and_predicts_the_smallest_bound(tmp_path, ray_local):
+    from benchmarks.ray.sizing import predict
+
+    r = run_script("benchmarks.ray.sizing", ["--workers", "1", "2"], tmp_path / "r.json")
+    costs = r["costs"]
+    assert all(positive(v) for v in costs["env_worker"]["env_steps_per_s"].values()) and costs["env_worker"]["lanes"] == {"1": 4, "2": 2}
+    assert all(positive(costs["replay"][k]) for k in ("insert_s_per_transition", "insert_s_per_transition_logged", "sample_s_per_batch"))
+    assert positive(costs["learners"]["policy_update_s"]) and positive(costs["learners"]["model_update_s"])
+    assert positive(costs["broadcast"]["actor_bytes"]) and positive(costs["driver"]["poll_s_per_actor"])
+    for w, p in r["predicted"].items():
+        assert p["env_steps_per_s"] == pytest.approx(min(p["bounds"].values())) and p["bounds"][p["bottleneck"]] == p["env_steps_per_s"]
+        assert p["updates_per_s"] == pytest.approx(p["env_steps_per_s"] * costs["run"]["updates_per_step"])
+    # The bounds themselves, on costs where each term is known.
+    made = {"run": {"updates_per_step": 0.5, "learners_sampling": 2}, "learners": {"policy_update_s": 0.1, "model_update_s": 0.05},
+            "replay": {"insert_s_per_transition": 1e-4, "insert_s_per_transition_logged": 2e-4, "sample_s_per_batch": 1e-3},
+            "env_worker": {"env_steps_per_s": {"1": 10.0, "4": 8.0}}, "driver": {"poll_s_per_actor": 1e-3, "poll_period_s": 0.5}}
+    one = predict(made, 1, cores=64)
+    assert one["bottleneck"] == "env workers" and one["env_steps_per_s"] == pytest.approx(10.0)
+    many = predict(made, 4, cores=64)
+    assert many["bounds"]["env workers"] == pytest.approx(32.0) and many["bounds"]["learners"] == pytest.approx(1 / (0.5 * 0.1))
+    assert many["bottleneck"] == "learners" and many["workers_to_feed_learners"] == 3  # 20 env steps/s at 8 per worker
+    assert many["bounds"]["replay actor"] == pytest.approx(1 / (2e-4 + 0.5 * 2 * 1e-3))
+    cpu = 1 / 8.0 + 2e-4 + 0.5 * 2 * 1e-3 + 0.5 * (0.1 + 0.05)
+    assert predict(made, 4, cores=1)["bounds"]["cores"] == pytest.approx(1 / cpu)
+    gpu = predict(made, 4, cores=1, gpu_update_s=0.01)  # a GPU learner's update costs the cores nothing
+    assert gpu["bounds"]["cores"] == pytest.approx(1 / (1 / 8.0 + 2e-4 + 0.5 * 2 * 1e-3)) and gpu["bounds"]["learners"] == pytest.approx(200)
+
+
+@pytest.mark.slow
+def test_ray_sizing_check_runs_the_ray_runtime(tmp_path):  # both runtimes, tens of seconds
+    r = run_script("benchmarks.ray.sizing", ["--workers", "1", "--check"], tmp_path / "r.json", subprocess_run=True)
+    assert positive(r["measured"]["ray_1_workers"]["env_steps_per_s"]) and "error" in r["predicted"]["1"]
+
+
 @pytest.mark.slow
 def test_ray_gpu_on_cpu(tmp_path):
     r = run_script("benchmarks.ray.gpu", ["--gpus", "0"], tmp_path / "r.json", subprocess_run=True)

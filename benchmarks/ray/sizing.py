@@ -209,7 +209,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     cores = args.cluster[0] * args.cluster[1] if args.cluster else float(len(os.sched_getaffinity(0)))
     gpu = args.gpu_update_s if (args.cluster is None or args.cluster[2] > 0) else None
     predictions = {str(w): predict(costs, w, cores, gpu) for w in args.workers}
-    results: dict[str, Any] = {"costs": costs, "cores": cores, "gpu_update_s": gpu if gpu is not None else "not measured",
+    results: dict[str, Any] = {"tiny": args.tiny, "costs": costs, "cores": cores, "gpu_update_s": gpu if gpu is not None else "not measured",
                                "predicted": predictions}
     for w, pr in predictions.items():
         print(f"{w} env workers on {cores:g} cores: {pr['env_steps_per_s']:.1f} env steps/s, {pr['updates_per_s']:.2f} updates/s "
