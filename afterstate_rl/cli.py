@@ -18,7 +18,7 @@ from afterstate_rl.distributed.config import RuntimeConfig, compose_preset, desc
 from afterstate_rl.distributed.run_folder import RunLock
 from afterstate_rl.distributed.interrupts import RunInterrupted
 from afterstate_rl.distributed.metrics import MetricsError
-from afterstate_rl.distributed.report import ReportError, write_report
+from afterstate_rl.distributed.report import ReportError, write_report, write_run_archive
 from afterstate_rl.distributed.resources import ClusterUnreachableError, ResourceError
 from afterstate_rl.distributed.storage import RunStore, StorageError, is_store_uri, local_path
 from afterstate_rl.distributed.sweep import GRID_KEYS, Grid, clear_partial_run, load_grid, parse_seeds, plan_sweep, run_sweep
@@ -106,7 +106,10 @@ def _parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="tables and figures of the paper from run folders (nothing is re-run)",
                          description="Final-return table (Markdown and CSV), learning curves, Fig. 4 (Q landscape), Fig. 6 "
                                      "(learned vs GT models) and Fig. 3 (paint grids) from run folders.")
-    rep.add_argument("runs", nargs="+", type=Path, metavar="RUNS", help="run folders, or folders holding run folders (e.g. runs)")
+    rep.add_argument("runs", nargs="+", type=Path, metavar="RUNS",
+                     help="run folders, folders holding run folders (e.g. runs), or .tar.gz archives of run folders")
+    rep.add_argument("--archive", type=Path, metavar="FILE.tar.gz",
+                     help="instead of a report: pack the run folders into one archive of what a report reads (config, metrics, evaluations)")
     rep.add_argument("--out", type=Path, default=Path("report"), help="report folder (default report)")
     rep.add_argument("--columns", help="comma-separated labels, in order (e.g. AS-SAC,AS-SAC-SingleInput,AS-SAC-Latent,AS-SAC-AR); "
                                        "default: every label found")
@@ -362,6 +365,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _sweep(args)
         elif args.command == "config":
             _list_keys(args)
+        elif args.command == "report" and args.archive is not None:
+            packed = write_run_archive(args.runs, args.archive)
+            print(f"wrote {args.archive}: {len(packed)} run folder(s)")
         elif args.command == "report":
             columns = [c.strip() for c in args.columns.split(",") if c.strip()] if args.columns else None
             report = write_report(args.runs, args.out, columns)

@@ -43,6 +43,8 @@ import io
 import json
 import re
 import shutil
+import tarfile
+import tempfile
 from collections import Counter
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -134,10 +136,30 @@ class Run:
         return float(self.returns[-1])
 
 
+ARCHIVE_SUFFIXES = (".tar.gz", ".tgz", ".tar")
+_unpacked: list[tempfile.TemporaryDirectory] = []  # archives read this process, removed at its exit
+
+
+def _unpack(archive: Path) -> Path:
+    """A .tar(.gz) of run folders (how benchmarks/results keeps finished studies: one file, not a
+    file per evaluation), unpacked into a temporary folder that lives as long as this process."""
+    folder = tempfile.TemporaryDirectory(prefix="afterstate-report-")
+    _unpacked.append(folder)
+    try:
+        with tarfile.open(archive) as tar:
+            tar.extractall(folder.name, filter="data")  # no absolute paths, links out or devices
+    except (tarfile.TarError, OSError) as exc:
+        raise ReportError(f"{archive} is not a readable archive of run folders ({type(exc).__name__}: {exc})") from None
+    return Path(folder.name)
+
+
 def find_run_folders(paths: Iterable[str | Path], notes: list[str]) -> list[Path]:
-    """Every run folder (a folder with config.yaml) at or under `paths`, in order, each once."""
+    """Every run folder (a folder with config.yaml) at or under `paths`, in order, each once; a
+    path may also be a .tar(.gz) archive of run folders."""
     found: list[Path] = []
     for path in map(Path, paths):
+        if path.is_file() and path.name.endswith(ARCHIVE_SUFFIXES):
+            path = _unpack(path)
         if (path / "config.yaml").is_file():
             found.append(path)
             continue
@@ -246,6 +268,40 @@ def _drop_duplicate_seeds(runs: list[Run], notes: list[str]) -> list[Run]:
         else:
             kept[key] = r
     return list(kept.values())
+
+
+ARCHIVED = ("config.yaml", "metrics.parquet", "eval/step_*.json", "eval/step_*.png")  # what a report reads of a run
+
+
+def write_run_archive(paths: Iterable[str | Path], archive: str | Path) -> list[str]:
+    """A .tar.gz of the run folders at or under `paths` (and of archives given), each as
+    `<folder name>/` holding only what a report reads (ARCHIVED): one file for a finished study
+    instead of a file per evaluation. Byte-identical for the same contents (sorted, no times or
+    owners). Returns the run names packed."""
+    import gzip
+
+    notes: list[str] = []
+    folders = find_run_folders(paths, notes)
+    if not folders:
+        raise ReportError("no run folder to archive:\n  " + "\n  ".join(notes or ["no paths given"]))
+    names = [f.name for f in folders]
+    if len(set(names)) != len(names):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        raise ReportError(f"run folders share a name, which an archive cannot hold twice: {', '.join(twice)}")
+    archive = Path(archive)
+    archive.parent.mkdir(parents=True, exist_ok=True)
+    tmp = archive.with_name(archive.name + ".tmp")
+    with open(tmp, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0, filename="") as zipped, \
+            tarfile.open(fileobj=zipped, mode="w", format=tarfile.PAX_FORMAT) as tar:
+        for folder in sorted(folders, key=lambda f: f.name):
+            for pattern in ARCHIVED:
+                for file in sorted(folder.glob(pattern)):
+                    info = tarfile.TarInfo(f"{folder.name}/{file.relative_to(folder).as_posix()}")
+                    info.size, info.mode = file.stat().st_size, 0o644
+                    with open(file, "rb") as f:
+                        tar.addfile(info, f)
+    tmp.replace(archive)
+    return sorted(names)
 
 
 def collect_runs(paths: Iterable[str | Path], notes: list[str]) -> list[Run]:

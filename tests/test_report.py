@@ -383,3 +383,29 @@ def test_the_paint_grid_names_its_rows(tmp_path):
     assert image.shape == (64, GRID_LABEL_WIDTH + 10 * 32, 3)
     margin = image[:, :GRID_LABEL_WIDTH]
     assert (margin < 128).any(axis=2)[:32].any() and (margin < 128).any(axis=2)[32:].any()  # text in each row's margin
+
+
+def test_an_archive_of_run_folders_reports_as_the_folders_do(runs, tmp_path, capsys):
+    """`afterstate report RUNS --archive F.tar.gz` packs what a report reads (one file for a
+    finished study); the report of the archive is the report of the folders."""
+    import tarfile
+
+    (runs / "sac-Pendulum-v1-s0" / "checkpoints").mkdir()
+    (runs / "sac-Pendulum-v1-s0" / "checkpoints" / "state.pt").write_bytes(b"not packed")
+    archive = tmp_path / "study.tar.gz"
+    assert main(["report", str(runs), "--archive", str(archive)]) == 0
+    first = archive.read_bytes()
+    assert main(["report", str(runs), "--archive", str(archive)]) == 0
+    assert archive.read_bytes() == first  # the same runs, the same bytes: a re-pack is no change to commit
+    with tarfile.open(archive) as tar:
+        names = tar.getnames()
+    assert "sac-Pendulum-v1-s0/config.yaml" in names and any(n.startswith("sac-Pendulum-v1-s0/eval/step_") for n in names)
+    assert not any("checkpoints" in n for n in names)
+    assert main(["report", str(runs), "--out", str(tmp_path / "from-folders")]) == 0
+    assert main(["report", str(archive), "--out", str(tmp_path / "from-archive")]) == 0
+    for name in ("table.md", "table.csv"):
+        assert (tmp_path / "from-archive" / name).read_text() == (tmp_path / "from-folders" / name).read_text()
+    (tmp_path / "bad.tar.gz").write_bytes(b"not a tar")
+    capsys.readouterr()
+    assert main(["report", str(tmp_path / "bad.tar.gz"), "--out", str(tmp_path / "r")]) == 2
+    assert "bad.tar.gz is not a readable archive of run folders" in capsys.readouterr().err
