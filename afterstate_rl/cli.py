@@ -350,9 +350,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if config.runtime.runtime == "ray":
                     from afterstate_rl.distributed.ray_runtime import RayRuntime
 
-                    runtime = RayRuntime(config, run_dir, resume=resume, store=store)
+                    runtime = RayRuntime(config, run_dir, resume=resume, run_store=store)
                 else:
-                    runtime = LocalRuntime(config, run_dir, resume=resume, store=store)
+                    runtime = LocalRuntime(config, run_dir, resume=resume, run_store=store)
             except KeyboardInterrupt:  # while envs, data sets and networks are built: nothing has trained
                 print(f"afterstate: stopped before the run started (Ctrl-C while it was being built): nothing was trained in "
                       f"{run_dir}; run the same command again (or --resume {run_dir}, which starts a run without checkpoints again)",

@@ -90,12 +90,12 @@ class _Window:
 
 class LocalRuntime:
     """Trains one agent in this process. `resume=True` continues the run folder's latest checkpoint.
-    `run_dir`: a path or a store URI (distributed.storage), or the local copy of `store`."""
+    `run_dir`: a path or a store URI (distributed.storage), or the local copy of `run_store`."""
 
-    def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False, store: RunStore | None = None) -> None:
-        if store is None:
-            run_dir, store = run_location(run_dir, resume)
-        self.config, self.run_dir, self.store = config, Path(run_dir), store
+    def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False, run_store: RunStore | None = None) -> None:
+        if run_store is None:
+            run_dir, run_store = run_location(run_dir, resume)
+        self.config, self.run_dir, self.run_store = config, Path(run_dir), run_store
         rt, task = config.runtime, config.task
         configure_torch(rt.torch_threads)
         torch.manual_seed(rt.seed)

@@ -52,11 +52,11 @@ def _start_failure(name: str, exc: Exception) -> None:
 class RayRuntime:
     """Train one agent as Ray actors; `resume=True` continues the run folder's latest checkpoint."""
 
-    def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False, store: RunStore | None = None) -> None:
-        if store is None:  # a path or a store URI (distributed.storage): the actors write the local copy, on this node
-            run_dir, store = run_location(run_dir, resume)
+    def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False, run_store: RunStore | None = None) -> None:
+        if run_store is None:  # a path or a store URI (distributed.storage): the actors write the local copy, on this node
+            run_dir, run_store = run_location(run_dir, resume)
         # Absolute before any actor sees it: an actor's working directory is not the driver's.
-        self.config, self.run_dir, self.store = config, Path(run_dir).resolve(), store
+        self.config, self.run_dir, self.run_store = config, Path(run_dir).resolve(), run_store
         rt = config.runtime
         check_address(rt.address, rt.resource_wait_s)  # before anything is made: an unreachable cluster leaves no folder
         configure_torch(rt.torch_threads)

@@ -39,10 +39,10 @@ class Phases(Protocol):
 
 
 def _push(runtime: Any) -> None:
-    """Mirror the run folder to its store (`runtime.store`, distributed.storage), if it has one.
+    """Mirror the run folder to its store (`runtime.run_store`, distributed.storage), if it has one.
     A store that fails stops the run here, right after a checkpoint: StorageError says where the
     local copy is and how to go on."""
-    store = getattr(runtime, "store", None)
+    store = getattr(runtime, "run_store", None)
     if store is None:
         return
     try:

@@ -116,15 +116,15 @@ def test_an_outage_mid_run_stops_it_with_everything_in_the_local_copy(tiny, tmp_
     _bucket(endpoint, "runs-outage")
     uri = "s3://runs-outage/run"
     runtime = LocalRuntime(RunConfig.from_flat(_config(tiny, total_steps=360)), uri)
-    push = runtime.store.push
+    push = runtime.run_store.push
 
     def push_then_outage() -> int:
         uploaded = push()
-        if "checkpoints/step_000000000120/state.pt" in runtime.store.pushed:
+        if "checkpoints/step_000000000120/state.pt" in runtime.run_store.pushed:
             server.stop()  # the store goes away after it took the checkpoint of step 120
         return uploaded
 
-    runtime.store.push = push_then_outage
+    runtime.run_store.push = push_then_outage
     with pytest.raises(StorageError) as failure:
         runtime.run()
     message = str(failure.value)

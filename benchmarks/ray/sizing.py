@@ -109,7 +109,7 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
         # learners: one update each on a sampled batch
         policy_learner = make_policy_learner(algo, kind.obs_shape, kind.act_dim, kind.spec)
         model_learner = make_model_learner(algo, kind.obs_shape, kind.act_dim, kind.spec)
-        batch = plain.buffer.sample(algo.batch_size, rng)
+        batch = plain.buffer.sample(algo.batch_size, rng).to("cpu")  # as learners take it: tensors
         reward = kind.learned_reward()  # PaintGym's WGAN: its relabelling and its step are the policy learner's
         step = (lambda: reward.train_with(policy_learner.update, batch)) if reward is not None else (lambda: policy_learner.update(batch))
         contenders = {"policy": rate_of(step)}
