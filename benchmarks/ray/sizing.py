@@ -181,8 +181,16 @@ def measured_rates(preset: str, workers: tuple[int, ...], steps: int, tiny: bool
             "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": max(32, steps // 20), "checkpoint_interval": 10 * steps,
             "progress": False, "runtime": "local"}
     base = {k: v for k, v in base.items() if k not in _ray_only()}
-    with tempfile.TemporaryDirectory() as tmp:
-        return local_and_ray(base, Path(tmp), min(1000, steps // 3) + max(32, steps // 10), workers)
+    import ray
+
+    # Logical CPUs: env workers and the replay take 0.25 each, the two learners 0.5 each; past 2
+    # workers this oversubscribes the machine's cores, which is what it measures.
+    ray.init(num_cpus=max(2, math.ceil(0.25 * (max(workers) + 1) + 1.0)), include_dashboard=False)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            return local_and_ray(base, Path(tmp), min(1000, steps // 3) + max(32, steps // 10), workers)
+    finally:
+        ray.shutdown()
 
 
 def _ray_only() -> tuple[str, ...]:
