@@ -118,7 +118,9 @@ def _parser() -> argparse.ArgumentParser:
 
 def _train_config(args: argparse.Namespace, dry_run: bool = False) -> tuple[RunConfig, Path, bool]:
     """The run's config and folder, validated; raises ConfigError before anything is written
-    (`dry_run`: nothing is, even for a folder that would restart)."""
+    (`dry_run`: nothing is, even for a folder that would restart). `--run-dir` / `--resume` are
+    local paths here (`_run_locations` turned store URIs into their local copies)."""
+    _as_paths(args)
     flat: dict = {}
     if args.resume is not None:
         conflicting = [f"--{n.replace('_', '-')}" for n in ("algo", "env", "seed", "config", "run_dir", "runtime", "num_workers",
@@ -184,9 +186,16 @@ _FLAG_KEYS = (("env", "env"), ("steps", "total_steps"), ("seed", "seed"), ("runt
               ("num_workers", "num_workers"), ("envs_per_worker", "envs_per_worker"), ("samples_per_insert", "samples_per_insert"))
 
 
+def _as_paths(args: argparse.Namespace) -> None:
+    for name in ("run_dir", "resume"):
+        if isinstance(getattr(args, name), str):
+            setattr(args, name, local_path(getattr(args, name)))
+
+
 def _key_sources(args: argparse.Namespace) -> dict[str, str]:
     """Where each key `_train_config` set came from: the preset, --algo's variant, a flag, --set
     (later wins, as there); keys absent here are the defaults."""
+    _as_paths(args)
     if args.resume is not None:
         sources = {k: f"{args.resume / 'config.yaml'}" for k in read_yaml_config(args.resume / "config.yaml")}
         if args.steps is not None:

@@ -9,7 +9,7 @@ whole replay at each fit and serves the policy LearnerActor imagined batches fro
 
     ReplayActor --contents--> MBPOModelActor --imagined Batches, ensemble weights--> policy LearnerActor
 
-A reward the task trains alongside the agent (PaintGym's WGAN discriminator) lives in the policy
+A reward the task trains alongside the agent (the task kind's `learned_reward`) lives in the policy
 learner: it recomputes each sampled batch's rewards with it, steps it once per update, keeps it
 in its full state (so restarts and checkpoints carry it), and publishes the weights that pay
 rewards as "reward", which env workers load for the rewards they store and report.
@@ -309,7 +309,7 @@ class EnvWorker:
         self.policy = make_policy(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
         torch.manual_seed(seed)
         self.actor_weights = Subscription(store, "actor")
-        self.reward = kind.learned_reward()  # the envs' own reward object (PaintGym's WGAN), loaded as the policy learner publishes it
+        self.reward = kind.learned_reward()  # the envs' own learned reward, loaded as the policy learner publishes it
         self.reward_weights = Subscription(store, "reward") if self.reward is not None else None
         self.clock = Clock()
         self._lock = threading.Lock()
