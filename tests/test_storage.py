@@ -73,8 +73,8 @@ def test_a_run_to_s3_resumes_from_it_on_another_machine(s3, tiny, tmp_path, monk
 
     # Machine B has none of machine A's files: the run comes from the store alone.
     _use(monkeypatch, s3, tmp_path / "machine-b")
-    first = torch.load(tmp_path / "machine-a" / "s3" / "runs-resume" / "pendulum" / "sac-s0" / "checkpoints" / "step_000000000240" / "state.pt",
-                       weights_only=True)
+    first_state = tmp_path / "machine-a" / "s3" / "runs-resume" / "pendulum" / "sac-s0" / "checkpoints" / "step_000000000240" / "state.pt"
+    first = torch.load(first_state, weights_only=True)
     config = RunConfig.from_flat(_config(tiny, total_steps=360))
     resumed = LocalRuntime(config, uri, resume=True)
     assert resumed.run_dir == tmp_path / "machine-b" / "s3" / "runs-resume" / "pendulum" / "sac-s0"
