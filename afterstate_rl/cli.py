@@ -18,6 +18,7 @@ from afterstate_rl.distributed.config import RuntimeConfig, compose_preset, desc
 from afterstate_rl.distributed.run_folder import RunLock
 from afterstate_rl.distributed.interrupts import RunInterrupted
 from afterstate_rl.distributed.metrics import MetricsError
+from afterstate_rl.distributed.run_loop import RunStoppedError
 from afterstate_rl.distributed.report import ReportError, write_report, write_run_archive
 from afterstate_rl.distributed.resources import ClusterUnreachableError, ResourceError
 from afterstate_rl.distributed.storage import RunStore, StorageError, is_store_uri, local_path
@@ -410,7 +411,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except NonFiniteEnvError as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)
         return 1
-    except (ClusterUnreachableError, StorageError) as exc:
+    except (ClusterUnreachableError, StorageError, RunStoppedError) as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:  # disk full, read-only, not a directory, permission: the environment, not the input

@@ -8,6 +8,7 @@ and task before anything is modified.
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import shutil
@@ -20,11 +21,56 @@ import torch
 from afterstate_rl.distributed.replay import REPLAY_FILE, ReplayBuffer, ReplayError
 
 FORMAT_VERSION = 1
+STATE_FILE = "state.pt"
 _STEP_DIR = re.compile(r"^step_(\d+)$")
 
 
 class CheckpointError(RuntimeError):
     pass
+
+
+LOW_SPACE_BYTES = 64 << 20  # a failed write with less than this left on its file system is read as a full disk
+
+
+def write_torch_file(obj: Any, path: Path) -> None:
+    """torch.save(obj, path), whole or not at all (a temporary file renamed into place). A failed
+    write is an OSError naming `path`, its temporary file removed: torch reports a full disk as a
+    RuntimeError of its stream ("basic_ios::clear: iostream error", "file write failed") that
+    names neither the file nor the cause."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        torch.save(obj, tmp)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
+    except RuntimeError as exc:
+        tmp.unlink(missing_ok=True)
+        if not _is_stream_failure(exc):
+            raise
+        raise write_failure(path, exc) from None
+    os.replace(tmp, path)
+
+
+def _is_stream_failure(exc: BaseException | None) -> bool:
+    """Whether torch's RuntimeError (or one it was raised while handling) is its file stream failing."""
+    while exc is not None:
+        if isinstance(exc, RuntimeError) and any(w in str(exc) for w in ("iostream", "basic_ios", "file write failed", "unexpected pos")):
+            return True
+        exc = exc.__context__
+    return False
+
+
+def write_failure(path: Path, exc: BaseException) -> OSError:
+    """An OSError for a write to `path` that failed with `exc`: ENOSPC where its file system is
+    (nearly) full, else EIO, with the writer's own words."""
+    try:
+        full = shutil.disk_usage(path.parent).free < LOW_SPACE_BYTES
+    except OSError:
+        full = False
+    code = errno.ENOSPC if full else errno.EIO
+    while exc.__context__ is not None and _is_stream_failure(exc.__context__):  # the first failure says most
+        exc = exc.__context__
+    return OSError(code, f"{os.strerror(code)} ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})", str(path))
 
 
 @dataclass
@@ -57,10 +103,19 @@ def save_checkpoint(run_dir: Path, env_step: int, meta: dict, agent: dict, runti
         shutil.rmtree(left, ignore_errors=True)
     tmp = root / f".tmp_step_{env_step:012d}"
     tmp.mkdir()
-    held = write_replay(tmp / REPLAY_FILE)
-    if held is not None and held != env_step:
-        env_step, runtime = held, {**runtime, "env_step": held}
-    torch.save({"meta": {**meta, "format": FORMAT_VERSION}, "agent": agent, "runtime": runtime}, tmp / "state.pt")
+    writing = REPLAY_FILE
+    try:  # a failed write (a full disk) leaves nothing behind: the newest whole checkpoint stays the run's last
+        held = write_replay(tmp / REPLAY_FILE)
+        if held is not None and held != env_step:
+            env_step, runtime = held, {**runtime, "env_step": held}
+        writing = STATE_FILE
+        write_torch_file({"meta": {**meta, "format": FORMAT_VERSION}, "agent": agent, "runtime": runtime}, tmp / STATE_FILE)
+    except OSError as exc:  # named for the checkpoint it was writing, not the temporary folder that is gone
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise OSError(exc.errno, exc.strerror or str(exc), str(root / f"step_{env_step:012d}" / writing)) from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     final = root / f"step_{env_step:012d}"
     if final.exists():
         shutil.rmtree(final)
@@ -74,7 +129,7 @@ def load_checkpoint(path: Path, expect: dict[str, Any], load_replay: Callable[[P
     """Read and validate a checkpoint directory. `expect`: meta entries that must match;
     `load_replay(path)` reads the replay snapshot (raising ReplayError when it is bad); None
     leaves the replay unread (`Checkpoint.replay` is None), for callers that only need weights."""
-    state_file = path / "state.pt"
+    state_file = path / STATE_FILE
     try:
         state = torch.load(state_file, map_location="cpu", weights_only=True)
     except FileNotFoundError:

@@ -30,6 +30,11 @@ class RunInterrupted(Exception):
         return 128 + int(getattr(signal, self.signal_name))
 
 
+class NodeLostError(RuntimeError):
+    """A node (its raylet) that held some of a run's actors died, and they did not come back: the
+    run stops as on a failed write (distributed.run_loop), with a final checkpoint if it can."""
+
+
 class StopRequests:
     """While entered (in the main thread), SIGINT and SIGTERM set `requested` instead of
     stopping the process; elsewhere (a run started from another thread) it does nothing."""

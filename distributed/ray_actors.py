@@ -48,7 +48,7 @@ import numpy as np
 import ray
 import torch
 
-from afterstate_rl.distributed.checkpoint import list_checkpoints
+from afterstate_rl.distributed.checkpoint import list_checkpoints, write_torch_file
 from afterstate_rl.distributed.config import RunConfig
 from afterstate_rl.distributed.rate_limiter import SampleToInsertRatio
 from afterstate_rl.distributed.replay import load_replay, make_replay
@@ -98,6 +98,13 @@ class Clock:
                 "busy_fraction": self.busy / wall, "blocked_fraction": self.blocked / wall}
 
 
+def peer(actor: Any) -> Any:
+    """An actor another actor calls, given as its name (ray.get_actor): a restarted actor looks
+    its peers up again, and no handle sits in the object store as a constructor argument that a
+    restart could lose. A handle passes through (tests build actors by hand)."""
+    return ray.get_actor(actor) if isinstance(actor, str) else actor
+
+
 LEARNER_STATE_DIR = "learner_state"  # in the run folder: each learner's newest full state, <role>.pt
 
 
@@ -117,6 +124,7 @@ class WeightStore:
         self._items: dict[str, tuple[int, ray.ObjectRef]] = {}
         self.run_dir = run_dir
         self.restored: dict[str, int] = {}  # after a restart: the learner states read back, name -> version
+        self.write_error: tuple[str, str] | None = None  # (path, reason) of the first learner state it could not write
         if run_dir is not None and _reconstructed():  # the store itself was restarted: what learners had published
             for path in sorted((Path(run_dir) / LEARNER_STATE_DIR).glob("*.pt")):
                 state = torch.load(path, map_location="cpu", weights_only=True)
@@ -125,17 +133,19 @@ class WeightStore:
                 self.restored[f"{role}_state"] = self._items[f"{role}_state"][0]
 
     def stats(self) -> dict[str, Any]:
-        return {"pid": os.getpid(), "restored": dict(self.restored), "versions": {name: v for name, (v, _) in self._items.items()}}
+        return {"pid": os.getpid(), "restored": dict(self.restored), "versions": {name: v for name, (v, _) in self._items.items()},
+                "write_error": self.write_error}
 
     def publish(self, name: str, version: int, state: dict) -> None:
         if name not in self._items or version > self._items[name][0]:
             self._items[name] = (version, ray.put(state))
             if self.run_dir is not None and name.endswith("_state"):
                 path = learner_state_path(self.run_dir, name.removesuffix("_state"))
-                path.parent.mkdir(exist_ok=True)
-                tmp = path.with_name(path.name + ".tmp")
-                torch.save(state, tmp)
-                os.replace(tmp, path)  # whole or absent, never half written
+                try:  # whole or absent, never half written; a failure is the driver's to report (stats), not a lost log line
+                    path.parent.mkdir(exist_ok=True)
+                    write_torch_file(state, path)
+                except OSError as exc:
+                    self.write_error = (exc.filename or str(path), exc.strerror or str(exc))
 
     def get(self, name: str, have: int = -1) -> tuple[int, list[ray.ObjectRef]] | None:
         """(version, [ref]) if newer than `have`, else None. The ref is wrapped in a list so Ray
@@ -294,11 +304,11 @@ class EnvWorker:
     def __init__(self, flat_config: dict, index: int, replay: Any, store: Any) -> None:
         self.config = config = RunConfig.from_flat(flat_config)
         configure_torch(1)
-        self.index, self.replay, self.store = index, replay, store
+        self.index, self.replay, self.store = index, peer(replay), peer(store)
         # What the replay holds decides where this worker starts: a resumed or restarted worker
         # skips the warm-up already done and, seeded by the run seed, its index and that count,
         # collects new episodes (not the ones its predecessor collected).
-        joined = ray.get(replay.register.remote(index))
+        joined = ray.get(self.replay.register.remote(index))
         self.epoch, self.seq = joined["epoch"], 0
         self.inserted = joined["inserted"]
         self.inserted_base = joined["inserted_from_source"]  # what earlier incarnations of this worker inserted
@@ -308,9 +318,9 @@ class EnvWorker:
         self.collector = kind.collector(kind.make_vector(config.envs_per_worker, seed), seed, source=index)
         self.policy = make_policy(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
         torch.manual_seed(seed)
-        self.actor_weights = Subscription(store, "actor")
+        self.actor_weights = Subscription(self.store, "actor")
         self.reward = kind.learned_reward()  # the envs' own learned reward, loaded as the policy learner publishes it
-        self.reward_weights = Subscription(store, "reward") if self.reward is not None else None
+        self.reward_weights = Subscription(self.store, "reward") if self.reward is not None else None
         self.clock = Clock()
         self._lock = threading.Lock()
         self._finished: list[float] = []
@@ -369,10 +379,10 @@ class LearnerActor:
 
     def __init__(self, role: str, flat_config: dict, replay: Any, store: Any, model_learner: Any = None) -> None:
         configure_torch(1)
-        self.role, self.replay, self.store = role, replay, store
+        self.role, self.replay, self.store = role, peer(replay), peer(store)
         # MBPO's policy learner: each real batch is mixed with imagined rows sampled from the
         # model learner's buffer (learners.mbpo.mixed_batch), as MBPOAgent does in one process.
-        self.model_learner = model_learner
+        self.model_learner = None if model_learner is None else peer(model_learner)
         self.config = config = RunConfig.from_flat(flat_config)
         self.device = current_learner_device(role)
         torch.manual_seed(config.runtime.seed + (1 if role == "model" else 2))
@@ -388,20 +398,20 @@ class LearnerActor:
         self.model_warmup, self.max_model_lag = config.model_warmup, rt.max_model_lag
         # The starting state comes from the store, which owns it (the coordinator published a
         # resumed checkpoint's there), never from a constructor argument Ray may have freed.
-        published = ray.get(store.get.remote(f"{role}_state"))
+        published = ray.get(self.store.get.remote(f"{role}_state"))
         if published is not None:
             self._load_state(ray.get(published[1][0]))
         self.restored_updates = self.learner.updates
         self.lost_updates: tuple[int, int] | None = None
         if _reconstructed():  # what the previous incarnation did past the state restored here
-            known = ray.get(replay.stats.remote())["consumer_updates"].get(role, self.restored_updates)
+            known = ray.get(self.replay.stats.remote())["consumer_updates"].get(role, self.restored_updates)
             self.lost_updates = (max(0, known - self.restored_updates), max(0, known - self.restored_updates) + rt.sample_batches)
             # The count goes on from the most the dead incarnation can have done: it counts updates
             # made (the lost ones included) and never goes back, and this learner's next
             # publications are newer than any of its predecessor's.
             self.learner.updates = self.restored_updates + self.lost_updates[1]
-            replay.rebase.remote(role)
-        self.model_weights = Subscription(store, "model") if "model" in self.learner.needs else None
+            self.replay.rebase.remote(role)
+        self.model_weights = Subscription(self.store, "model") if "model" in self.learner.needs else None
         self.real_rows = real_rows(config.algo)  # MBPO's policy batches: the rest are imagined
         self.model_version = -1  # model updates of the model the policy learner imagines with
         self.lag_sum, self.lag_count, self.lag_max = 0, 0, 0
@@ -577,19 +587,19 @@ class MBPOModelActor:
 
     def __init__(self, flat_config: dict, replay: Any, store: Any) -> None:
         configure_torch(1)
-        self.replay, self.store = replay, store
+        self.replay, self.store = peer(replay), peer(store)
         self.config = config = RunConfig.from_flat(flat_config)
         self.device = current_learner_device("model")
         torch.manual_seed(config.runtime.seed + 1)
         kind = task_kind(config.task, config.runtime.seed)
         self.policy = make_policy(config.algo, kind.obs_shape, kind.act_dim, kind.spec, self.device)  # rolls out with the published actor
         self.learner = MBPOModelLearner(config.algo, kind.obs_shape[0], kind.act_dim, kind.spec, self.policy.actor, self.device)
-        published = ray.get(store.get.remote("model_state"))
+        published = ray.get(self.store.get.remote("model_state"))
         if published is not None:
             self.learner.load_state_dict(ray.get(published[1][0]))
         self.restored_updates = self.learner.updates
         self.snapshot = to_cpu(self.learner.state_dict())
-        self.actor_weights = Subscription(store, "actor")
+        self.actor_weights = Subscription(self.store, "actor")
         self.min_size = config.min_replay_size
         self.inserted = 0  # transitions in the replay at its latest poll
         self.losses: dict[str, float] = {}  # the newest fit's metrics (they describe the model in use until the next fit)

@@ -10,9 +10,11 @@ and shut down; with one, the run joins that cluster ("auto", "ray://host:port" o
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import time
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +26,7 @@ from tqdm import tqdm  # the type of the run loop's bar
 
 from afterstate_rl.distributed.checkpoint import latest_checkpoint, list_checkpoints, load_agent_state, save_checkpoint
 from afterstate_rl.distributed.config import RunConfig
+from afterstate_rl.distributed.interrupts import NodeLostError
 from afterstate_rl.distributed.run_loop import run_loop
 from afterstate_rl.distributed.local import NonFiniteEnvError, check_memory
 from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, MBPOModelActor, ReplayActor, WeightStore, learner_state_path
@@ -144,11 +147,15 @@ class RayRuntime:
         check_resources(self.resource_requests(), rt.resource_wait_s)
         flat = c.to_flat()
         placed = self._placement()
-        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+        self.driver_node = ray.get_runtime_context().get_node_id()
+        here = NodeAffinitySchedulingStrategy(self.driver_node, soft=False)
         # The replay lives on the driver's node: it restores from snapshots in the run folder. In a
         # sweep's placement group, bundle 0 is the driver's, so the replay and the store share it.
-        self.store = WeightStore.options(**RESTART, scheduling_strategy=placed("weight store") if placed else here).remote(str(self.run_dir))
-        self.replay = ReplayActor.options(**RESTART, scheduling_strategy=placed("replay") if placed else here).remote(
+        # Actors find each other by name (ray_actors.peer), unique to this run: a sweep runs several on one cluster.
+        peers = {role: f"afterstate-{uuid.uuid4().hex[:12]}-{role}" for role in ("replay", "store", "model")}
+        self.store = WeightStore.options(**RESTART, name=peers["store"], scheduling_strategy=placed("weight store") if placed else here
+                                         ).remote(str(self.run_dir))
+        self.replay = ReplayActor.options(**RESTART, name=peers["replay"], scheduling_strategy=placed("replay") if placed else here).remote(
             flat, self.replay_consumers, str(self.run_dir))
         if self.initial_parts is not None:  # the store owns the resumed state: a learner restarted at any moment finds it
             ray.get([self.store.publish.remote(f"{role}_state", int(part["counters"][f"{role}_updates"]), part)
@@ -158,11 +165,11 @@ class RayRuntime:
                     **({"scheduling_strategy": placed(f"{role} learner")} if placed else {})}
 
         if c.algo.mbpo:  # the model learner first: the policy learner samples its model buffer
-            model = MBPOModelActor.options(**learner_options("model")).remote(flat, self.replay, self.store)
+            model = MBPOModelActor.options(**learner_options("model"), name=peers["model"]).remote(flat, peers["replay"], peers["store"])
             self.learners = {"model": model, "policy": LearnerActor.options(**learner_options("policy")).remote(
-                "policy", flat, self.replay, self.store, model)}
+                "policy", flat, peers["replay"], peers["store"], peers["model"])}
         else:
-            self.learners = {role: LearnerActor.options(**learner_options(role)).remote(role, flat, self.replay, self.store)
+            self.learners = {role: LearnerActor.options(**learner_options(role)).remote(role, flat, peers["replay"], peers["store"])
                              for role in self.roles}
         for name, actor in [("replay", self.replay), *((f"{r} learner", l) for r, l in self.learners.items())]:
             try:  # constructed, or the reason it could not be
@@ -178,7 +185,7 @@ class RayRuntime:
         if rt.worker_resource:
             worker_options["resources"] = {rt.worker_resource: 1}
         self.workers = [EnvWorker.options(**{**worker_options, **({"scheduling_strategy": placed(f"env worker {i}")} if placed else {})}
-                                          ).remote(flat, i, self.replay, self.store) for i in range(rt.num_workers)]
+                                          ).remote(flat, i, peers["replay"], peers["store"]) for i in range(rt.num_workers)]
         self.running = {w.run.remote(): f"worker {i}" for i, w in enumerate(self.workers)}
         self.running.update({learner.run.remote(): f"{role} learner" for role, learner in self.learners.items()})
         self.pids: dict[str, int] = {}
@@ -221,12 +228,18 @@ class RayRuntime:
                     path = self.save()
                     raise NonFiniteEnvError(f"{exc.cause if exc.cause else exc}; the run stopped and checkpoint {path} "
                                             f"holds the replay and weights up to env step {self.env_step}") from None
+                if isinstance(exc.cause, OSError):  # a write that failed in the actor (a full disk): the run loop's to report
+                    raise exc.cause from None
                 raise RuntimeError(f"{name} failed: {exc}") from exc
             except ray.exceptions.RayActorError as exc:
-                _start_failure(name, exc)
+                if self.stats is None:
+                    _start_failure(name, exc)
+                reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                raise NodeLostError(f"the {name} died and Ray cannot restart it ({reason})") from None
 
     def _watch(self, bar: tqdm) -> dict[str, Any] | None:
         """One round of stats; logs restarts with what they lost. None if an actor is restarting."""
+        began = time.monotonic()
         try:
             # Workers before the replay: what a worker saw acknowledged must be in the replay polled after it.
             workers = ray.get([w.stats.remote() for w in self.workers], timeout=CALL_TIMEOUT_S)
@@ -234,11 +247,17 @@ class RayRuntime:
             learners = dict(zip(self.learners, ray.get([l.stats.remote() for l in self.learners.values()], timeout=CALL_TIMEOUT_S)))
             store = ray.get(self.store.stats.remote(), timeout=CALL_TIMEOUT_S)
         except (ray.exceptions.GetTimeoutError, ray.exceptions.RayActorError):
+            self.unreachable_since = self.unreachable_since or began
+            self._check_nodes()
             return None
+        self.unreachable_since = None
         if "weight store" in self.pids and store["pid"] != self.pids["weight store"]:
             # Until each learner publishes again, consumers get the states it read back from the run folder.
             self._event(bar, "weight store restarted", restored_states=store["restored"])
         self.pids["weight store"] = store["pid"]
+        if store["write_error"] is not None:  # a learner's state the store could not write to the run folder
+            path, reason = store["write_error"]
+            raise OSError(errno.EIO, f"{reason} (a learner's newest state, written by the weight store)", path)
         # Transitions a worker had acknowledged that the replay does not hold: lost by the replay (0 with its log).
         replay["lost_acknowledged"] = int(sum(max(0, w["acknowledged_total"] - replay["inserted_by_source"].get(i, 0))
                                               for i, w in enumerate(workers)))
@@ -271,6 +290,25 @@ class RayRuntime:
             self._event(bar, "env step went back", from_step=self.env_step, to_step=replay["inserted"])
         self.env_step = replay["inserted"]
         return {"replay": replay, "workers": workers, "learners": learners}
+
+    def _check_nodes(self) -> None:
+        """NodeLostError once an actor has been out of reach for `resource_wait_s` and a node that
+        held some of the run's actors is dead: Ray restarts them elsewhere where the cluster has
+        room (a restart is an event, the run goes on), and a run whose actors cannot come back
+        stops instead of waiting for ever."""
+        now = time.monotonic()
+        if now - self.unreachable_since < self.config.runtime.resource_wait_s or self.stats is None:
+            return
+        dead = {n["NodeID"]: n.get("NodeManagerAddress", "?") for n in ray.nodes() if not n["Alive"]}
+        held = {**{f"env worker {i}": w["node"] for i, w in enumerate(self.stats["workers"])},
+                **{f"{role} learner": l["node"] for role, l in self.stats["learners"].items()},
+                "replay": self.driver_node, "weight store": self.driver_node}
+        lost = {node: [name for name, at in held.items() if at == node] for node in dead}
+        lost = {node: names for node, names in lost.items() if names}
+        if lost:
+            nodes = "; ".join(f"node {node[:12]} ({dead[node]}), which held {', '.join(names)}" for node, names in lost.items())
+            raise NodeLostError(f"Ray lost {nodes}: its raylet is gone and after {now - self.unreachable_since:.0f} s "
+                                f"(resource_wait_s) the actors have not restarted on another node (none offers what they need)")
 
     # ----- evaluation, checkpoints ----------------------------------------------------------
     def _learner_states(self) -> dict[str, dict]:
@@ -314,7 +352,12 @@ class RayRuntime:
                 "learners": {role: {"updates": l["updates"], "model_version": l.get("model_version")} for role, l in stats["learners"].items()}})
 
         def write_replay(path: Path) -> int:
-            return int(ray.get(self.replay.save.remote(str(path.resolve())), timeout=CALL_TIMEOUT_S))
+            try:
+                return int(ray.get(self.replay.save.remote(str(path.resolve())), timeout=CALL_TIMEOUT_S))
+            except ray.exceptions.RayTaskError as exc:
+                if isinstance(exc.cause, OSError):  # the replay actor's write failed (a full disk): reported as the driver's own
+                    raise exc.cause from None
+                raise
 
         return save_checkpoint(self.run_dir, self.env_step, self.meta, agent_state, runtime_state, write_replay,
                                self.config.runtime.keep_checkpoints)
@@ -338,6 +381,7 @@ class RayRuntime:
 
     def start(self) -> None:
         self.window, self.returns, self.settled, self.stats = (time.perf_counter(), self.env_step, 0), [], False, None
+        self.unreachable_since: float | None = None  # since when an actor has not answered a poll
         self._start_actors()
         if self.resumed is not None:
             replay = ray.get(self.replay.stats.remote(), timeout=CALL_TIMEOUT_S)

@@ -8,13 +8,14 @@ process (LocalRuntime), or one poll of the Ray actors that move it on their own 
 
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 from typing import Any, Protocol
 
 from tqdm import tqdm
 
-from afterstate_rl.distributed.interrupts import RunInterrupted, StopRequests
+from afterstate_rl.distributed.interrupts import NodeLostError, RunInterrupted, StopRequests
 from afterstate_rl.distributed.checkpoint import list_checkpoints
 from afterstate_rl.distributed.storage import StorageError
 
@@ -55,12 +56,22 @@ def _push(runtime: Any) -> None:
                            f"is used and pushed), or with --resume {runtime.run_dir} here") from None
 
 
+class RunStoppedError(Exception):
+    """The run stopped on a failure of its environment: a write it needs (a full disk, a read-only
+    or vanished folder), or a lost node (distributed.resources.NodeLostError). The message says
+    what failed, what survived (a final checkpoint if one could still be written) and how to go on."""
+
+
 def run_loop(runtime: Any) -> dict[str, Any]:
     """Run `runtime` (a `Phases`) to its total_steps; its last metrics row. With a run store,
-    the folder is pushed to it after the start, after every checkpoint and at the end."""
+    the folder is pushed to it after the start, after every checkpoint and at the end. A failed
+    write or a lost node stops the run with RunStoppedError, after a final checkpoint where one
+    can still be written."""
     rt = runtime.config.runtime
     bar = runtime.bar = tqdm(total=rt.total_steps, initial=runtime.env_step, unit="step", disable=not rt.progress, dynamic_ncols=True)
-    started, failed, last_postfix = False, True, 0.0
+    started, failed, finished, last_postfix = False, True, False, 0.0
+    stopped_by: Exception | None = None
+    final, saving = "", False
     with StopRequests() as stop:
         try:
             runtime.start()
@@ -80,7 +91,9 @@ def run_loop(runtime: Any) -> dict[str, Any]:
                 if due.log:
                     runtime.log(due.evaluate)
                 if due.checkpoint:
+                    saving = True  # if it fails, the newest whole checkpoint is the one before: no second try
                     runtime.save(states)
+                    saving, finished = False, due.finished
                     _push(runtime)
                 if rt.progress and runtime.metrics.rows and time.perf_counter() - last_postfix > POSTFIX_EVERY_S:
                     bar.set_postfix(_postfix(runtime.metrics.rows[-1], runtime.last_eval), refresh=False)
@@ -91,17 +104,66 @@ def run_loop(runtime: Any) -> dict[str, Any]:
         except RunInterrupted:
             failed = False  # a clean stop: whatever the runtime started stops gracefully
             raise
+        except (StorageError, TimeoutError, ConnectionError):  # the store's own message; Ray's time-outs are not writes
+            raise
+        except (OSError, NodeLostError) as exc:  # a final checkpoint while the actors still run, if one can be written
+            stopped_by, final = exc, _final_checkpoint(runtime, started and not saving)
         finally:
             if started:
                 runtime.stop(failed)
             bar.close()
-            runtime.metrics.close()
             try:
+                runtime.metrics.close()
                 if started and not failed:  # a failed run's newest checkpoint was pushed when it was written
                     _push(runtime)  # the last rows and the final (or interrupted run's) checkpoint
+            except StorageError:
+                if stopped_by is None:
+                    raise
+            except OSError as exc:
+                if stopped_by is None:  # the run itself went well: only what is written after its end failed
+                    stopped_by = exc
             finally:
                 runtime.lock.release()
+                if stopped_by is not None:
+                    remove_partial_writes(runtime.run_dir)
+    if stopped_by is not None:
+        raise RunStoppedError(_stopped_message(runtime, stopped_by, final, finished and not final)) from None
     return runtime.metrics.rows[-1] if runtime.metrics.rows else {}
+
+
+def _final_checkpoint(runtime: Any, attempt: bool) -> str:
+    """A checkpoint at the current step after a failed write elsewhere: what became of it, in words."""
+    if not attempt:
+        return ""
+    try:
+        return f"its final checkpoint {runtime.save()} was written"
+    except Exception as exc:  # the disk is still full, or an actor went with it
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        return f"no final checkpoint could be written ({reason})"
+
+
+def _stopped_message(runtime: Any, exc: Exception, final: str, finished: bool) -> str:
+    if isinstance(exc, OSError):
+        what, fix = f"{exc.filename or runtime.run_dir}: {exc.strerror or exc}", "free space (or fix the folder)"
+    else:
+        what, fix = str(exc), "once the cluster has the nodes again,"
+    newest = list_checkpoints(runtime.run_dir)[-1:]
+    if finished:
+        return (f"{what}; the run had finished: its final checkpoint {newest[0]} is whole (nothing to resume; "
+                f"afterstate eval {runtime.run_dir} reads it), only what is written after it failed")
+    kept = f"the newest whole checkpoint is {newest[0]}" if newest else "no checkpoint was written"
+    return (f"{what}; the run stopped at env step {runtime.env_step}; " + (f"{final}; " if final else "") +
+            f"{kept}; {fix} continue with: afterstate train --resume {runtime.run_dir}")
+
+
+def remove_partial_writes(run_dir: Path) -> None:
+    """The temporary files of writes that failed part-way (`*.tmp`, `checkpoints/.tmp_step_*`):
+    each is renamed into place only when whole, so none holds anything a resume needs."""
+    for path in Path(run_dir).rglob("*.tmp"):
+        if path.is_file():
+            path.unlink(missing_ok=True)
+    for path in (Path(run_dir) / "checkpoints").glob(".tmp_step_*"):
+        shutil.rmtree(path, ignore_errors=True)
 
 
 def _postfix(row: dict[str, Any], last_eval: float | None) -> dict[str, str]:

@@ -245,3 +245,46 @@ def test_wgan_policy_learner_killed_restarts_with_its_discriminator(cluster, tmp
     # restored state); D, restored with that state, missed exactly those: a fresh D would have
     # missed the restored updates as well.
     assert state["runtime"]["wgan"]["updates"] == state["agent"]["counters"]["policy_updates"] - restarted["lost_updates_max"]
+
+
+def test_a_learner_state_that_cannot_be_written_stops_the_ray_run_with_a_final_checkpoint(cluster, tiny, tmp_path):
+    from afterstate_rl.distributed.ray_actors import LEARNER_STATE_DIR
+    from afterstate_rl.distributed.ray_runtime import RayRuntime
+    from afterstate_rl.distributed.run_loop import RunStoppedError
+
+    config = RunConfig.from_flat(applicable({**tiny, **FAULT, "algo": "sac", "total_steps": 1600}))
+    run = tmp_path / "run"
+    runtime = RayRuntime(config, run)
+    (run / LEARNER_STATE_DIR).write_text("")  # a file where the learners' states go
+    with pytest.raises(RunStoppedError) as stopped:
+        runtime.run()
+    message = str(stopped.value)
+    assert f"{run / LEARNER_STATE_DIR}" in message and "a learner's newest state" in message
+    assert "its final checkpoint" in message and "was written" in message and f"--resume {run}" in message
+    assert list_checkpoints(run)[-1].name != "step_000000000000" and not (run / ".lock").exists()
+
+
+def test_a_lost_node_is_reported_with_a_final_checkpoint_and_the_resume_hint(cluster, tiny, tmp_path):
+    """The env workers' node dies (its raylet killed): no other node has their resource, so they
+    cannot restart; the run stops within resource_wait_s, the learners and replay (on the
+    driver's node) still write the final checkpoint."""
+    from afterstate_rl.distributed.ray_runtime import RayRuntime
+    from afterstate_rl.distributed.run_loop import RunStoppedError
+
+    node = cluster.add_node(num_cpus=1, resources={"doomed": 2})
+    cluster.wait_for_nodes()
+    config = RunConfig.from_flat(applicable({**tiny, **FAULT, "algo": "sac", "total_steps": 100_000, "worker_resource": "doomed",
+                                             "resource_wait_s": 5}))
+    runtime = RayRuntime(config, tmp_path / "run")
+    thread, outcome = run_in_thread(runtime)
+    wait_until(lambda: runtime.env_step > 500, 180, "the run to get going")
+    cluster.remove_node(node)
+    began = time.monotonic()
+    thread.join(240)
+    assert not thread.is_alive() and time.monotonic() - began < 120
+    message = str(outcome["error"])
+    assert isinstance(outcome["error"], RunStoppedError), outcome["error"]
+    assert "Ray lost node" in message and "env worker 0, env worker 1" in message and "its raylet is gone" in message
+    assert "its final checkpoint" in message and f"--resume {runtime.run_dir}" in message
+    newest = list_checkpoints(runtime.run_dir)[-1]
+    assert f"its final checkpoint {newest} was written" in message and int(newest.name[5:]) >= runtime.env_step > 500

@@ -296,13 +296,15 @@ RAY_TINY = {"runtime": "ray", "num_workers": 2, "chunk_size": 32, "sample_batche
 
 
 @pytest.mark.parametrize("algo", ["mbpo-as", pytest.param("mbpo", marks=pytest.mark.slow)])
-def test_mbpo_through_the_ray_runtime_fits_beside_the_policy_learner_and_resumes(algo, tiny, ray_local, tmp_path):
+def test_mbpo_through_the_ray_runtime_fits_beside_the_policy_learner_and_resumes(algo, tiny, ray_local, tmp_path, capfd):
     from afterstate_rl.distributed.resources import actor_requests
 
     flat = applicable({**tiny, **TINY_MBPO, **RAY_TINY, "algo": algo})
     assert "model learner" in actor_requests(RunConfig.from_flat(flat))  # MBPO's fits and rollouts: an actor of their own
     run = tmp_path / "run"
     assert main(["train", "--algo", algo, "--env", "Hopper-v5", "--steps", "500", "--run-dir", str(run), *sets(flat)]) == 0
+    # Actors find their peers by name: no handle is a constructor argument that Ray warns a restart could lose.
+    assert "constructor arguments in the object store" not in capfd.readouterr().err
     rows = pq.read_table(run / "metrics.parquet").to_pylist()
     last = rows[-1]
     assert last["env_step"] >= 500 and last["policy_updates"] > 0 and last["critic_loss"] is not None
