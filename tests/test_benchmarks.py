@@ -192,6 +192,19 @@ def test_pendulum_grid_then_curves(tmp_path, monkeypatch):
         assert steps == [100, 200] and len(values) == 2
 
 
+def test_termination_grid_then_held_out_scores(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    sets = {**TINY, "warmup_steps": 64, "checkpoint_interval": 200, "max_episode_steps": 1000}
+    runs = tiny_sweep("termination-cpu.yaml", ["as-sac-learnedterm"], tmp_path / "runs", 200, sets)  # Hopper and Walker2d
+    r = run_script("benchmarks.learning.termination", [str(runs[0])], tmp_path / "t.json")
+    (row,) = r["runs"]
+    for source in ("policy", "random"):
+        s = row[source]
+        assert s["transitions"] > 0 and s["terminations"] >= 1 and s["tp"] + s["fn"] == s["terminations"]
+        assert row[f"{source}_known_function"]["recall"] == 1.0 and row[f"{source}_known_function"]["precision"] == 1.0  # the scoring is exact
+    assert r["total"]["random"]["terminations"] == row["random"]["terminations"]
+
+
 def test_recsim_grid_then_diagnose(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
     sets = {k: v for k, v in TINY.items() if k != "eval_max_episode_steps"}

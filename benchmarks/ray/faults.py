@@ -7,7 +7,14 @@ once before the first scheduled checkpoint and once right after a resume. Every 
 whether the run finished, transitions lost, learner updates lost, duplicate transitions in the
 final replay, and whether a counter of the metrics ever went back.
 
+Two more targets, not killed by pid: "second driver" starts a second CLI driver on the folder of
+a run that trains (`train --run-dir` and `--resume`, the run started by `train` or by `--resume`)
+and records whether it was refused and whether the first run finished; "node" removes the node
+that holds the env workers (their custom resource exists nowhere else) and records how long the
+run took to stop, whether a final checkpoint was written and the one-line message.
+
     python -m benchmarks.ray.faults --json benchmarks/results/faults.json
+    python -m benchmarks.ray.faults --targets "second driver" node --json benchmarks/results/faults_drivers_nodes.json
     python -m benchmarks.ray.faults --tiny --json /tmp/f.json   # the smoke test: the replay killed once
 """
 
@@ -35,7 +42,7 @@ BASE = {"algo": "as-sac", "runtime": "ray", "num_envs": 2, "num_workers": 2, "ch
         "eval_episodes": 2, "eval_max_episode_steps": 50, "eval_interval": 1000, "log_interval": 100,
         "checkpoint_interval": 10_000, "buffer_size": 20_000, "progress": False}
 FIRST, TOTAL = 800, 1600
-TARGETS = ("env worker", "replay", "model learner", "policy learner", "driver")
+TARGETS = ("env worker", "replay", "model learner", "policy learner", "driver", "second driver", "node")
 
 
 def events(run: Path) -> list[dict]:
@@ -132,6 +139,64 @@ def kill_driver(cluster, when: str, workdir: Path) -> dict:
             "restored_from_log": event["restored_from_log"]}
 
 
+def second_driver(cluster, when: str, workdir: Path) -> dict:
+    """A second driver on a folder that one trains: started by `train` before the first
+    checkpoint, or by `--resume` after one. The second tries `train --run-dir` and `--resume`."""
+    run = f"runs/second-driver-{when.replace(' ', '-')}"
+    base = [sys.executable, "-m", "afterstate_rl", "train", "--address", cluster.address]
+    if when == "after resume":
+        subprocess.run([*base, "--steps", str(FIRST), "--run-dir", run, *sets({**BASE, "checkpoint_interval": FIRST})],
+                       cwd=workdir, check=True, capture_output=True)
+        first = subprocess.Popen([*base, "--resume", run, "--steps", str(TOTAL)], cwd=workdir, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.PIPE, text=True)
+    else:
+        first = subprocess.Popen([*base, "--steps", str(TOTAL), "--run-dir", run, *sets(BASE)], cwd=workdir,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    path = workdir / run
+    start = FIRST if when == "after resume" else 0
+    wait_until(lambda: (path / "metrics.parquet").exists() and metrics(path)[-1]["env_step"] > start, 300)
+    tries = {}
+    for name, args in (("train --run-dir", ["--steps", str(TOTAL), "--run-dir", run, *sets(BASE)]), ("--resume", ["--resume", run])):
+        second = subprocess.run([*base, *args], cwd=workdir, capture_output=True, text=True, timeout=300)
+        tries[name] = {"exit_code": second.returncode, "message": second.stderr.strip().splitlines()[-1] if second.stderr.strip() else ""}
+    first.wait(600)
+    refused = all(t["exit_code"] == 2 and "is in use" in t["message"] for t in tries.values())
+    return {**outcome(path, TOTAL), "refused": refused, "second": tries, "first_exit_code": first.returncode}
+
+
+def lose_node(cluster, when: str, workdir: Path) -> dict:
+    """The env workers' node is removed (its raylet dies) once collection is under way."""
+    from afterstate_rl.distributed.ray_runtime import RayRuntime
+    from afterstate_rl.distributed.run_loop import RunStoppedError
+
+    node = cluster.add_node(num_cpus=1, resources={"doomed": 2})
+    cluster.wait_for_nodes()
+    os.chdir(workdir)
+    config = RunConfig.from_flat({**BASE, "total_steps": 100 * TOTAL, "worker_resource": "doomed", "resource_wait_s": 10})
+    runtime = RayRuntime(config, Path(f"runs/node-{when.replace(' ', '-')}"))
+    result: dict = {}
+
+    def target() -> None:
+        try:
+            result["last"] = runtime.run()
+        except Exception as exc:  # what the run ends with is the result
+            result["error"] = exc
+
+    thread = threading.Thread(target=target, daemon=True)
+    thread.start()
+    wait_until(lambda: runtime.env_step > 500, 300)
+    removed_at = runtime.env_step
+    cluster.remove_node(node)
+    began = time.perf_counter()
+    thread.join(600)
+    error = result.get("error")
+    newest = list_checkpoints(runtime.run_dir)[-1:]
+    return {"finished": False, "stopped_cleanly": isinstance(error, RunStoppedError), "stop_after_s": round(time.perf_counter() - began, 1),
+            "env_step_at_removal": removed_at, "final_checkpoint": newest[0].name if newest else None,
+            "final_checkpoint_written": bool(error) and "its final checkpoint" in str(error) and "was written" in str(error),
+            "message": str(error) if error else None}
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = parser(__doc__, json_default="benchmarks/results/faults.json")
     p.add_argument("--targets", nargs="*", default=list(TARGETS))
@@ -152,9 +217,12 @@ def main(argv: list[str] | None = None) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             for target in args.targets:
                 for when in args.when:
+                    if target == "node" and when == "after resume":  # a node lost is the same case at any time
+                        continue
                     started = time.perf_counter()
                     try:
-                        row = kill_driver(cluster, when, Path(tmp)) if target == "driver" else kill_actor(cluster, target, when, Path(tmp))
+                        case = {"driver": kill_driver, "second driver": second_driver, "node": lose_node}.get(target, None)
+                        row = case(cluster, when, Path(tmp)) if case else kill_actor(cluster, target, when, Path(tmp))
                     except Exception as exc:  # a case that breaks is a result, not a crash of the benchmark
                         row = {"finished": False, "error": f"{type(exc).__name__}: {exc}"}
                     row = {"killed": target, "when": when, **row, "wall_s": round(time.perf_counter() - started, 1)}
@@ -169,6 +237,11 @@ def main(argv: list[str] | None = None) -> dict:
     for r in results:
         print(f"| {r['killed']} | {r['when']} | {r.get('finished')} | {r.get('transitions_lost')} | {r.get('updates_lost')} | "
               f"{r.get('duplicates')} | {r.get('counters_went_back') or 'no'} |")
+    for r in results:
+        if r["killed"] == "second driver":
+            print(f"second driver ({r['when']}): refused {r.get('refused')}, first run finished {r.get('finished')}: {r.get('second')}")
+        elif r["killed"] == "node":
+            print(f"node ({r['when']}): stopped in {r.get('stop_after_s')} s, final checkpoint {r.get('final_checkpoint')}: {r.get('message')}")
     return finish(args, {"tiny": args.tiny, "cases": results})
 
 
