@@ -2,7 +2,8 @@
 
 from afterstate_rl.distributed.checkpoint import CheckpointError
 from afterstate_rl.distributed.config import ConfigError, RunConfig, RuntimeConfig
-from afterstate_rl.distributed.local import LocalRuntime, NonFiniteEnvError
+from afterstate_rl.distributed.interrupts import NonFiniteEnvError
+from afterstate_rl.distributed.local import LocalRuntime
 from afterstate_rl.distributed.replay import ReplayBuffer, load_replay, make_replay, transition_fields
 from afterstate_rl.distributed.run_folder import evaluate_run, read_run_config
 from afterstate_rl.distributed.schedule import Schedule

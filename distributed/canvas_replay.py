@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 import os
 from pathlib import Path
 
@@ -29,7 +28,7 @@ import numpy as np
 import pyarrow as pa
 
 from afterstate_rl.envs import CanvasStorage, Chunk
-from afterstate_rl.envs.kinds import canvas_batch_planes
+from afterstate_rl.envs.kinds import canvas_batch_planes, canvas_frame_count, canvas_row_bytes
 from afterstate_rl.learners import Batch
 
 
@@ -41,14 +40,6 @@ _META = ("capacity", "canvas_shape", "act_dim", "max_lanes", "episode_steps", "n
          "next", "size", "inserted", "frames_written", "lanes")
 _KINDS = {"canvas": "u", "next_canvas": "u", "target_index": "iu", "step": "iu",
           "action": "fiub", "reward": "fiub", "terminated": "fiub"}
-
-
-def _frame_count(capacity: int, episode_steps: int, max_lanes: int) -> int:
-    return capacity + math.ceil(capacity / episode_steps) + 5 * max_lanes + 1
-
-
-def _row_bytes(act_dim: int) -> int:
-    return 8 * 4 + 4 * act_dim + 4 + 4  # canvas_id, next_id, target_index, step; action; reward; terminated
 
 
 class CanvasReplay:
@@ -67,7 +58,7 @@ class CanvasReplay:
         self.capacity, self.act_dim, self.targets = capacity, act_dim, targets
         self.max_lanes, self.episode_steps = max_lanes, episode_steps
         self._decode = functools.partial(canvas_batch_planes, episode_steps=episode_steps)
-        self.num_frames = _frame_count(capacity, episode_steps, max_lanes)
+        self.num_frames = canvas_frame_count(capacity, episode_steps, max_lanes)
         self._reuse_window = 4 * max_lanes
         self._frames = np.empty((self.num_frames, *self.canvas_shape), np.uint8)
         i64, f32 = np.int64, np.float32
@@ -93,10 +84,10 @@ class CanvasReplay:
     def capacity_for_bytes(budget_bytes: int, canvas_shape: tuple[int, int, int], act_dim: int,
                            episode_steps: int, max_lanes: int = 1024) -> int:
         """The largest capacity whose arrays fit in `budget_bytes` (0 if none does)."""
-        frame, row = int(np.prod(canvas_shape)), _row_bytes(act_dim)
+        frame, row = int(np.prod(canvas_shape)), canvas_row_bytes(act_dim)
 
         def total(c: int) -> int:
-            return _frame_count(c, episode_steps, max_lanes) * frame + c * row
+            return canvas_frame_count(c, episode_steps, max_lanes) * frame + c * row
 
         c = max(int((budget_bytes - (5 * max_lanes + 2) * frame) / (frame * (1 + 1 / episode_steps) + row)), 0)
         while c > 0 and total(c) > budget_bytes:

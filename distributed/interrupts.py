@@ -30,6 +30,11 @@ class RunInterrupted(Exception):
         return 128 + int(getattr(signal, self.signal_name))
 
 
+class NonFiniteEnvError(RuntimeError):
+    """The env returned a non-finite observation or reward: the run stopped with a checkpoint of
+    everything before it."""
+
+
 class NodeLostError(RuntimeError):
     """A node (its raylet) that held some of a run's actors died, and they did not come back: the
     run stops as on a failed write (distributed.run_loop), with a final checkpoint if it can."""

@@ -20,18 +20,15 @@ import torch
 
 from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, load_agent_state, save_checkpoint
 from afterstate_rl.distributed.config import ConfigError, RunConfig
+from afterstate_rl.distributed.interrupts import NonFiniteEnvError
+from afterstate_rl.distributed.memory import check_memory
 from afterstate_rl.distributed.run_loop import run_loop
 from afterstate_rl.distributed.replay import load_replay, make_replay
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
 from afterstate_rl.distributed.schedule import Schedule
 from afterstate_rl.distributed.storage import RunStore, run_location
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
-from afterstate_rl.envs.kinds import available_memory
 from afterstate_rl.learners import Agent, MBPOAgent, build, configure_torch
-
-
-class NonFiniteEnvError(RuntimeError):
-    pass
 
 
 def resolve_device(device: str) -> str:
@@ -43,36 +40,6 @@ def resolve_device(device: str) -> str:
         if not torch.cuda.is_available() or index >= torch.cuda.device_count():
             raise ConfigError(f"device={device!r} but this machine has {torch.cuda.device_count()} visible CUDA GPU(s); use device=cpu or auto")
     return device
-
-
-def _size(n: int) -> str:
-    for unit, scale in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
-        if n >= scale:
-            return f"{n / scale:.2f} {unit}"
-    return f"{n} B"
-
-
-def check_memory(kind: Any, buffer_size: int, max_lanes: int, dataset_copies: int = 1) -> dict | None:
-    """For a kind that estimates its memory (`memory_estimate`: every kind here), raise ConfigError
-    if the replay and the data set exceed the memory available now (envs.kinds.available_memory),
-    before any of it is allocated; the image tasks also print one line of what they take."""
-    estimate = getattr(kind, "memory_estimate", None)
-    if estimate is None:
-        return None
-    e, available = estimate(buffer_size, max_lanes, dataset_copies), available_memory()
-    data = (f"data set {_size(e['dataset_bytes'])} memory-mapped from the image cache (page cache, counted as 0 B of RAM)"
-            if e["dataset_mapped"] else f"data set {_size(e['dataset_ram_bytes'])} in RAM")
-    if e["dataset_bytes"]:  # the image tasks, whose replay and data set are what a machine's RAM bounds
-        print(f"afterstate: memory: replay {_size(e['replay_bytes'])} (buffer_size={buffer_size}) + {data} = "
-              f"{_size(e['ram_bytes'])} of {'an unknown amount' if available is None else _size(available)} available")
-    if available is not None and e["ram_bytes"] > available:
-        budget = available - e["dataset_ram_bytes"] - e["replay_fixed_bytes"]
-        fits = max(int(budget / e["replay_bytes_per_transition"]) - 1, 0)
-        raise ConfigError(f"the run needs {_size(e['ram_bytes'])} ({e['ram_bytes']} B) of RAM: the replay {_size(e['replay_bytes'])} "
-                          f"for buffer_size={buffer_size} + the data set {_size(e['dataset_ram_bytes'])} in RAM, but "
-                          f"{_size(available)} ({available} B) is available; lower buffer_size (at most {fits} fit"
-                          + (")" if e["dataset_mapped"] or not e["dataset_bytes"] else " with this data set) or dataset_limit (fewer images in RAM)"))
-    return e
 
 
 @dataclass

@@ -26,9 +26,9 @@ from tqdm import tqdm  # the type of the run loop's bar
 
 from afterstate_rl.distributed.checkpoint import latest_checkpoint, list_checkpoints, load_agent_state, save_checkpoint
 from afterstate_rl.distributed.config import RunConfig
-from afterstate_rl.distributed.interrupts import NodeLostError
+from afterstate_rl.distributed.interrupts import NodeLostError, NonFiniteEnvError
 from afterstate_rl.distributed.run_loop import run_loop
-from afterstate_rl.distributed.local import NonFiniteEnvError, check_memory
+from afterstate_rl.distributed.memory import check_memory
 from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, MBPOModelActor, ReplayActor, WeightStore, learner_state_path
 from afterstate_rl.distributed.replay import load_replay
 from afterstate_rl.distributed.resources import ResourceError, actor_requests, check_address, check_resources, placement_bundles
@@ -307,8 +307,8 @@ class RayRuntime:
         lost = {node: names for node, names in lost.items() if names}
         if lost:
             nodes = "; ".join(f"node {node[:12]} ({dead[node]}), which held {', '.join(names)}" for node, names in lost.items())
-            raise NodeLostError(f"Ray lost {nodes}: its raylet is gone and after {now - self.unreachable_since:.0f} s "
-                                f"(resource_wait_s) the actors have not restarted on another node (none offers what they need)")
+            raise NodeLostError(f"Ray lost {nodes}: its raylet is gone, and {now - self.unreachable_since:.0f} s later those actors "
+                                f"have not restarted on another node (none offers what they need)")
 
     # ----- evaluation, checkpoints ----------------------------------------------------------
     def _learner_states(self) -> dict[str, dict]:

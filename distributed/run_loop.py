@@ -151,9 +151,11 @@ def _stopped_message(runtime: Any, exc: Exception, final: str, finished: bool) -
     if finished:
         return (f"{what}; the run had finished: its final checkpoint {newest[0]} is whole (nothing to resume; "
                 f"afterstate eval {runtime.run_dir} reads it), only what is written after it failed")
-    kept = f"the newest whole checkpoint is {newest[0]}" if newest else "no checkpoint was written"
-    return (f"{what}; the run stopped at env step {runtime.env_step}; " + (f"{final}; " if final else "") +
-            f"{kept}; {fix} continue with: afterstate train --resume {runtime.run_dir}")
+    if final.endswith("was written"):
+        kept = final
+    else:
+        kept = (f"{final}; " if final else "") + (f"the newest whole checkpoint is {newest[0]}" if newest else "no checkpoint was written")
+    return f"{what}; the run stopped at env step {runtime.env_step}; {kept}; {fix} continue with: afterstate train --resume {runtime.run_dir}"
 
 
 def remove_partial_writes(run_dir: Path) -> None:

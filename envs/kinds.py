@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -439,6 +438,18 @@ class VectorTask:
         return None
 
 
+def canvas_frame_count(capacity: int, episode_steps: int, max_lanes: int) -> int:
+    """Frames in the canvas replay's ring (distributed/canvas_replay.py) of `capacity` transitions:
+    one per transition, one more per episode (its first canvas), and slack for the lanes in flight."""
+    return capacity + math.ceil(capacity / episode_steps) + 5 * max_lanes + 1
+
+
+def canvas_row_bytes(act_dim: int) -> int:
+    """Bytes of one transition of the canvas replay besides its frames: canvas id, next id,
+    target index and step (int64), the action, reward and terminated (float32)."""
+    return 8 * 4 + 4 * act_dim + 4 + 4
+
+
 def paint_memory_estimate(task: TaskConfig, buffer_size: int, images: paint.ImageSet, max_lanes: int | None = None,
                           dataset_copies: int = 1) -> dict[str, int | bool]:
     """Bytes a PaintGym run keeps in RAM for its replay and its target images.
@@ -455,10 +466,8 @@ def paint_memory_estimate(task: TaskConfig, buffer_size: int, images: paint.Imag
     frame more than replay_bytes), from which a runtime finds the largest buffer that fits."""
     lanes = task.num_envs if max_lanes is None else max_lanes
     frame = task.canvas_size * task.canvas_size * 3
-    act_dim = paint.STROKE_DIM * task.strokes_per_step
-    row = 4 * 8 + 4 * act_dim + 4 + 4
-    frames = buffer_size + math.ceil(buffer_size / task.episode_steps) + 5 * lanes + 1
-    replay = frames * frame + buffer_size * row
+    row = canvas_row_bytes(paint.STROKE_DIM * task.strokes_per_step)
+    replay = canvas_frame_count(buffer_size, task.episode_steps, lanes) * frame + buffer_size * row
     mapped = images.mapped
     in_ram = 0 if mapped else images.nbytes * dataset_copies
     return {"replay_bytes": replay, "dataset_bytes": images.nbytes, "dataset_mapped": mapped,
@@ -473,35 +482,6 @@ def vector_memory_estimate(fields: "FieldSpec", buffer_size: int) -> dict[str, i
     replay = buffer_size * row
     return {"replay_bytes": replay, "dataset_bytes": 0, "dataset_mapped": False, "dataset_ram_bytes": 0, "ram_bytes": replay,
             "replay_fixed_bytes": 0, "replay_bytes_per_transition": row}
-
-
-def available_memory() -> int | None:
-    """Bytes a new allocation can still get now: Linux's MemAvailable (/proc/meminfo: free memory
-    plus the page cache and whatever else the kernel can reclaim), else free pages only
-    (SC_AVPHYS_PAGES · SC_PAGE_SIZE, which errs low: the page cache is left out), capped by the
-    process's cgroup v2 limit (a container's: memory.max − memory.current + its inactive page
-    cache, which the kernel reclaims first); None if none is known."""
-    available = None
-    try:
-        with open("/proc/meminfo") as f:
-            available = next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
-    except (OSError, StopIteration, ValueError, IndexError):
-        try:
-            available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
-        except (ValueError, OSError, AttributeError):
-            pass
-    try:
-        group = next(line.strip()[3:] for line in Path("/proc/self/cgroup").read_text().splitlines() if line.startswith("0::"))
-        folder = Path("/sys/fs/cgroup") / group.lstrip("/")
-        limit = (folder / "memory.max").read_text().strip()
-        if limit != "max":
-            stat = dict(line.split() for line in (folder / "memory.stat").read_text().splitlines() if line.count(" ") == 1)
-            used = int((folder / "memory.current").read_text()) - int(stat.get("inactive_file", 0))
-            left = max(int(limit) - used, 0)
-            available = left if available is None else min(available, left)
-    except (OSError, StopIteration, ValueError):
-        pass
-    return available
 
 
 class CanvasTask:

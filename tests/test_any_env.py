@@ -126,3 +126,54 @@ def test_env_kwargs_reach_gym_make_and_are_refused_where_a_task_has_keys_of_its_
     assert main(["train", "--algo", "sac", "--env", "Pendulum-v1", "--steps", "80", "--set", "env_kwargs={g: 2.5}", "--run-dir", str(run),
                  *as_sets(QUICK)]) == 0
     assert afterstate_rl.load(run).make_env(1).unwrapped.envs[0].unwrapped.g == 2.5  # config.yaml kept them
+
+
+class Drift(gym.Env):
+    """A user's own env in a few lines: keep a drifting point inside [-1, 1]; leaving it ends the
+    episode (a termination, which no task entry here knows)."""
+
+    observation_space = gym.spaces.Box(-2.0, 2.0, (2,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.state = self.np_random.uniform(-0.5, 0.5, 2)
+        return self.state.astype(np.float32), {}
+
+    def step(self, action):
+        x, v = self.state
+        v = 0.9 * v + 0.1 * float(action[0]) + 0.05 * self.np_random.normal()
+        self.state = np.array([x + v, v])
+        return self.state.astype(np.float32), 1.0 - float(x * x), bool(abs(x + v) > 1.0), False, {}
+
+
+gym.register("Drift-v0", entry_point=Drift, max_episode_steps=50)
+DRIFT = f"{__name__}:Drift-v0"
+
+
+def _train_resume_evaluate(algo: str, run, runtime: list[str]) -> None:
+    extra = ["--set", "model_hidden=16"] if algo.startswith("as-") else []
+    assert main(["train", "--algo", algo, "--env", DRIFT, "--steps", "80", "--run-dir", str(run), *runtime, *extra, *as_sets(QUICK)]) == 0
+    assert main(["train", "--resume", str(run), "--steps", "160"]) == 0
+    rows = pq.read_table(run / "metrics.parquet").to_pylist()
+    assert rows[-1]["env_step"] >= 160 and [r["env_step"] for r in rows] == sorted(r["env_step"] for r in rows)
+    if algo.startswith("as-"):  # no known termination function: the world model learns one
+        assert RunConfig.from_flat({"algo": algo, "env": DRIFT}).algo.imagined_termination == "learned"
+        assert rows[-1]["termination_loss"] is not None
+    assert main(["eval", str(run), "--episodes", "2"]) == 0
+    assert afterstate_rl.load(run).env_step >= 160
+
+
+def test_an_env_of_ones_own_with_terminations_trains_resumes_evaluates_and_reports(tmp_path, capsys):
+    for algo in ("sac", "as-sac"):
+        _train_resume_evaluate(algo, tmp_path / "runs" / algo, [])
+    assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "report")]) == 0
+    table = (tmp_path / "report" / "report.md").read_text()
+    assert DRIFT in table and "SAC" in table and "AS-SAC" in table
+
+
+@pytest.mark.slow  # two Ray runs and their resumes (about a minute)
+def test_an_env_of_ones_own_with_terminations_on_the_ray_runtime(tmp_path, ray_local):
+    for algo in ("sac", "as-sac"):
+        _train_resume_evaluate(algo, tmp_path / "runs" / algo, ["--runtime", "ray", "--set", "chunk_size=32"])
+    assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "report")]) == 0

@@ -543,7 +543,7 @@ def test_memory_estimate_matches_the_replays_allocation(strokes, buffer_size, la
 
 
 def test_memory_check_prints_one_line_and_counts_a_mapped_data_set_at_zero(tmp_path, capsys):
-    from afterstate_rl.distributed.local import check_memory
+    from afterstate_rl.distributed.memory import check_memory
     from afterstate_rl.envs import TaskConfig, task_kind
 
     _folder(tmp_path, n=8)
@@ -560,7 +560,7 @@ def test_memory_check_prints_one_line_and_counts_a_mapped_data_set_at_zero(tmp_p
 
 def test_a_run_that_does_not_fit_in_memory_is_refused_before_any_work(tmp_path, monkeypatch):
     from afterstate_rl.distributed import ConfigError, LocalRuntime, RunConfig
-    from afterstate_rl.distributed import local
+    from afterstate_rl.distributed import memory
     from afterstate_rl.envs import TaskConfig, task_kind
 
     flat = {**PAINT_TASK, "batch_size": 16, "hidden_sizes": [32], "progress": False}
@@ -568,7 +568,7 @@ def test_a_run_that_does_not_fit_in_memory_is_refused_before_any_work(tmp_path, 
         LocalRuntime(RunConfig.from_flat({**flat, "buffer_size": 10**12}), tmp_path / "huge")
     assert "dataset_limit" in str(err.value) and not (tmp_path / "huge").exists()
 
-    monkeypatch.setattr(local, "available_memory", lambda: 50 * 2**20)
+    monkeypatch.setattr(memory, "available_memory", lambda: 50 * 2**20)
     estimate = task_kind(TaskConfig(**PAINT_TASK)).memory_estimate(100_000, 4)
     with pytest.raises(ConfigError) as err:
         LocalRuntime(RunConfig.from_flat({**flat, "buffer_size": 100_000}), tmp_path / "big")
