@@ -156,7 +156,7 @@ def second_driver(cluster, when: str, workdir: Path) -> dict:
     start = FIRST if when == "after resume" else 0
     # The first driver holds the folder (its lock names its pid) and trains past where it started.
     wait_until(lambda: (path / ".lock").exists() and f'"pid": {first.pid}' in (path / ".lock").read_text()
-               and metrics(path)[-1]["env_step"] > start, 300)
+               and (path / "metrics.parquet").exists() and metrics(path)[-1]["env_step"] > start, 300)
     tries = {}
     for name, args in (("train --run-dir", ["--steps", str(TOTAL), "--run-dir", run, *sets(BASE)]), ("--resume", ["--resume", run])):
         second = subprocess.run([*base, *args], cwd=workdir, capture_output=True, text=True, timeout=300)
