@@ -19,10 +19,10 @@ from afterstate_rl.distributed.run_folder import RunLock
 from afterstate_rl.distributed.interrupts import RunInterrupted
 from afterstate_rl.distributed.metrics import MetricsError
 from afterstate_rl.distributed.run_loop import RunStoppedError
-from afterstate_rl.distributed.report import ReportError, write_report, write_run_archive
+from afterstate_rl.report import ReportError, write_report, write_run_archive
 from afterstate_rl.distributed.resources import ClusterUnreachableError, ResourceError
 from afterstate_rl.distributed.storage import RunStore, StorageError, is_store_uri, local_path
-from afterstate_rl.distributed.sweep import GRID_KEYS, Grid, clear_partial_run, load_grid, parse_seeds, plan_sweep, run_sweep
+from afterstate_rl.sweep import GRID_KEYS, Grid, clear_partial_run, load_grid, parse_seeds, plan_sweep, run_sweep
 from afterstate_rl.envs import TASKS, TaskConfig
 from afterstate_rl.envs.paint import DatasetError
 from afterstate_rl.learners import AlgoConfig

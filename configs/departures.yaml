@@ -12,7 +12,7 @@
 #   unless:      flat config keys -> values for which it does not apply
 #   measured:    the measured effect (a BENCHMARKS.md section) or "not measured"
 # A run has a departure active when `applies` matches, `unless` does not, and either the entry has
-# no paper_value or its key is not at the paper's value (distributed/departures.py).
+# no paper_value or its key is not at the paper's value (afterstate_rl/departures.py).
 #
 # paper_table4: Table 4's values (appendix D.1) per task family, for the presets named for the
 # paper (tests/test_departures.py): a key such a preset sets must hold the paper's value, or the

@@ -72,7 +72,7 @@ TARGETS = {
                       "*ReplayBuffer*load*", "*ReplayBuffer*same_contents*")),
     "rate_limiter": Target("distributed/rate_limiter.py", ("tests/test_rate_limiter.py",)),
     "replay_log": Target("distributed/replay_log.py", ("tests/test_replay_log.py",)),
-    "report": Target("distributed/report.py", ("tests/test_report.py",),
+    "report": Target("afterstate_rl/report.py", ("tests/test_report.py",),
                      ("x_read_evaluations*", "x_load_run*", "x_collect_runs*", "x__keep_one_task_per_row*",
                       "x__drop_duplicate_seeds*", "x_build_table*", "*Cell*", "*Run*final*", "x_mean_band*",
                       "x_learning_curve*", "x__budget_rows*")),

@@ -9,7 +9,7 @@ import pytest
 import afterstate_rl
 from afterstate_rl.cli import main
 from afterstate_rl.distributed.config import ConfigError, RunConfig
-from afterstate_rl.distributed.sweep import Grid, plan_sweep
+from afterstate_rl.sweep import Grid, plan_sweep
 from afterstate_rl.envs import task_spec
 
 from conftest import as_sets

@@ -7,8 +7,8 @@
 - nothing but `python -m afterstate_rl` (afterstate_rl/__main__.py) imports the CLI: not envs,
   learners, distributed, the afterstate_rl package itself, nor benchmarks/;
 - benchmarks/ is a package (`python -m benchmarks.<topic>.<script>`) on top of everything: it
-  imports only itself, envs, learners and distributed, nothing of ours imports it, and it reaches
-  into no private name of ours (no `obj._x`, no `from ... import _x`).
+  imports only itself, envs, learners, distributed and the sweep and report tools, nothing of ours
+  imports it, and it reaches into no private name of ours (no `obj._x`, no `from ... import _x`).
 
 Every import in a file counts, function-level (lazy) imports included: a lazy import hides a
 cycle from Python at import time, not from the design.
@@ -37,7 +37,8 @@ LAYERS = {  # the folder's modules -> the packages (and their subpackages) they 
     "afterstate_rl.distributed": {"afterstate_rl.distributed", "afterstate_rl.learners", "afterstate_rl.envs"},
 }
 BENCHMARKS = {"benchmarks": "benchmarks"}  # not installed: run from the repository root
-BENCHMARKS_MAY_IMPORT = {"benchmarks", "afterstate_rl.envs", "afterstate_rl.learners", "afterstate_rl.distributed"}
+BENCHMARKS_MAY_IMPORT = {"benchmarks", "afterstate_rl.envs", "afterstate_rl.learners", "afterstate_rl.distributed",
+                         "afterstate_rl.sweep", "afterstate_rl.report"}
 PRIVATE_ALLOWED = {"_dynamo"}  # torch._dynamo.disable: torch's, the one way to keep a call eager under torch.compile
 CLI = "afterstate_rl.cli"
 CLI_IMPORTERS = {"afterstate_rl.__main__"}

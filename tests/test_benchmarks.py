@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from afterstate_rl.distributed.sweep import load_grid, plan_sweep, run_trial
+from afterstate_rl.sweep import load_grid, plan_sweep, run_trial
 from conftest import TINY, applicable
 
 from benchmarks import harness

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from afterstate_rl.distributed.config import ConfigError, RunConfig, read_yaml_config
-from afterstate_rl.distributed.departures import Departure, Ledger, departures_markdown, ledger_markdown, load_ledger
+from afterstate_rl.departures import Departure, Ledger, departures_markdown, ledger_markdown, load_ledger
 
 ROOT = Path(__file__).resolve().parents[1]
 MUJOCO = ("Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Humanoid-v5", "Pusher-v5", "Reacher-v5", "Swimmer-v5", "Walker2d-v5")
@@ -64,7 +64,7 @@ def test_a_departure_is_active_only_where_it_applies_and_the_run_is_not_at_the_p
 def test_the_report_lists_the_departures_of_its_runs(tmp_path):
     from test_report import write_run
 
-    from afterstate_rl.distributed.report import write_report
+    from afterstate_rl.report import write_report
 
     write_run(tmp_path / "a", "Hopper-v5", "as-sac", 0, (10.0, 20.0, 30.0))
     write_run(tmp_path / "b", "Hopper-v5", "as-sac", 1, (10.0, 20.0, 30.0), imagined_termination="value")

@@ -259,7 +259,7 @@ def test_presets_hold_the_original_settings_or_say_they_cut_them(preset, updates
 
 
 def test_report_labels_and_sweep_variants():
-    from afterstate_rl.distributed.report import algo_family, variant_label
+    from afterstate_rl.report import algo_family, variant_label
     from afterstate_rl.learners.algorithms import variant_table
 
     VARIANTS = variant_table()

@@ -406,7 +406,7 @@ def test_hybrid_cvae_predicts_the_next_canvas_better_than_the_elbo_alone():
 
 
 def test_report_labels_elbo_trained_paint_models_and_reads_older_runs_as_elbo():
-    from afterstate_rl.distributed.report import variant_label
+    from afterstate_rl.report import variant_label
 
     paint = {"algo": "as-ddpg", "env": "afterstate_rl/PaintGym-v0", "reward_in_actor": False}
     assert variant_label({**paint, "model_objective": "hybrid"}) == "AS-DDPG"
@@ -417,7 +417,7 @@ def test_report_labels_elbo_trained_paint_models_and_reads_older_runs_as_elbo():
 
 
 def test_learned_reward_model_regresses_the_replayed_reward_and_is_what_imagination_returns(tmp_path):
-    from afterstate_rl.distributed.report import variant_label
+    from afterstate_rl.report import variant_label
     from afterstate_rl.learners.model_learner import ModelLearner
 
     config = _config(algo="as-ddpg", reward_model="learned", total_steps=80, eval_interval=80, checkpoint_interval=80)

@@ -15,7 +15,7 @@ import torch
 
 from afterstate_rl.cli import main
 from afterstate_rl.distributed import LocalRuntime, RunConfig
-from afterstate_rl.distributed.report import (FIG4_ACTIONS, ReportError, collect_runs, learning_curve, q_landscape, slug, variant_label,
+from afterstate_rl.report import (FIG4_ACTIONS, ReportError, collect_runs, learning_curve, q_landscape, slug, variant_label,
                                               write_report)
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, write_run_config
 from afterstate_rl.distributed.checkpoint import latest_checkpoint
@@ -241,7 +241,7 @@ def test_fig4_refuses_a_checkpoint_of_another_algorithm(tiny_pendulum_runs, tmp_
 def test_fig7_draws_the_dqn_family_on_recsim_from_metrics(tmp_path):
     """Fig. 7's reward-loss panel averages metrics.parquet's reward_loss over seeds; DQN, which
     has no reward model, is left out of that panel only."""
-    from afterstate_rl.distributed.report import metric_curve
+    from afterstate_rl.report import metric_curve
 
     root = tmp_path / "recsim"
     losses = {0: (0.95, 0.90, 0.88), 1: (0.93, 0.89, 0.86)}
@@ -350,7 +350,7 @@ def test_two_budgets_are_two_rows_and_the_notes_say_what_was_left_out(tmp_path):
 
 
 def test_fig7_draws_the_ceilings_the_evaluations_record_and_one_point_runs_get_markers(tmp_path):
-    from afterstate_rl.distributed.report import Curve, _marker, fig7_references
+    from afterstate_rl.report import Curve, _marker, fig7_references
 
     root = tmp_path / "recsim"
     for seed, (greedy, random) in enumerate(((14.0, 9.5), (14.4, 10.1))):

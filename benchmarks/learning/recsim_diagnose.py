@@ -14,7 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from afterstate_rl.distributed.report import find_run_folders
+from afterstate_rl.report import find_run_folders
 
 from benchmarks.harness import finish, parse, parser
 
@@ -51,7 +51,7 @@ def diagnose(run_dirs: list[Path], episodes: int = 200) -> dict[str, list[dict]]
     and the scale of Q against its spread over the candidates; by report label."""
     import torch
     from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state
-    from afterstate_rl.distributed.report import variant_label
+    from afterstate_rl.report import variant_label
     from afterstate_rl.distributed.run_folder import (
         checkpoint_meta,
         read_run_config,

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import torch
-from afterstate_rl.distributed.sweep import load_grid, plan_sweep
+from afterstate_rl.sweep import load_grid, plan_sweep
 
 from benchmarks.harness import finish, parse, parser
 

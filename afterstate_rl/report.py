@@ -18,7 +18,7 @@ What a report folder holds (`write_report`):
     target / final canvas grids, the paper's Fig. 3);
   - report.md: all of the above on one page, with every note about skipped input.
 Under the table (table.md and report.md): the departures from the paper active in its runs, from
-the ledger configs/departures.yaml (distributed/departures.py).
+the ledger configs/departures.yaml (afterstate_rl/departures.py).
 
 Labels (`variant_label`) come from each run's config.yaml: the algorithm in capitals, and for
 afterstate algorithms a suffix for each setting that differs from the paper's "Ours" (state and
@@ -56,7 +56,7 @@ import torch
 
 from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, load_agent_state
 from afterstate_rl.distributed.config import ConfigError
-from afterstate_rl.distributed.departures import departures_markdown, load_ledger
+from afterstate_rl.departures import departures_markdown, load_ledger
 from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, read_run_config, read_stored_flat
 from afterstate_rl.envs import TASKS, TaskConfig, paint, task_kind
 from afterstate_rl.learners import AlgoConfig, algorithm_spec, build

@@ -15,7 +15,7 @@ holds another config is refused) before anything starts. A trial's folder is
 - new: no config.yaml yet.
 
 Executors. Without `--address`, trials of the local runtime run as child processes
-(`python -m afterstate_rl.distributed.sweep`), as many at once as `jobs` CPUs hold, each taking
+(`python -m afterstate_rl.sweep`), as many at once as `jobs` CPUs hold, each taking
 its `torch_threads`. With `--address` (or when a trial uses the Ray runtime, for which a local Ray
 instance with `jobs` CPUs is started), every trial is a plain Ray task in a placement group of its
 own: one bundle of `torch_threads` CPUs (and a GPU for device=cuda) for a local-runtime trial; for
@@ -321,7 +321,7 @@ def clear_partial_run(run_dir: Path) -> None:
 
 
 def _trial_main(argv: Sequence[str]) -> int:
-    """`python -m afterstate_rl.distributed.sweep RUN_DIR FLAT_JSON`: one trial, as the local executor starts it."""
+    """`python -m afterstate_rl.sweep RUN_DIR FLAT_JSON`: one trial, as the local executor starts it."""
     from afterstate_rl.distributed.interrupts import RunInterrupted
 
     run_dir, flat = Path(argv[0]), json.loads(argv[1])
@@ -449,7 +449,7 @@ def _run_local(trials: Sequence[Trial], todo: list[Trial], skipped: list[str], o
                 t = pending.pop(0)
                 log = open(logs / f"{t.name}.log", "a")
                 env = {**os.environ, "OMP_NUM_THREADS": str(t.config.runtime.torch_threads)}
-                proc = subprocess.Popen([sys.executable, "-m", "afterstate_rl.distributed.sweep", str(t.run_dir), json.dumps(t.flat)],
+                proc = subprocess.Popen([sys.executable, "-m", "afterstate_rl.sweep", str(t.run_dir), json.dumps(t.flat)],
                                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
                 running[t.name] = (proc, t, log)
                 running_names.add(t.name)
