@@ -53,7 +53,7 @@ from afterstate_rl.distributed.config import RunConfig
 from afterstate_rl.distributed.rate_limiter import SampleToInsertRatio
 from afterstate_rl.distributed.replay import load_replay, make_replay
 from afterstate_rl.distributed.replay_log import ChunkId, LoggedReplay, ReplayLog
-from afterstate_rl.distributed.resources import ResourceError, current_learner_device
+from afterstate_rl.distributed.resources import REPLAY_CPUS, WORKER_CPUS, ResourceError, current_learner_device
 from afterstate_rl.envs import Chunk, task_kind
 from afterstate_rl.learners import Batch, configure_torch, make_model_learner, make_policy, make_policy_learner
 from afterstate_rl.learners.batch import FIELDS
@@ -176,7 +176,7 @@ class Subscription:
         return ray.get(ref)
 
 
-@ray.remote(num_cpus=0.25)
+@ray.remote(num_cpus=REPLAY_CPUS)  # the share resources.actor_requests plans with
 class ReplayActor:
     """The run's replay (the task kind's storage) behind Ray, with a per-learner samples-per-insert
     rate limiter and a write-ahead log (replay_log) that makes a restart lose nothing.
@@ -297,7 +297,7 @@ class ReplayActor:
                 **self.clock.fractions()}
 
 
-@ray.remote(num_cpus=0.25, max_concurrency=4)
+@ray.remote(num_cpus=WORKER_CPUS, max_concurrency=4)
 class EnvWorker:
     """Collects with its task kind's collector and the latest actor weights; ships Chunks."""
 
@@ -372,7 +372,7 @@ class EnvWorker:
                 "reward_version": self.reward_weights.version if self.reward_weights is not None else None, **self.clock.fractions()}
 
 
-@ray.remote(num_cpus=0.5, max_concurrency=4)
+@ray.remote(num_cpus=0.5, max_concurrency=4)  # the runtime gives each learner its <role>_learner_cpus
 class LearnerActor:
     """One learner (a ModelLearner or a PolicyLearner) on the device Ray assigned it: sample,
     update, publish. `role` ("model" or "policy") picks the learner once, here."""
@@ -567,7 +567,7 @@ class LearnerActor:
                     "device": self.device, "node": ray.get_runtime_context().get_node_id(), **lag, **self.clock.fractions()}
 
 
-@ray.remote(num_cpus=0.5, max_concurrency=4)
+@ray.remote(num_cpus=0.5, max_concurrency=4)  # the runtime gives it model_learner_cpus
 class MBPOModelActor:
     """MBPO's model learner (learners.mbpo.MBPOModelLearner) on the device Ray assigned it.
 
