@@ -37,6 +37,17 @@ RAY_ONLY_KEYS = ("address", "num_workers", "envs_per_worker", "samples_per_inser
                  "resource_wait_s", "replay_log")
 
 
+# What other libraries (Stable-Baselines3, CleanRL, RLlib) call a setting, for the "did you mean" of
+# an unknown key that spelling alone does not find.
+OTHER_LIBRARIES_NAMES: dict[str, list[str]] = {
+    "learning_rate": ["actor_lr", "critic_lr", "model_lr"], "lr": ["actor_lr", "critic_lr", "model_lr"],
+    "q_lr": ["critic_lr"], "policy_lr": ["actor_lr"], "total_timesteps": ["total_steps"], "n_envs": ["num_envs"],
+    "learning_starts": ["warmup_steps"], "gradient_steps": ["updates_per_step"], "train_freq": ["train_every"],
+    "ent_coef": ["init_alpha"], "net_arch": ["hidden_sizes"], "buffer_capacity": ["buffer_size"],
+    "num_env_runners": ["num_workers"], "train_batch_size": ["batch_size"], "policy_frequency": ["policy_delay"],
+}
+
+
 class ConfigError(ValueError):
     pass
 
@@ -331,7 +342,7 @@ class RunConfig:
                 options[key] = _coerce(key, value, type(own[key]))
                 continue
             if section is None:
-                close = difflib.get_close_matches(str(key), list(KEY_SECTION), n=3, cutoff=0.6)
+                close = OTHER_LIBRARIES_NAMES.get(str(key)) or difflib.get_close_matches(str(key), list(KEY_SECTION), n=3, cutoff=0.6)
                 hint = f" (did you mean {' or '.join(close)}?)" if close else ""
                 raise ConfigError(f"unknown config key {key!r}{hint}; known keys: {', '.join(sorted(KEY_SECTION))}")
             hints = typing.get_type_hints(SECTIONS[section])

@@ -51,6 +51,8 @@ def test_preset_and_overrides(tmp_path, tiny):
          "dynamics_target='next_state' is the state-vector world model's"),
         (["--algo", "sac", "--set", "dynamics_target=next_state"], "dynamics_target='next_state' would be ignored: it applies to as-sac, as-td3 and as-ddpg only"),
         (["--set", "batch_sz=64"], "unknown config key 'batch_sz' (did you mean batch_size"),
+        (["--set", "learning_rate=3e-4"], "unknown config key 'learning_rate' (did you mean actor_lr or critic_lr or model_lr?)"),
+        (["--set", "learning_starts=100"], "unknown config key 'learning_starts' (did you mean warmup_steps?)"),
         (["--set", "batch_size=big"], "batch_size='big' is not an integer"),
         (["--set", "gamma=abc"], "gamma='abc' is not a number"),
         (["--set", "batch_size"], "expected KEY=VALUE"),
@@ -247,3 +249,10 @@ def test_ctrl_c_while_the_run_is_built_says_nothing_trained(tmp_path, capsys, mo
     assert main(["train", "--algo", "sac", "--run-dir", str(tmp_path / "run"), "--steps", "3000"]) == 130
     err = capsys.readouterr().err
     assert "stopped before the run started" in err and "Traceback" not in err and "second interrupt" not in err
+
+
+def test_every_other_library_name_points_at_keys_that_exist():
+    from afterstate_rl.distributed.config import KEY_SECTION, OTHER_LIBRARIES_NAMES
+
+    assert OTHER_LIBRARIES_NAMES and all(k not in KEY_SECTION for k in OTHER_LIBRARIES_NAMES)
+    assert all(v in KEY_SECTION for names in OTHER_LIBRARIES_NAMES.values() for v in names)
