@@ -154,14 +154,15 @@ DRIFT = f"{__name__}:Drift-v0"
 def _train_resume_evaluate(algo: str, run, runtime: list[str]) -> None:
     extra = ["--set", "model_hidden=16"] if algo.startswith("as-") else []
     assert main(["train", "--algo", algo, "--env", DRIFT, "--steps", "80", "--run-dir", str(run), *runtime, *extra, *as_sets(QUICK)]) == 0
-    assert main(["train", "--resume", str(run), "--steps", "160"]) == 0
+    target = afterstate_rl.load(run).env_step + 80  # the Ray runtime's env workers may pass 80 by a chunk
+    assert main(["train", "--resume", str(run), "--steps", str(target)]) == 0
     rows = pq.read_table(run / "metrics.parquet").to_pylist()
-    assert rows[-1]["env_step"] >= 160 and [r["env_step"] for r in rows] == sorted(r["env_step"] for r in rows)
+    assert rows[-1]["env_step"] >= target and [r["env_step"] for r in rows] == sorted(r["env_step"] for r in rows)
     if algo.startswith("as-"):  # no known termination function: the world model learns one
         assert RunConfig.from_flat({"algo": algo, "env": DRIFT}).algo.imagined_termination == "learned"
         assert rows[-1]["termination_loss"] is not None
     assert main(["eval", str(run), "--episodes", "2"]) == 0
-    assert afterstate_rl.load(run).env_step >= 160
+    assert afterstate_rl.load(run).env_step >= target
 
 
 def test_an_env_of_ones_own_with_terminations_trains_resumes_evaluates_and_reports(tmp_path, capsys):
@@ -172,8 +173,24 @@ def test_an_env_of_ones_own_with_terminations_trains_resumes_evaluates_and_repor
     assert DRIFT in table and "SAC" in table and "AS-SAC" in table
 
 
-@pytest.mark.slow  # two Ray runs and their resumes (about a minute)
-def test_an_env_of_ones_own_with_terminations_on_the_ray_runtime(tmp_path, ray_local):
-    for algo in ("sac", "as-sac"):
-        _train_resume_evaluate(algo, tmp_path / "runs" / algo, ["--runtime", "ray", "--set", "chunk_size=32"])
-    assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "report")]) == 0
+@pytest.mark.slow  # a Ray instance of its own, two Ray runs and their resumes (about a minute)
+def test_an_env_of_ones_own_with_terminations_on_the_ray_runtime(tmp_path, monkeypatch):
+    import os
+    from pathlib import Path
+
+    import ray
+
+    from conftest import own_cluster
+
+    if os.environ.get("AFTERSTATE_MUTATION"):
+        pytest.skip("Ray-backed test: not run under mutation testing")
+    own_cluster()
+    monkeypatch.chdir(Path(__file__).parent)  # Ray's workers import the env's module from the driver's working directory
+    ray.init(num_cpus=2, include_dashboard=False)
+    try:
+        for algo in ("sac", "as-sac"):
+            _train_resume_evaluate(algo, tmp_path / "runs" / algo, ["--runtime", "ray", "--set", "chunk_size=32"])
+        assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "report")]) == 0
+        assert DRIFT in (tmp_path / "report" / "report.md").read_text()
+    finally:
+        ray.shutdown()
