@@ -114,7 +114,7 @@ def test_an_interrupt_writes_a_final_checkpoint_and_says_how_to_continue(sig, co
     assert main(["train", "--resume", str(run), "--steps", str(step + 100)]) == 0
 
 
-@pytest.mark.parametrize("env", ["Pendulum-v1", "HalfCheetah-v5"])
+@pytest.mark.parametrize("env", ["Pendulum-v1", "HalfCheetah-v5", "InvertedPendulum-v5"])  # the last: no task entry here, a MuJoCo env by duck type
 def test_a_run_stopped_and_resumed_is_the_run_never_stopped(env, tiny, tmp_path):
     """The envs' own states (simulator, RNG, time limit) are in the checkpoint, so the resumed run
     takes the very transitions and updates the uninterrupted one does."""
