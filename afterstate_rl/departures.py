@@ -35,9 +35,9 @@ class Departure:
     applies: dict[str, list[Any]] = field(default_factory=dict)
     unless: dict[str, list[Any]] = field(default_factory=dict)
 
-    def active(self, flat: dict[str, Any]) -> bool:
-        """Whether a run of this flat config (missing keys: the defaults) has this departure."""
-        values = {**_defaults(), **flat}
+    def active(self, values: dict[str, Any]) -> bool:
+        """Whether a run of this whole flat config (`resolved`: every key, defaults filled in)
+        has this departure."""
         if not all(values.get(k) in allowed for k, allowed in self.applies.items()):
             return False
         if any(values.get(k) in excluded for k, excluded in self.unless.items()):
@@ -53,7 +53,8 @@ class Ledger:
     paper_table4: dict[str, dict[str, Any]]  # task family -> Table 4's value of each key it gives
 
     def active(self, flat: dict[str, Any]) -> list[Departure]:
-        return [d for d in self.departures if d.active(flat)]
+        values = resolved(flat)
+        return [d for d in self.departures if d.active(values)]
 
     def keys(self) -> set[str]:
         return {d.key for d in self.departures if d.key is not None}
@@ -62,6 +63,16 @@ class Ledger:
 @lru_cache(maxsize=1)
 def _defaults() -> dict[str, Any]:
     return RunConfig().to_flat()
+
+
+def resolved(flat: dict[str, Any]) -> dict[str, Any]:
+    """A run's flat config with every key: as RunConfig fills it in (defaults that depend on the
+    task, such as imagined_termination, included), or, for a config this version no longer
+    reads (an older run's), the plain defaults under its own keys."""
+    try:
+        return {**RunConfig.from_flat(flat).to_flat(), **flat}
+    except Exception:  # a key or value of an older version: its own keys still say what it ran
+        return {**_defaults(), **flat}
 
 
 def load_ledger(path: Path = LEDGER_PATH) -> Ledger:
@@ -85,7 +96,8 @@ def load_ledger(path: Path = LEDGER_PATH) -> Ledger:
 
 def active_in(runs_flat: list[dict[str, Any]], ledger: Ledger) -> list[tuple[Departure, int]]:
     """The departures active in any of the runs, each with how many runs have it."""
-    counts = [(d, sum(d.active(flat) for flat in runs_flat)) for d in ledger.departures]
+    runs = [resolved(flat) for flat in runs_flat]
+    counts = [(d, sum(d.active(values) for values in runs)) for d in ledger.departures]
     return [(d, n) for d, n in counts if n]
 
 

@@ -36,8 +36,18 @@ departures:
     key: imagined_termination
     value: known
     paper_value: value
-    applies: {algo: [as-sac, as-td3, as-ddpg, mbpo-as]}
+    applies: {algo: [as-sac, as-td3, as-ddpg, mbpo-as], imagined_termination: [known]}
     measured: "Hopper-v5, CPU budget, 3 seeds: known 1708 ± 556, learned 2102 ± 984, value (the paper's) 737 ± 161 final return (docs/benchmarks/mujoco.md, Imagined termination); Walker2d not measured yet"
+
+  - id: imagined-termination-learned
+    paper: "Eq. 2 and 3 bootstrap V′ at every imagined next state; no termination function is assumed (§4)"
+    here: "a classifier P(d | s₁), trained with the world model on the replayed terminal flags, masks V′ (targets) and the actor's V term where it calls s₁ terminal; the default on an env without a known termination function"
+    why: "what the known function does, for an env whose health check no one wrote"
+    key: imagined_termination
+    value: learned
+    paper_value: value
+    applies: {algo: [as-sac, as-td3, as-ddpg], imagined_termination: [learned]}
+    measured: "Hopper-v5, CPU budget, 3 seeds: final return 2102 ± 984 against known 1708 ± 556 and value 737 ± 161; held-out recall 0.94 on the policy's states, 0.99 on random play (docs/benchmarks/mujoco.md)"
 
   - id: delta-state-dynamics
     paper: "D.2: the dynamics model is an autoencoder that reconstructs the next state s₁ (decoder output = state size), MSE"

@@ -51,6 +51,9 @@ def test_a_departure_is_active_only_where_it_applies_and_the_run_is_not_at_the_p
     ours = ids({"algo": "as-sac", "env": "Hopper-v5"})
     assert {"imagined-termination-known", "delta-state-dynamics", "update-ratio"} <= ours
     assert "imagined-termination-known" not in ids({"algo": "as-sac", "env": "Hopper-v5", "imagined_termination": "value"})
+    general = ids({"algo": "as-sac", "env": "InvertedPendulum-v5"})  # no known function: the learned classifier, its own entry
+    assert "imagined-termination-learned" in general and "imagined-termination-known" not in general
+    assert "imagined-termination-learned" not in ours
     assert not {"imagined-termination-known", "delta-state-dynamics", "model-learning-rate"} & ids({"algo": "sac", "env": "Hopper-v5"})
     paint = {"algo": "as-ddpg", "env": "afterstate_rl/PaintGym-v0", "action_penalty": 0.01}
     assert {"paint-exact-reward", "paint-hybrid-objective", "paint-action-penalty"} <= ids(paint)
