@@ -58,7 +58,7 @@ departures:
     paper_value: next_state
     applies: {algo: [as-sac, as-td3, as-ddpg, as-dqn], models: [learned]}
     unless: {env: [afterstate_rl/PaintGym-v0]}
-    measured: "not measured"
+    measured: "Pendulum-v1, CPU budget, AS-SAC, 5 seeds each from one commit: Δs -175.6 ± 17.2 final, s₁ (the paper's) -176.0 ± 17.6; early area -718.7 ± 30.2 against -738.1 ± 77.6; -200 at 4602 ± 801 env steps in both (docs/benchmarks/pendulum.md); not measured on MuJoCo"
 
   - id: update-ratio
     paper: "Table 4 gives no update ratio; D says a MuJoCo or Pendulum seed takes about 1 hour"
