@@ -5,14 +5,13 @@ import gymnasium as gym
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from afterstate_rl.distributed.config import ConfigError, RunConfig
+from afterstate_rl.envs import task_spec
+from conftest import as_sets
 
 import afterstate_rl
 from afterstate_rl.cli import main
-from afterstate_rl.distributed.config import ConfigError, RunConfig
 from afterstate_rl.sweep import Grid, plan_sweep
-from afterstate_rl.envs import task_spec
-
-from conftest import as_sets
 
 LOW, HIGH = np.array([0.0, -5.0], np.float32), np.array([2.0, 1.0], np.float32)
 QUICK = {"num_envs": 2, "warmup_steps": 40, "batch_size": 16, "hidden_sizes": [16, 16], "eval_episodes": 2, "eval_interval": 80,
@@ -179,7 +178,6 @@ def test_an_env_of_ones_own_with_terminations_on_the_ray_runtime(tmp_path, monke
     from pathlib import Path
 
     import ray
-
     from conftest import own_cluster
 
     if os.environ.get("AFTERSTATE_MUTATION"):

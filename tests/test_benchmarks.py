@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 import torch
-from afterstate_rl.sweep import load_grid, plan_sweep, run_trial
 from conftest import TINY, applicable
 
+from afterstate_rl.sweep import load_grid, plan_sweep, run_trial
 from benchmarks import harness
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -5,16 +5,23 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
-
-from afterstate_rl.cli import main
 from afterstate_rl.distributed.checkpoint import latest_checkpoint, list_checkpoints
 from afterstate_rl.distributed.config import ConfigError, RunConfig
 from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
 from afterstate_rl.envs import Chunk, task_spec
 from afterstate_rl.learners import AlgoConfig, Batch, MBPOAgent, build
-from afterstate_rl.learners.mbpo import ROLLOUT_SCHEDULES, mixed_batch, model_buffer_capacity, rollout_length, rollout_schedule
+from afterstate_rl.learners.mbpo import (
+    ROLLOUT_SCHEDULES,
+    mixed_batch,
+    model_buffer_capacity,
+    rollout_length,
+    rollout_schedule,
+)
 from afterstate_rl.learners.mbpo_model import EnsembleLearner, GaussianEnsemble
-from conftest import applicable, as_sets as sets
+from conftest import applicable
+from conftest import as_sets as sets
+
+from afterstate_rl.cli import main
 
 HOPPER_OBS, HOPPER_ACT = 11, 3
 # MBPO cut to a few hundred steps: small ensemble and rollouts, a fit every 100 steps, k 1 -> 3 over epochs 0 -> 2 of 100 steps.
@@ -259,8 +266,9 @@ def test_presets_hold_the_original_settings_or_say_they_cut_them(preset, updates
 
 
 def test_report_labels_and_sweep_variants():
-    from afterstate_rl.report import algo_family, variant_label
     from afterstate_rl.learners.algorithms import variant_table
+
+    from afterstate_rl.report import algo_family, variant_label
 
     VARIANTS = variant_table()
 

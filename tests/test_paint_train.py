@@ -7,11 +7,10 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from afterstate_rl.distributed import LocalRuntime, RunConfig
+from afterstate_rl.envs.paint.env import GRID_LABEL_WIDTH
 
 from afterstate_rl.cli import main
-from afterstate_rl.distributed import RunConfig
-from afterstate_rl.distributed import LocalRuntime
-from afterstate_rl.envs.paint.env import GRID_LABEL_WIDTH
 
 PAINT = dict(env="afterstate_rl/PaintGym-v0", canvas_size=32, dataset_limit=48, num_envs=4, max_episode_steps=10,
              batch_size=16, hidden_sizes=[32], buffer_size=2_000, warmup_steps=40, updates_per_step=0.25,
@@ -83,7 +82,6 @@ def test_every_algorithm_updates_on_paint_planes(algo, encoder):
     """One model and one policy update of each agent on a batch of 32×32 PaintGym planes; the
     actor's weights move and every loss is finite (SAC/TD3 and ResNet-18 are not in the runs above)."""
     import torch
-
     from afterstate_rl.envs import TaskConfig
     from afterstate_rl.learners import AlgoConfig, Batch, build
 
@@ -103,7 +101,6 @@ def test_every_algorithm_updates_on_paint_planes(algo, encoder):
 
 def test_wgan_discriminator_learns_to_tell_targets_from_canvases_and_rewards_through_it():
     import torch
-
     from afterstate_rl.envs.paint import PaintVectorEnv, WGANReward
 
     torch.manual_seed(0)
@@ -166,7 +163,6 @@ def test_wgan_rewards_come_from_a_polyak_target_discriminator():
     """Learning to Paint's form: D trains, a target D' ← τ·D + (1 − τ)·D' pays the rewards; τ 1
     is the online D."""
     import torch
-
     from afterstate_rl.envs.paint.wgan import WGANReward
 
     torch.manual_seed(0)
@@ -303,9 +299,8 @@ def test_the_first_full_decoder_is_still_built_on_request():
 
 
 def test_coordconv_is_a_convolution_over_the_input_with_coordinate_planes_appended():
-    from torch.nn import functional as F
-
     from afterstate_rl.learners.conv_networks import CoordConv2d
+    from torch.nn import functional as F
 
     torch.manual_seed(0)
     conv = CoordConv2d(5 + 2, 8, 3, 2, 1)  # in_channels counts the two coordinate planes, as the weight does
@@ -354,9 +349,8 @@ def test_stroke_decoder_paints_one_colour_through_its_opacity_onto_the_canvas():
 
 
 def test_hybrid_cvae_loss_is_the_elbo_plus_the_reconstruction_of_what_imagination_predicts():
-    from torch.nn import functional as F
-
     from afterstate_rl.learners.paint_model import PaintWorldModel
+    from torch.nn import functional as F
 
     torch.manual_seed(0)
     hybrid = PaintWorldModel((7, 16, 16), 13, episode_steps=10)
@@ -417,8 +411,9 @@ def test_report_labels_elbo_trained_paint_models_and_reads_older_runs_as_elbo():
 
 
 def test_learned_reward_model_regresses_the_replayed_reward_and_is_what_imagination_returns(tmp_path):
-    from afterstate_rl.report import variant_label
     from afterstate_rl.learners.model_learner import ModelLearner
+
+    from afterstate_rl.report import variant_label
 
     config = _config(algo="as-ddpg", reward_model="learned", total_steps=80, eval_interval=80, checkpoint_interval=80)
     runtime = LocalRuntime(config, tmp_path)

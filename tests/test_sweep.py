@@ -10,14 +10,21 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 import yaml
-
-from afterstate_rl.cli import main
 from afterstate_rl.distributed import RunConfig
 from afterstate_rl.distributed.config import compose_preset, read_yaml_config
-from afterstate_rl.report import write_report
 from afterstate_rl.distributed.resources import actor_requests, placement_bundles
-from afterstate_rl.sweep import DRIVER_CPUS, Grid, parse_seeds, plan_sweep, run_state, run_sweep
 from conftest import TINY
+
+from afterstate_rl.cli import main
+from afterstate_rl.report import write_report
+from afterstate_rl.sweep import (
+    DRIVER_CPUS,
+    Grid,
+    parse_seeds,
+    plan_sweep,
+    run_state,
+    run_sweep,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -184,8 +191,9 @@ def test_ray_runtime_trials_each_get_their_placement_group(tmp_path, ray_local):
 
 
 def test_a_grid_gives_each_env_its_own_keys_over_the_preset(tmp_path):
-    from afterstate_rl.sweep import load_grid
     from afterstate_rl.learners.mbpo import ROLLOUT_SCHEDULES
+
+    from afterstate_rl.sweep import load_grid
 
     grid = load_grid(ROOT / "configs" / "sweeps" / "mbpo-paper.yaml")
     grid.config = ROOT / grid.config

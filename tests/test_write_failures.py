@@ -10,11 +10,11 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from afterstate_rl.cli import main
 from afterstate_rl.distributed import metrics
 from afterstate_rl.distributed.checkpoint import list_checkpoints, write_torch_file
 from conftest import applicable, as_sets
+
+from afterstate_rl.cli import main
 
 SAC = ["--algo", "sac"]
 
@@ -42,7 +42,7 @@ def test_a_checkpoint_the_disk_refuses_stops_the_run_at_the_newest_whole_one(tin
     limit = ("import resource, signal, sys, runpy; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
              "resource.setrlimit(resource.RLIMIT_FSIZE, (90_000, 90_000)); sys.argv = ['afterstate', *sys.argv[1:]]; "
              "runpy.run_module('afterstate_rl', run_name='__main__')")
-    done = subprocess.run([sys.executable, "-c", limit, *args[3:]], capture_output=True, text=True, timeout=300)
+    done = subprocess.run([sys.executable, "-c", limit, *args[3:]], capture_output=True, text=True, timeout=300, check=False)
     assert done.returncode == 1
     line = _one_line(done.stderr)
     names = [p.name for p in list_checkpoints(run)]
@@ -51,7 +51,7 @@ def test_a_checkpoint_the_disk_refuses_stops_the_run_at_the_newest_whole_one(tin
     assert "the run stopped at env step 2600" in line and f"the newest whole checkpoint is {run / 'checkpoints' / names[-1]}" in line
     assert f"continue with: afterstate train --resume {run}" in line
     assert _leftovers(run) == [] and not (run / ".lock").exists()
-    resumed = subprocess.run([*args[:3], "train", "--resume", str(run)], capture_output=True, text=True, timeout=300)
+    resumed = subprocess.run([*args[:3], "train", "--resume", str(run)], capture_output=True, text=True, timeout=300, check=False)
     assert resumed.returncode == 0, resumed.stderr
     assert list_checkpoints(run)[-1].name == "step_000000003000"
 
@@ -119,7 +119,6 @@ def test_torch_reporting_a_full_disk_becomes_an_os_error_naming_the_file(tmp_pat
 
 def test_the_weight_store_reports_a_learner_state_it_could_not_write(ray_local, tmp_path):
     import ray
-
     from afterstate_rl.distributed.ray_actors import LEARNER_STATE_DIR, WeightStore
 
     (tmp_path / LEARNER_STATE_DIR).write_text("")  # a file where the folder goes

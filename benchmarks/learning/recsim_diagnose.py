@@ -14,8 +14,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from afterstate_rl.report import find_run_folders
 
+from afterstate_rl.report import find_run_folders
 from benchmarks.harness import finish, parse, parser
 
 
@@ -51,7 +51,6 @@ def diagnose(run_dirs: list[Path], episodes: int = 200) -> dict[str, list[dict]]
     and the scale of Q against its spread over the candidates; by report label."""
     import torch
     from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state
-    from afterstate_rl.report import variant_label
     from afterstate_rl.distributed.run_folder import (
         checkpoint_meta,
         read_run_config,
@@ -60,6 +59,8 @@ def diagnose(run_dirs: list[Path], episodes: int = 200) -> dict[str, list[dict]]
     from afterstate_rl.envs import recsim, task_kind
     from afterstate_rl.envs.kinds import greedy_affinity
     from afterstate_rl.learners import build
+
+    from afterstate_rl.report import variant_label
 
     found: dict[str, list[dict]] = {}
     for run_dir in run_dirs:

@@ -32,7 +32,7 @@ def scores(predicted: np.ndarray, terminated: np.ndarray) -> dict:
     tp = int((predicted & terminated).sum())
     fp = int((predicted & ~terminated).sum())
     fn = int((~predicted & terminated).sum())
-    return {"transitions": int(len(terminated)), "terminations": int(terminated.sum()), "tp": tp, "fp": fp, "fn": fn,
+    return {"transitions": len(terminated), "terminations": int(terminated.sum()), "tp": tp, "fp": fp, "fn": fn,
             "precision": tp / (tp + fp) if tp + fp else None, "recall": tp / (tp + fn) if tp + fn else None}
 
 

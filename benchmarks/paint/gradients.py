@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 
 import torch
-from afterstate_rl.sweep import load_grid, plan_sweep
 
+from afterstate_rl.sweep import load_grid, plan_sweep
 from benchmarks.harness import finish, parse, parser
 
 GRIDS = {False: Path("configs/sweeps/paint-synthetic.yaml"), True: Path("configs/sweeps/paint-synthetic-small.yaml")}

@@ -127,7 +127,7 @@ def kill_driver(cluster, when: str, workdir: Path) -> dict:
     driver.send_signal(signal.SIGKILL)
     driver.wait(30)
     before = metrics(path)[-1]
-    resumed = subprocess.run([*base, "--resume", run], cwd=workdir, capture_output=True, text=True)
+    resumed = subprocess.run([*base, "--resume", run], cwd=workdir, capture_output=True, text=True, check=False)
     if resumed.returncode != 0:
         return {"finished": False, "error": resumed.stderr[-2000:]}
     event = [e for e in events(path) if e["event"] == "resumed"][-1]
@@ -159,7 +159,7 @@ def second_driver(cluster, when: str, workdir: Path) -> dict:
                and (path / "metrics.parquet").exists() and metrics(path)[-1]["env_step"] > start, 300)
     tries = {}
     for name, args in (("train --run-dir", ["--steps", str(TOTAL), "--run-dir", run, *sets(BASE)]), ("--resume", ["--resume", run])):
-        second = subprocess.run([*base, *args], cwd=workdir, capture_output=True, text=True, timeout=300)
+        second = subprocess.run([*base, *args], cwd=workdir, capture_output=True, text=True, timeout=300, check=False)
         tries[name] = {"exit_code": second.returncode, "message": second.stderr.strip().splitlines()[-1] if second.stderr.strip() else ""}
     first.wait(600)
     refused = all(t["exit_code"] == 2 and "is in use" in t["message"] for t in tries.values())
