@@ -110,11 +110,10 @@ def save_checkpoint(run_dir: Path, env_step: int, meta: dict, agent: dict, runti
             env_step, runtime = held, {**runtime, "env_step": held}
         writing = STATE_FILE
         write_torch_file({"meta": {**meta, "format": FORMAT_VERSION}, "agent": agent, "runtime": runtime}, tmp / STATE_FILE)
-    except OSError as exc:  # named for the checkpoint it was writing, not the temporary folder that is gone
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise OSError(exc.errno, exc.strerror or str(exc), str(root / f"step_{env_step:012d}" / writing)) from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError):  # named for the checkpoint it was writing, not the temporary folder that is gone
+            raise OSError(exc.errno, exc.strerror or str(exc), str(root / f"step_{env_step:012d}" / writing)) from None
         raise
     final = root / f"step_{env_step:012d}"
     if final.exists():

@@ -52,6 +52,13 @@ def _start_failure(name: str, exc: Exception) -> None:
     raise RuntimeError(f"{name} could not start: {exc}") from exc
 
 
+def _raise_write_failure(exc: ray.exceptions.RayTaskError) -> None:
+    """The OSError of a write that failed in an actor (a full disk), raised as the driver's own so
+    that the run loop reports it as a failed write; nothing for other failures."""
+    if isinstance(exc.cause, OSError):
+        raise exc.cause from None
+
+
 class RayRuntime:
     """Train one agent as Ray actors; `resume=True` continues the run folder's latest checkpoint."""
 
@@ -228,8 +235,7 @@ class RayRuntime:
                     path = self.save()
                     raise NonFiniteEnvError(f"{exc.cause if exc.cause else exc}; the run stopped and checkpoint {path} "
                                             f"holds the replay and weights up to env step {self.env_step}") from None
-                if isinstance(exc.cause, OSError):  # a write that failed in the actor (a full disk): the run loop's to report
-                    raise exc.cause from None
+                _raise_write_failure(exc)
                 raise RuntimeError(f"{name} failed: {exc}") from exc
             except ray.exceptions.RayActorError as exc:
                 if self.stats is None:
@@ -303,8 +309,10 @@ class RayRuntime:
         held = {**{f"env worker {i}": w["node"] for i, w in enumerate(self.stats["workers"])},
                 **{f"{role} learner": l["node"] for role, l in self.stats["learners"].items()},
                 "replay": self.driver_node, "weight store": self.driver_node}
-        lost = {node: [name for name, at in held.items() if at == node] for node in dead}
-        lost = {node: names for node, names in lost.items() if names}
+        lost: dict[str, list[str]] = {}
+        for name, node in held.items():
+            if node in dead:
+                lost.setdefault(node, []).append(name)
         if lost:
             nodes = "; ".join(f"node {node[:12]} ({dead[node]}), which held {', '.join(names)}" for node, names in lost.items())
             raise NodeLostError(f"Ray lost {nodes}: its raylet is gone, and {now - self.unreachable_since:.0f} s later those actors "
@@ -355,8 +363,7 @@ class RayRuntime:
             try:
                 return int(ray.get(self.replay.save.remote(str(path.resolve())), timeout=CALL_TIMEOUT_S))
             except ray.exceptions.RayTaskError as exc:
-                if isinstance(exc.cause, OSError):  # the replay actor's write failed (a full disk): reported as the driver's own
-                    raise exc.cause from None
+                _raise_write_failure(exc)
                 raise
 
         return save_checkpoint(self.run_dir, self.env_step, self.meta, agent_state, runtime_state, write_replay,

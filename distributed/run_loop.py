@@ -8,7 +8,6 @@ process (LocalRuntime), or one poll of the Ray actors that move it on their own 
 
 from __future__ import annotations
 
-import shutil
 import time
 from pathlib import Path
 from typing import Any, Protocol
@@ -71,7 +70,8 @@ def run_loop(runtime: Any) -> dict[str, Any]:
     bar = runtime.bar = tqdm(total=rt.total_steps, initial=runtime.env_step, unit="step", disable=not rt.progress, dynamic_ncols=True)
     started, failed, finished, last_postfix = False, True, False, 0.0
     stopped_by: Exception | None = None
-    final, saving = "", False
+    final: tuple[Path | None, str] | None = None  # the final checkpoint after a failure: (its path, or None and why not)
+    saving = False
     with StopRequests() as stop:
         try:
             runtime.start()
@@ -127,22 +127,22 @@ def run_loop(runtime: Any) -> dict[str, Any]:
                 if stopped_by is not None:
                     remove_partial_writes(runtime.run_dir)
     if stopped_by is not None:
-        raise RunStoppedError(_stopped_message(runtime, stopped_by, final, finished and not final)) from None
+        raise RunStoppedError(_stopped_message(runtime, stopped_by, final, finished and final is None)) from None
     return runtime.metrics.rows[-1] if runtime.metrics.rows else {}
 
 
-def _final_checkpoint(runtime: Any, attempt: bool) -> str:
-    """A checkpoint at the current step after a failed write elsewhere: what became of it, in words."""
+def _final_checkpoint(runtime: Any, attempt: bool) -> tuple[Path | None, str] | None:
+    """A checkpoint at the current step after a failed write elsewhere: (its path, ""), or (None,
+    why it could not be written); None when none was attempted."""
     if not attempt:
-        return ""
+        return None
     try:
-        return f"its final checkpoint {runtime.save()} was written"
+        return runtime.save(), ""
     except Exception as exc:  # the disk is still full, or an actor went with it
-        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
-        return f"no final checkpoint could be written ({reason})"
+        return None, exc.strerror if isinstance(exc, OSError) and exc.strerror else f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
 
 
-def _stopped_message(runtime: Any, exc: Exception, final: str, finished: bool) -> str:
+def _stopped_message(runtime: Any, exc: Exception, final: tuple[Path | None, str] | None, finished: bool) -> str:
     if isinstance(exc, OSError):
         what, fix = f"{exc.filename or runtime.run_dir}: {exc.strerror or exc}", "free space (or fix the folder)"
     else:
@@ -151,21 +151,21 @@ def _stopped_message(runtime: Any, exc: Exception, final: str, finished: bool) -
     if finished:
         return (f"{what}; the run had finished: its final checkpoint {newest[0]} is whole (nothing to resume; "
                 f"afterstate eval {runtime.run_dir} reads it), only what is written after it failed")
-    if final.endswith("was written"):
-        kept = final
+    if final is not None and final[0] is not None:
+        kept = f"its final checkpoint {final[0]} was written"
     else:
-        kept = (f"{final}; " if final else "") + (f"the newest whole checkpoint is {newest[0]}" if newest else "no checkpoint was written")
+        kept = (f"no final checkpoint could be written ({final[1]}); " if final else "") + (
+            f"the newest whole checkpoint is {newest[0]}" if newest else "no checkpoint was written")
     return f"{what}; the run stopped at env step {runtime.env_step}; {kept}; {fix} continue with: afterstate train --resume {runtime.run_dir}"
 
 
 def remove_partial_writes(run_dir: Path) -> None:
-    """The temporary files of writes that failed part-way (`*.tmp`, `checkpoints/.tmp_step_*`):
-    each is renamed into place only when whole, so none holds anything a resume needs."""
+    """The temporary files (`*.tmp`) of writes that failed part-way: each is renamed into place
+    only when whole, so none holds anything a resume needs (a checkpoint's own temporary folder
+    is removed by save_checkpoint when its write fails)."""
     for path in Path(run_dir).rglob("*.tmp"):
         if path.is_file():
             path.unlink(missing_ok=True)
-    for path in (Path(run_dir) / "checkpoints").glob(".tmp_step_*"):
-        shutil.rmtree(path, ignore_errors=True)
 
 
 def _postfix(row: dict[str, Any], last_eval: float | None) -> dict[str, str]:

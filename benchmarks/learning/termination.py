@@ -28,12 +28,15 @@ from benchmarks.harness import finish, parse, parser
 SOURCES = ("policy", "random")
 
 
-def scores(predicted: np.ndarray, terminated: np.ndarray) -> dict:
-    tp = int((predicted & terminated).sum())
-    fp = int((predicted & ~terminated).sum())
-    fn = int((~predicted & terminated).sum())
-    return {"transitions": len(terminated), "terminations": int(terminated.sum()), "tp": tp, "fp": fp, "fn": fn,
+def counted(transitions: int, tp: int, fp: int, fn: int) -> dict:
+    """The confusion counts with their precision and recall (None where undefined)."""
+    return {"transitions": transitions, "terminations": tp + fn, "tp": tp, "fp": fp, "fn": fn,
             "precision": tp / (tp + fp) if tp + fp else None, "recall": tp / (tp + fn) if tp + fn else None}
+
+
+def scores(predicted: np.ndarray, terminated: np.ndarray) -> dict:
+    return counted(len(terminated), int((predicted & terminated).sum()), int((predicted & ~terminated).sum()),
+                   int((~predicted & terminated).sum()))
 
 
 def held_out(run_dir: Path, episodes: dict[str, int], seed: int) -> dict:
@@ -92,13 +95,9 @@ def main(argv: list[str] | None = None) -> dict:
             known = f"{fmt(k['precision'])} / {fmt(k['recall'])}" if k else "-"
             print(f"| {Path(r['run']).name} | {source} | {s['transitions']} | {s['terminations']} | {fmt(s['precision'])} | "
                   f"{fmt(s['recall'])} | {known} |")
-    total = {source: scores(np.zeros(0, bool), np.zeros(0, bool)) for source in SOURCES}
+    total = {}
     for source in SOURCES:
-        for key in ("transitions", "terminations", "tp", "fp", "fn"):
-            total[source][key] = sum(r[source][key] for r in rows)
-        t = total[source]
-        t["precision"] = t["tp"] / (t["tp"] + t["fp"]) if t["tp"] + t["fp"] else None
-        t["recall"] = t["tp"] / (t["tp"] + t["fn"]) if t["tp"] + t["fn"] else None
+        t = total[source] = counted(*(sum(r[source][key] for r in rows) for key in ("transitions", "tp", "fp", "fn")))
         per_run = [r[source]["recall"] for r in rows if r[source]["recall"] is not None]
         t["recall_per_run_mean"], t["recall_per_run_std"] = (float(np.mean(per_run)), float(np.std(per_run))) if per_run else (None, None)
     print(f"all runs: {total}")
