@@ -4,22 +4,21 @@ Q(s, a) = f_rew(s, a) + γ·V(s, f_trans(s, a)), with the models learned on repl
 learns. The public API re-exports the pieces a user composes.
 """
 
-from afterstate_rl.distributed import (
+from afterstate_rl.envs import TASKS, Chunk, TaskConfig, make_vector, task_kind
+from afterstate_rl.learners import ALGOS, Agent, AlgoConfig, Batch, ModelLearner, PolicyLearner, build
+from afterstate_rl.replay import ReplayBuffer, make_replay
+from afterstate_rl.run import (
     CheckpointError,
     ConfigError,
     LocalRuntime,
     NonFiniteEnvError,
-    ReplayBuffer,
     RunConfig,
     RuntimeConfig,
     Schedule,
     TrainedAgent,
     evaluate_run,
     load,
-    make_replay,
 )
-from afterstate_rl.envs import TASKS, Chunk, TaskConfig, make_vector, task_kind
-from afterstate_rl.learners import ALGOS, Agent, AlgoConfig, Batch, ModelLearner, PolicyLearner, build
 
 __version__ = "0.1.0"
 

@@ -11,17 +11,17 @@ from typing import Sequence
 
 import yaml
 
-from afterstate_rl.distributed import CheckpointError, ConfigError, LocalRuntime, NonFiniteEnvError, RunConfig, evaluate_run, read_run_config
+from afterstate_rl.run import CheckpointError, ConfigError, LocalRuntime, NonFiniteEnvError, RunConfig, evaluate_run, read_run_config
 from afterstate_rl import __version__
-from afterstate_rl.distributed.checkpoint import list_checkpoints
-from afterstate_rl.distributed.config import RuntimeConfig, compose_preset, describe_keys, read_yaml_config
-from afterstate_rl.distributed.run_folder import RunLock
-from afterstate_rl.distributed.interrupts import RunInterrupted
-from afterstate_rl.distributed.metrics import MetricsError
-from afterstate_rl.distributed.run_loop import RunStoppedError
+from afterstate_rl.run.checkpoint import list_checkpoints
+from afterstate_rl.run.config import RuntimeConfig, compose_preset, describe_keys, read_yaml_config
+from afterstate_rl.run.folder import RunLock
+from afterstate_rl.run.interrupts import RunInterrupted
+from afterstate_rl.run.metrics import MetricsError
+from afterstate_rl.run.loop import RunStoppedError
 from afterstate_rl.report import ReportError, write_report, write_run_archive
 from afterstate_rl.distributed.resources import ClusterUnreachableError, ResourceError
-from afterstate_rl.distributed.storage import RunStore, StorageError, is_store_uri, local_path
+from afterstate_rl.run.storage import RunStore, StorageError, is_store_uri, local_path
 from afterstate_rl.sweep import GRID_KEYS, Grid, clear_partial_run, load_grid, parse_seeds, plan_sweep, run_sweep
 from afterstate_rl.envs import TASKS, TaskConfig
 from afterstate_rl.envs.paint import DatasetError
@@ -238,7 +238,7 @@ def _print_plan(config: RunConfig, run_dir: Path, resume: bool, sources: dict[st
 
         for name, request in actor_requests(config).items():
             print(f"  actor {name}: " + ", ".join(f"{k} {v:g}" for k, v in request.items() if v))
-        limiter = config.rate_limiter()
+        limiter = config.ray.limiter
         print(f"  rate limiter: {'off' if limiter is None else f'{limiter[0]:g} sampled transitions per insert, tolerance {limiter[1]:g}'}")
     else:
         print(f"  one process: {config.task.num_envs} envs, {rt.updates_per_step:g} updates per env step after {rt.warmup_steps} "

@@ -16,7 +16,7 @@ from typing import Any
 
 import yaml
 
-from afterstate_rl.distributed.config import ConfigError, RunConfig
+from afterstate_rl.run.config import ConfigError, RunConfig
 
 LEDGER_PATH = Path(__file__).resolve().parents[1] / "configs" / "departures.yaml"
 

@@ -54,10 +54,10 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, load_agent_state
-from afterstate_rl.distributed.config import ConfigError
+from afterstate_rl.run.checkpoint import CheckpointError, latest_checkpoint, load_agent_state
+from afterstate_rl.run.config import ConfigError
 from afterstate_rl.departures import departures_markdown, load_ledger
-from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, read_run_config, read_stored_flat
+from afterstate_rl.run.folder import EVAL_SEED_OFFSET, checkpoint_meta, read_run_config, read_stored_flat
 from afterstate_rl.envs import TASKS, TaskConfig, paint, task_kind
 from afterstate_rl.learners import AlgoConfig, algorithm_spec, build
 

@@ -42,10 +42,10 @@ from itertools import product
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from afterstate_rl.distributed.checkpoint import CheckpointError, list_checkpoints
-from afterstate_rl.distributed.config import ConfigError, RunConfig, compose_preset, read_yaml_config
+from afterstate_rl.run.checkpoint import CheckpointError, list_checkpoints
+from afterstate_rl.run.config import ConfigError, RunConfig, compose_preset, read_yaml_config
 from afterstate_rl.distributed.resources import actor_requests, check_address, check_resources, placement_bundles
-from afterstate_rl.distributed.run_folder import RunLock, read_run_config
+from afterstate_rl.run.folder import RunLock, read_run_config
 from afterstate_rl.learners.algorithms import UnknownVariantError, variant_keys
 
 # Named variants: the paper's names (Table 2, Table 3, appendix C.2), lower case, as `afterstate
@@ -306,7 +306,7 @@ def run_trial(flat: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
 
         runtime: Any = RayRuntime(config, run_dir, resume=state == "resume")
     else:
-        from afterstate_rl.distributed.local import LocalRuntime
+        from afterstate_rl.run.local import LocalRuntime
 
         runtime = LocalRuntime(config, run_dir, resume=state == "resume")
     return runtime.run()
@@ -322,7 +322,7 @@ def clear_partial_run(run_dir: Path) -> None:
 
 def _trial_main(argv: Sequence[str]) -> int:
     """`python -m afterstate_rl.sweep RUN_DIR FLAT_JSON`: one trial, as the local executor starts it."""
-    from afterstate_rl.distributed.interrupts import RunInterrupted
+    from afterstate_rl.run.interrupts import RunInterrupted
 
     run_dir, flat = Path(argv[0]), json.loads(argv[1])
     try:

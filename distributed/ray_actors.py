@@ -48,11 +48,11 @@ import numpy as np
 import ray
 import torch
 
-from afterstate_rl.distributed.checkpoint import list_checkpoints, write_torch_file
-from afterstate_rl.distributed.config import RunConfig
-from afterstate_rl.distributed.rate_limiter import SampleToInsertRatio
-from afterstate_rl.distributed.replay import load_replay, make_replay
-from afterstate_rl.distributed.replay_log import ChunkId, LoggedReplay, ReplayLog
+from afterstate_rl.run.checkpoint import list_checkpoints, write_torch_file
+from afterstate_rl.run.config import RunConfig
+from afterstate_rl.replay.rate_limiter import SampleToInsertRatio
+from afterstate_rl.replay.buffer import load_replay, make_replay
+from afterstate_rl.replay.log import ChunkId, LoggedReplay, ReplayLog
 from afterstate_rl.distributed.resources import REPLAY_CPUS, WORKER_CPUS, ResourceError, current_learner_device
 from afterstate_rl.envs import Chunk, task_kind
 from afterstate_rl.learners import Batch, configure_torch, make_model_learner, make_policy, make_policy_learner
@@ -185,10 +185,9 @@ class ReplayActor:
     the actor, so the other side's calls still get through and release it.
     """
 
-    def __init__(self, flat_config: dict, consumers: tuple[str, ...], run_dir: str) -> None:
-        config = RunConfig.from_flat(flat_config)
+    def __init__(self, config: RunConfig, consumers: tuple[str, ...], run_dir: str) -> None:
         kind = task_kind(config.task, config.runtime.seed)
-        storage = kind.storage(config.envs_per_worker)
+        storage = kind.storage(config.ray.envs_per_worker)
         self.run_dir = Path(run_dir)
         try:
             self.log = ReplayLog(self.run_dir / "replay_log") if config.runtime.replay_log else None
@@ -200,11 +199,11 @@ class ReplayActor:
         self.replay = LoggedReplay.restore(list_checkpoints(self.run_dir), lambda: make_replay(storage, config.runtime.buffer_size),
                                            lambda path: load_replay(path, storage), self.log)
         self.buffer = self.replay.buffer
-        self.min_size = config.min_replay_size
+        self.min_size = config.ray.min_replay_size
         self.limiter = None
         self.spi = 0.0
-        if config.rate_limiter() is not None:
-            self.spi, tolerance = config.rate_limiter()
+        if config.ray.limiter is not None:
+            self.spi, tolerance = config.ray.limiter
             self.limiter = SampleToInsertRatio(self.spi, self.min_size, tolerance, consumers, inserts=self.buffer.inserted)
             self.limiter.samples = {c: self._balanced() for c in consumers}  # a restored buffer owes nothing
         self.samples = {c: 0 for c in consumers}
@@ -301,8 +300,8 @@ class ReplayActor:
 class EnvWorker:
     """Collects with its task kind's collector and the latest actor weights; ships Chunks."""
 
-    def __init__(self, flat_config: dict, index: int, replay: Any, store: Any) -> None:
-        self.config = config = RunConfig.from_flat(flat_config)
+    def __init__(self, config: RunConfig, index: int, replay: Any, store: Any) -> None:
+        self.config = config
         configure_torch(1)
         self.index, self.replay, self.store = index, peer(replay), peer(store)
         # What the replay holds decides where this worker starts: a resumed or restarted worker
@@ -315,7 +314,7 @@ class EnvWorker:
         self.acknowledged = 0  # transitions of this incarnation the replay confirmed
         seed = int(np.random.SeedSequence([config.runtime.seed, index, joined["inserted"], self.epoch]).generate_state(1)[0] % 2**31)
         kind = task_kind(config.task, config.runtime.seed)
-        self.collector = kind.collector(kind.make_vector(config.envs_per_worker, seed), seed, source=index)
+        self.collector = kind.collector(kind.make_vector(config.ray.envs_per_worker, seed), seed, source=index)
         self.policy = make_policy(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
         torch.manual_seed(seed)
         self.actor_weights = Subscription(self.store, "actor")
@@ -336,7 +335,7 @@ class EnvWorker:
     def run(self) -> int:
         """Collect until the replay holds `total_steps` transitions or `stop` is called."""
         configure_torch(1)  # this method's thread, not the constructor's, does the work
-        steps = self.config.insert_chunk // self.collector.lanes
+        steps = self.config.ray.insert_chunk // self.collector.lanes
         inflight: collections.deque = collections.deque()
         while not self._stop.is_set() and self.inserted < self.config.runtime.total_steps:
             start = time.perf_counter()
@@ -377,13 +376,13 @@ class LearnerActor:
     """One learner (a ModelLearner or a PolicyLearner) on the device Ray assigned it: sample,
     update, publish. `role` ("model" or "policy") picks the learner once, here."""
 
-    def __init__(self, role: str, flat_config: dict, replay: Any, store: Any, model_learner: Any = None) -> None:
+    def __init__(self, role: str, config: RunConfig, replay: Any, store: Any, model_learner: Any = None) -> None:
         configure_torch(1)
         self.role, self.replay, self.store = role, peer(replay), peer(store)
         # MBPO's policy learner: each real batch is mixed with imagined rows sampled from the
         # model learner's buffer (learners.mbpo.mixed_batch), as MBPOAgent does in one process.
         self.model_learner = None if model_learner is None else peer(model_learner)
-        self.config = config = RunConfig.from_flat(flat_config)
+        self.config = config
         self.device = current_learner_device(role)
         torch.manual_seed(config.runtime.seed + (1 if role == "model" else 2))
         kind = task_kind(config.task, config.runtime.seed)
@@ -395,7 +394,7 @@ class LearnerActor:
         rt = config.runtime
         self.publish_every = rt.model_publish_every if role == "model" else rt.publish_every
         self.state_every = rt.publish_every  # updates between two full-state publications: at most this many are lost in a restart
-        self.model_warmup, self.max_model_lag = config.model_warmup, rt.max_model_lag
+        self.model_warmup, self.max_model_lag = config.ray.model_warmup, rt.max_model_lag
         # The starting state comes from the store, which owns it (the coordinator published a
         # resumed checkpoint's there), never from a constructor argument Ray may have freed.
         published = ray.get(self.store.get.remote(f"{role}_state"))
@@ -585,10 +584,10 @@ class MBPOModelActor:
     there, and `state()` (checkpoints) is that state, as of the last finished fit.
     """
 
-    def __init__(self, flat_config: dict, replay: Any, store: Any) -> None:
+    def __init__(self, config: RunConfig, replay: Any, store: Any) -> None:
         configure_torch(1)
         self.replay, self.store = peer(replay), peer(store)
-        self.config = config = RunConfig.from_flat(flat_config)
+        self.config = config
         self.device = current_learner_device("model")
         torch.manual_seed(config.runtime.seed + 1)
         kind = task_kind(config.task, config.runtime.seed)
@@ -600,7 +599,7 @@ class MBPOModelActor:
         self.restored_updates = self.learner.updates
         self.snapshot = to_cpu(self.learner.state_dict())
         self.actor_weights = Subscription(self.store, "actor")
-        self.min_size = config.min_replay_size
+        self.min_size = config.ray.min_replay_size
         self.inserted = 0  # transitions in the replay at its latest poll
         self.losses: dict[str, float] = {}  # the newest fit's metrics (they describe the model in use until the next fit)
         self.clock = Clock()

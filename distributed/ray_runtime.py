@@ -24,17 +24,17 @@ import torch
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm  # the type of the run loop's bar
 
-from afterstate_rl.distributed.checkpoint import latest_checkpoint, list_checkpoints, load_agent_state, save_checkpoint
-from afterstate_rl.distributed.config import RunConfig
-from afterstate_rl.distributed.interrupts import NodeLostError, NonFiniteEnvError
-from afterstate_rl.distributed.run_loop import run_loop
-from afterstate_rl.distributed.memory import check_memory
+from afterstate_rl.run.checkpoint import latest_checkpoint, list_checkpoints, load_agent_state, save_checkpoint
+from afterstate_rl.run.config import RunConfig
+from afterstate_rl.run.interrupts import NodeLostError, NonFiniteEnvError
+from afterstate_rl.run.loop import run_loop
+from afterstate_rl.run.memory import check_memory
 from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, MBPOModelActor, ReplayActor, WeightStore, learner_state_path
-from afterstate_rl.distributed.replay import load_replay
+from afterstate_rl.replay.buffer import load_replay
 from afterstate_rl.distributed.resources import ResourceError, actor_requests, check_address, check_resources, placement_bundles
-from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, write_evaluation
-from afterstate_rl.distributed.schedule import Schedule
-from afterstate_rl.distributed.storage import RunStore, run_location
+from afterstate_rl.run.folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, write_evaluation
+from afterstate_rl.run.schedule import Schedule
+from afterstate_rl.run.storage import RunStore, run_location
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import build, configure_torch, make_policy
 from afterstate_rl.learners.agent_state import merge_states, split_state
@@ -63,7 +63,7 @@ class RayRuntime:
     """Train one agent as Ray actors; `resume=True` continues the run folder's latest checkpoint."""
 
     def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False, run_store: RunStore | None = None) -> None:
-        if run_store is None:  # a path or a store URI (distributed.storage): the actors write the local copy, on this node
+        if run_store is None:  # a path or a store URI (afterstate_rl.run.storage): the actors write the local copy, on this node
             run_dir, run_store = run_location(run_dir, resume)
         # Absolute before any actor sees it: an actor's working directory is not the driver's.
         self.config, self.run_dir, self.run_store = config, Path(run_dir).resolve(), run_store
@@ -71,7 +71,7 @@ class RayRuntime:
         check_address(rt.address, rt.resource_wait_s)  # before anything is made: an unreachable cluster leaves no folder
         configure_torch(rt.torch_threads)
         self.kind = task_kind(config.task, rt.seed)
-        check_memory(self.kind, rt.buffer_size, config.envs_per_worker, dataset_copies=2)  # the driver's and the replay actor's, one node
+        check_memory(self.kind, rt.buffer_size, config.ray.envs_per_worker, dataset_copies=2)  # the driver's and the replay actor's, one node
         self.eval_env = self.kind.make_eval_env(rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
         self.reward = self.kind.learned_reward()  # the eval env's: loaded from the policy learner's before each evaluation
         self.roles = ("model", "policy") if config.algo.has_model_learner else ("policy",)
@@ -85,7 +85,7 @@ class RayRuntime:
         self.schedule = Schedule.of(rt)
         self.last_eval: float | None = None
         if resume:
-            storage = self.kind.storage(config.envs_per_worker)
+            storage = self.kind.storage(config.ray.envs_per_worker)
             ckpt = latest_checkpoint(self.run_dir, self.meta, lambda path: load_replay(path, storage))
             agent = build(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec)
             load_agent_state(agent, ckpt)  # proves the state fits before anything is started or written
@@ -152,7 +152,6 @@ class RayRuntime:
     def _start_actors(self) -> None:
         c, rt = self.config, self.config.runtime
         check_resources(self.resource_requests(), rt.resource_wait_s)
-        flat = c.to_flat()
         placed = self._placement()
         self.driver_node = ray.get_runtime_context().get_node_id()
         here = NodeAffinitySchedulingStrategy(self.driver_node, soft=False)
@@ -163,7 +162,7 @@ class RayRuntime:
         self.store = WeightStore.options(**RESTART, name=peers["store"], scheduling_strategy=placed("weight store") if placed else here
                                          ).remote(str(self.run_dir))
         self.replay = ReplayActor.options(**RESTART, name=peers["replay"], scheduling_strategy=placed("replay") if placed else here).remote(
-            flat, self.replay_consumers, str(self.run_dir))
+            c, self.replay_consumers, str(self.run_dir))
         if self.initial_parts is not None:  # the store owns the resumed state: a learner restarted at any moment finds it
             ray.get([self.store.publish.remote(f"{role}_state", int(part["counters"][f"{role}_updates"]), part)
                      for role, part in self.initial_parts.items()], timeout=CALL_TIMEOUT_S)
@@ -172,11 +171,11 @@ class RayRuntime:
                     **({"scheduling_strategy": placed(f"{role} learner")} if placed else {})}
 
         if c.algo.mbpo:  # the model learner first: the policy learner samples its model buffer
-            model = MBPOModelActor.options(**learner_options("model"), name=peers["model"]).remote(flat, peers["replay"], peers["store"])
+            model = MBPOModelActor.options(**learner_options("model"), name=peers["model"]).remote(c, peers["replay"], peers["store"])
             self.learners = {"model": model, "policy": LearnerActor.options(**learner_options("policy")).remote(
-                "policy", flat, peers["replay"], peers["store"], peers["model"])}
+                "policy", c, peers["replay"], peers["store"], peers["model"])}
         else:
-            self.learners = {role: LearnerActor.options(**learner_options(role)).remote(role, flat, peers["replay"], peers["store"])
+            self.learners = {role: LearnerActor.options(**learner_options(role)).remote(role, c, peers["replay"], peers["store"])
                              for role in self.roles}
         for name, actor in [("replay", self.replay), *((f"{r} learner", l) for r, l in self.learners.items())]:
             try:  # constructed, or the reason it could not be
@@ -192,7 +191,7 @@ class RayRuntime:
         if rt.worker_resource:
             worker_options["resources"] = {rt.worker_resource: 1}
         self.workers = [EnvWorker.options(**{**worker_options, **({"scheduling_strategy": placed(f"env worker {i}")} if placed else {})}
-                                          ).remote(flat, i, peers["replay"], peers["store"]) for i in range(rt.num_workers)]
+                                          ).remote(c, i, peers["replay"], peers["store"]) for i in range(rt.num_workers)]
         self.running = {w.run.remote(): f"worker {i}" for i, w in enumerate(self.workers)}
         self.running.update({learner.run.remote(): f"{role} learner" for role, learner in self.learners.items()})
         self.pids: dict[str, int] = {}
@@ -371,7 +370,7 @@ class RayRuntime:
 
     # ----- the phases the run loop drives ------------------------------------------------------
     def run(self) -> dict[str, Any]:
-        """Train to `total_steps` (distributed.run_loop: the actors move the run on, the driver
+        """Train to `total_steps` (afterstate_rl.run.loop: the actors move the run on, the driver
         polls them); returns the last metrics row."""
         rt = self.config.runtime
         started = not ray.is_initialized()

@@ -18,7 +18,7 @@ import ray
 import torch
 
 if TYPE_CHECKING:
-    from afterstate_rl.distributed.config import RunConfig
+    from afterstate_rl.run.config import RunConfig
 
 EPS = 1e-6  # tolerance when comparing fractional resource amounts
 POLL_S = 0.5  # seconds between two looks at the cluster while waiting for nodes

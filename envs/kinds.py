@@ -439,7 +439,7 @@ class VectorTask:
 
 
 def canvas_frame_count(capacity: int, episode_steps: int, max_lanes: int) -> int:
-    """Frames in the canvas replay's ring (distributed/canvas_replay.py) of `capacity` transitions:
+    """Frames in the canvas replay's ring (afterstate_rl/replay/canvas.py) of `capacity` transitions:
     one per transition, one more per episode (its first canvas), and slack for the lanes in flight."""
     return capacity + math.ceil(capacity / episode_steps) + 5 * max_lanes + 1
 
@@ -454,7 +454,7 @@ def paint_memory_estimate(task: TaskConfig, buffer_size: int, images: paint.Imag
                           dataset_copies: int = 1) -> dict[str, int | bool]:
     """Bytes a PaintGym run keeps in RAM for its replay and its target images.
 
-    The replay (distributed/canvas_replay.py's layout, computed the same way): a ring of
+    The replay (afterstate_rl/replay/canvas.py's layout, computed the same way): a ring of
     F = buffer_size + ceil(buffer_size / episode_steps) + 5·max_lanes + 1 uint8 canvases, and per
     transition four int64 (canvas id, next id, target index, step) and the float32 action, reward
     and terminated. The images count `dataset_copies` times (one per process that loads them), and
@@ -477,7 +477,7 @@ def paint_memory_estimate(task: TaskConfig, buffer_size: int, images: paint.Imag
 
 def vector_memory_estimate(fields: "FieldSpec", buffer_size: int) -> dict[str, int | bool]:
     """Bytes a state-vector task's replay keeps in RAM: one ring array per field of `fields`
-    (distributed/replay.py's layout), `buffer_size` rows. The keys of `paint_memory_estimate`."""
+    (afterstate_rl/replay/buffer.py's layout), `buffer_size` rows. The keys of `paint_memory_estimate`."""
     row = sum(int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize for shape, dtype in fields.values())
     replay = buffer_size * row
     return {"replay_bytes": replay, "dataset_bytes": 0, "dataset_mapped": False, "dataset_ram_bytes": 0, "ram_bytes": replay,

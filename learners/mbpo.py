@@ -149,7 +149,7 @@ def mixed_batch(real: Batch, imagined: Batch | None, real_rows: int) -> Batch:
 
 
 class RealReplay(Protocol):
-    """What MBPO reads of the real replay (distributed.replay.ReplayBuffer): never writes."""
+    """What MBPO reads of the real replay (afterstate_rl.replay.buffer.ReplayBuffer): never writes."""
 
     def __len__(self) -> int: ...
 

@@ -9,7 +9,7 @@ small planted bug in each of them?
 mutmut derives a module's import name from its file path, and this repository installs its
 folders under one import root (`learners/` is `afterstate_rl.learners`), so the run happens in a
 staged copy (`--work`, default /tmp/afterstate-mutation) laid out by import name:
-`src/afterstate_rl/{learners,distributed,envs}`. Each mutant is a forked pytest run of the
+`src/afterstate_rl/{learners,distributed,envs}` (afterstate_rl/ with its run/ and replay/). Each mutant is a forked pytest run of the
 target's default-suite test files that reach the mutated function (the Ray-backed ones are
 skipped: their actors run in processes of their own, where no mutant is switched on). A timeout
 counts as killed (the suite would hang, which CI reports). The score counts killed
@@ -67,11 +67,11 @@ TARGETS = {
     "dqn": Target("learners/candidate_learner.py", ("tests/test_recsim.py", "tests/test_learner_rules.py"),
                   ("*CandidateLearner*td_target*", "*CandidateLearner*predicted*", "*CandidateLearner*epsilon*",
                    "*AfterstateScorer*", "*DQNScorer*", "x_split*", "x_pairs*")),
-    "replay": Target("distributed/replay.py", ("tests/test_replay.py",),
+    "replay": Target("afterstate_rl/replay/buffer.py", ("tests/test_replay.py",),
                      ("*ReplayBuffer*add*", "*ReplayBuffer*sample_rows*", "*ReplayBuffer*contents*", "*ReplayBuffer*_write*",
                       "*ReplayBuffer*load*", "*ReplayBuffer*same_contents*")),
-    "rate_limiter": Target("distributed/rate_limiter.py", ("tests/test_rate_limiter.py",)),
-    "replay_log": Target("distributed/replay_log.py", ("tests/test_replay_log.py",)),
+    "rate_limiter": Target("afterstate_rl/replay/rate_limiter.py", ("tests/test_rate_limiter.py",)),
+    "replay_log": Target("afterstate_rl/replay/log.py", ("tests/test_replay_log.py",)),
     "report": Target("afterstate_rl/report.py", ("tests/test_report.py",),
                      ("x_read_evaluations*", "x_load_run*", "x_collect_runs*", "x__keep_one_task_per_row*",
                       "x__drop_duplicate_seeds*", "x_build_table*", "*Cell*", "*Run*final*", "x_mean_band*",
@@ -80,7 +80,8 @@ TARGETS = {
 
 # Surviving mutants judged equivalent (no behaviour can tell them from the original), by name.
 _M = "afterstate_rl.learners."
-_D = "afterstate_rl.distributed."
+_D = "afterstate_rl.replay."
+_A = "afterstate_rl."
 _ALL_SAME_SHAPE = "every member has the same (B, D): summing a mean over all members equals summing the members' means"
 _INT64 = "NumPy's default integer (and float) dtype is the one given, on the 64-bit platforms the project runs on"
 _NEGATIVE = "NumPy infers a dimension given as any negative number, not only -1"
@@ -102,32 +103,32 @@ EQUIVALENT: dict[str, str] = {
     f"{_M}policy_learner.xǁPolicyLearnerǁ_update__mutmut_21": _GRADS,
     f"{_M}policy_learner.xǁSACRuleǁ__init____mutmut_3": "log α's gradient is set directly and Adam steps it whatever requires_grad says",
     f"{_M}candidate_learner.xǁCandidateLearnerǁpredicted__mutmut_17": "latent is overwritten before it is read",
-    f"{_D}replay.xǁReplayBufferǁ_write__mutmut_6": _NEGATIVE,
-    f"{_D}replay.xǁReplayBufferǁ_write__mutmut_10": _INT64,
-    f"{_D}replay.xǁReplayBufferǁ_write__mutmut_12": _INT64,
-    f"{_D}replay.xǁReplayBufferǁadd__mutmut_11": "a chunk of exactly capacity rows: slicing its last capacity rows keeps them all",
-    f"{_D}replay.xǁReplayBufferǁadd__mutmut_27": "first == n: the second slice written is empty",
-    f"{_D}replay.xǁReplayBufferǁload__mutmut_4": "pa.memory_map's default mode is 'r'",
-    f"{_D}replay.xǁReplayBufferǁload__mutmut_50": _COPY,
-    f"{_D}replay.xǁReplayBufferǁload__mutmut_51": _COPY,
-    f"{_D}replay.xǁReplayBufferǁload__mutmut_53": _COPY,
-    f"{_D}replay.xǁReplayBufferǁload__mutmut_54": "numeric Arrow arrays without nulls convert to NumPy without a copy either way",
-    f"{_D}replay.xǁReplayBufferǁload__mutmut_55": "numeric Arrow arrays without nulls convert to NumPy without a copy either way",
-    f"{_D}replay.xǁReplayBufferǁload__mutmut_56": _COPY,
-    f"{_D}replay.xǁReplayBufferǁload__mutmut_58": _NEGATIVE,
-    f"{_D}replay.xǁReplayBufferǁsample_rows__mutmut_14": "rng.integers(n) draws exactly what rng.integers(0, n) draws",
-    f"{_D}replay_log.x__from_batch__mutmut_14": "the data buffer of a one-value binary array read back holds exactly that value's bytes",
-    f"{_D}replay_log.x__to_batch__mutmut_20": _INT64,
-    f"{_D}replay_log.x__to_batch__mutmut_22": _INT64,
-    f"{_D}replay_log.xǁReplayLogǁ__init____mutmut_10": "_sink is read only while _writer is set",
-    f"{_D}replay_log.xǁReplayLogǁprune__mutmut_8": "a listed segment is there when it is unlinked: one replay writes its log",
-    f"{_D}replay_log.xǁReplayLogǁprune__mutmut_9": "a listed segment is there when it is unlinked: one replay writes its log",
-    f"{_D}replay_log.xǁSourcesǁapplied__mutmut_36": "epochs are >= 0: max(default, epoch) is the epoch for any default below 0",
-    f"{_D}replay_log.xǁSourcesǁis_new__mutmut_7": "seqs are >= 0: seq > default holds for any default below 0",
-    f"{_D}report.x_read_evaluations__mutmut_32": _INT64,
-    f"{_D}report.x_read_evaluations__mutmut_34": _INT64,
-    f"{_D}report.x_read_evaluations__mutmut_37": _INT64,
-    f"{_D}report.x_read_evaluations__mutmut_39": _INT64,
+    f"{_D}buffer.xǁReplayBufferǁ_write__mutmut_6": _NEGATIVE,
+    f"{_D}buffer.xǁReplayBufferǁ_write__mutmut_10": _INT64,
+    f"{_D}buffer.xǁReplayBufferǁ_write__mutmut_12": _INT64,
+    f"{_D}buffer.xǁReplayBufferǁadd__mutmut_11": "a chunk of exactly capacity rows: slicing its last capacity rows keeps them all",
+    f"{_D}buffer.xǁReplayBufferǁadd__mutmut_27": "first == n: the second slice written is empty",
+    f"{_D}buffer.xǁReplayBufferǁload__mutmut_4": "pa.memory_map's default mode is 'r'",
+    f"{_D}buffer.xǁReplayBufferǁload__mutmut_50": _COPY,
+    f"{_D}buffer.xǁReplayBufferǁload__mutmut_51": _COPY,
+    f"{_D}buffer.xǁReplayBufferǁload__mutmut_53": _COPY,
+    f"{_D}buffer.xǁReplayBufferǁload__mutmut_54": "numeric Arrow arrays without nulls convert to NumPy without a copy either way",
+    f"{_D}buffer.xǁReplayBufferǁload__mutmut_55": "numeric Arrow arrays without nulls convert to NumPy without a copy either way",
+    f"{_D}buffer.xǁReplayBufferǁload__mutmut_56": _COPY,
+    f"{_D}buffer.xǁReplayBufferǁload__mutmut_58": _NEGATIVE,
+    f"{_D}buffer.xǁReplayBufferǁsample_rows__mutmut_14": "rng.integers(n) draws exactly what rng.integers(0, n) draws",
+    f"{_D}log.x__from_batch__mutmut_14": "the data buffer of a one-value binary array read back holds exactly that value's bytes",
+    f"{_D}log.x__to_batch__mutmut_20": _INT64,
+    f"{_D}log.x__to_batch__mutmut_22": _INT64,
+    f"{_D}log.xǁReplayLogǁ__init____mutmut_10": "_sink is read only while _writer is set",
+    f"{_D}log.xǁReplayLogǁprune__mutmut_8": "a listed segment is there when it is unlinked: one replay writes its log",
+    f"{_D}log.xǁReplayLogǁprune__mutmut_9": "a listed segment is there when it is unlinked: one replay writes its log",
+    f"{_D}log.xǁSourcesǁapplied__mutmut_36": "epochs are >= 0: max(default, epoch) is the epoch for any default below 0",
+    f"{_D}log.xǁSourcesǁis_new__mutmut_7": "seqs are >= 0: seq > default holds for any default below 0",
+    f"{_A}report.x_read_evaluations__mutmut_32": _INT64,
+    f"{_A}report.x_read_evaluations__mutmut_34": _INT64,
+    f"{_A}report.x_read_evaluations__mutmut_37": _INT64,
+    f"{_A}report.x_read_evaluations__mutmut_39": _INT64,
 }
 
 

@@ -13,8 +13,8 @@ import pytest
 import torch
 
 from afterstate_rl.cli import _parser, _train_config, main
-from afterstate_rl.distributed.checkpoint import latest_checkpoint
-from afterstate_rl.distributed.config import ConfigError, RunConfig
+from afterstate_rl.run.checkpoint import latest_checkpoint
+from afterstate_rl.run.config import ConfigError, RunConfig
 from afterstate_rl.report import algo_family, variant_label, write_report
 from afterstate_rl.sweep import Grid, plan_sweep, run_sweep
 from afterstate_rl.learners.algorithms import AlgorithmSpec, register

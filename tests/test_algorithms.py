@@ -5,7 +5,7 @@ import dataclasses
 
 import pytest
 
-from afterstate_rl.distributed.config import RunConfig
+from afterstate_rl.run.config import RunConfig
 from afterstate_rl.envs import task_kind
 from afterstate_rl.learners import AlgoConfig, build
 from afterstate_rl.learners.algorithms import COMMON_KEYS, Learner, UnknownVariantError, algorithm_spec, algorithms, readers

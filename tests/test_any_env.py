@@ -5,7 +5,7 @@ import gymnasium as gym
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from afterstate_rl.distributed.config import ConfigError, RunConfig
+from afterstate_rl.run.config import ConfigError, RunConfig
 from afterstate_rl.envs import task_spec
 from conftest import as_sets
 

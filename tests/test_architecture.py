@@ -1,13 +1,14 @@
 """The import rules of README's Architecture section, checked module by module with `ast`:
 
 - no import cycle between any two of our modules;
-- envs imports nothing of ours but envs; learners only learners and envs; distributed only
-  distributed, learners and envs (so envs never imports learners or distributed, and learners
-  never imports distributed);
+- the floors, from the bottom: envs imports nothing of ours but envs; learners only learners and
+  envs; replay (afterstate_rl/replay/) only replay, learners and envs; run (afterstate_rl/run/)
+  only run, replay, learners and envs; distributed (the Ray runtime) only those and itself. No
+  floor imports one above it, and none imports the commands (cli, sweep, report);
 - nothing but `python -m afterstate_rl` (afterstate_rl/__main__.py) imports the CLI: not envs,
-  learners, distributed, the afterstate_rl package itself, nor benchmarks/;
+  learners, replay, run, distributed, the afterstate_rl package itself, nor benchmarks/;
 - benchmarks/ is a package (`python -m benchmarks.<topic>.<script>`) on top of everything: it
-  imports only itself, envs, learners, distributed and the sweep and report tools, nothing of ours
+  imports only itself, the floors and the sweep and report tools, nothing of ours
   imports it, and it reaches into no private name of ours (no `obj._x`, no `from ... import _x`).
 
 Every import in a file counts, function-level (lazy) imports included: a lazy import hides a
@@ -34,11 +35,14 @@ ROOTS = {
 LAYERS = {  # the folder's modules -> the packages (and their subpackages) they may import
     "afterstate_rl.envs": {"afterstate_rl.envs"},
     "afterstate_rl.learners": {"afterstate_rl.learners", "afterstate_rl.envs"},
-    "afterstate_rl.distributed": {"afterstate_rl.distributed", "afterstate_rl.learners", "afterstate_rl.envs"},
+    "afterstate_rl.replay": {"afterstate_rl.replay", "afterstate_rl.learners", "afterstate_rl.envs"},
+    "afterstate_rl.run": {"afterstate_rl.run", "afterstate_rl.replay", "afterstate_rl.learners", "afterstate_rl.envs"},
+    "afterstate_rl.distributed": {"afterstate_rl.distributed", "afterstate_rl.run", "afterstate_rl.replay",
+                                  "afterstate_rl.learners", "afterstate_rl.envs"},
 }
 BENCHMARKS = {"benchmarks": "benchmarks"}  # not installed: run from the repository root
-BENCHMARKS_MAY_IMPORT = {"benchmarks", "afterstate_rl.envs", "afterstate_rl.learners", "afterstate_rl.distributed",
-                         "afterstate_rl.sweep", "afterstate_rl.report"}
+BENCHMARKS_MAY_IMPORT = {"benchmarks", "afterstate_rl.envs", "afterstate_rl.learners", "afterstate_rl.replay",
+                         "afterstate_rl.run", "afterstate_rl.distributed", "afterstate_rl.sweep", "afterstate_rl.report"}
 PRIVATE_ALLOWED = {"_dynamo"}  # torch._dynamo.disable: torch's, the one way to keep a call eager under torch.compile
 CLI = "afterstate_rl.cli"
 CLI_IMPORTERS = {"afterstate_rl.__main__"}
@@ -237,8 +241,8 @@ def test_the_graph_is_read(repo_graph):
     """Guards the tests below against passing vacuously (a moved folder, a mapping gone wrong)."""
     modules, graph = repo_graph
     assert {"afterstate_rl.cli", "afterstate_rl.envs", "afterstate_rl.envs.paint", "afterstate_rl.learners",
-            "afterstate_rl.distributed"} <= set(modules)
-    assert any(e.target.startswith("afterstate_rl.learners") for e in graph["afterstate_rl.distributed.local"])
+            "afterstate_rl.replay", "afterstate_rl.run", "afterstate_rl.distributed"} <= set(modules)
+    assert any(e.target.startswith("afterstate_rl.learners") for e in graph["afterstate_rl.run.local"])
     assert any(e.target == "afterstate_rl.envs.tasks" for e in graph["afterstate_rl.envs"])
 
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from afterstate_rl.distributed.canvas_replay import CanvasReplay
-from afterstate_rl.distributed.replay import ReplayError
+from afterstate_rl.replay.canvas import CanvasReplay
+from afterstate_rl.replay.buffer import ReplayError
 
 SHAPE = (4, 4, 3)
 ACT = 2

@@ -189,7 +189,7 @@ def test_dry_run_prints_each_key_with_where_it_came_from_and_writes_nothing(tmp_
 
 
 def test_config_lists_every_key_and_what_reads_it(capsys):
-    from afterstate_rl.distributed.config import KEY_SECTION
+    from afterstate_rl.run.config import KEY_SECTION
 
     assert main(["config"]) == 0
     rows = [line.split() for line in capsys.readouterr().out.splitlines()]
@@ -240,7 +240,7 @@ def test_an_unreachable_ray_address_fails_at_once_in_one_line_and_makes_no_folde
 
 
 def test_ctrl_c_while_the_run_is_built_says_nothing_trained(tmp_path, capsys, monkeypatch):
-    from afterstate_rl.distributed import local
+    from afterstate_rl.run import local
 
     def interrupted(self, *args, **kwargs):
         raise KeyboardInterrupt
@@ -252,7 +252,7 @@ def test_ctrl_c_while_the_run_is_built_says_nothing_trained(tmp_path, capsys, mo
 
 
 def test_every_other_library_name_points_at_keys_that_exist():
-    from afterstate_rl.distributed.config import KEY_SECTION, OTHER_LIBRARIES_NAMES
+    from afterstate_rl.run.config import KEY_SECTION, OTHER_LIBRARIES_NAMES
 
     assert OTHER_LIBRARIES_NAMES and all(k not in KEY_SECTION for k in OTHER_LIBRARIES_NAMES)
     assert all(v in KEY_SECTION for names in OTHER_LIBRARIES_NAMES.values() for v in names)

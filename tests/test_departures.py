@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from afterstate_rl.distributed.config import ConfigError, RunConfig, read_yaml_config
+from afterstate_rl.run.config import ConfigError, RunConfig, read_yaml_config
 from afterstate_rl.departures import Departure, Ledger, departures_markdown, ledger_markdown, load_ledger
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -15,8 +15,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from afterstate_rl.distributed import RunConfig
-from afterstate_rl.distributed.checkpoint import list_checkpoints
+from afterstate_rl.run import RunConfig
+from afterstate_rl.run.checkpoint import list_checkpoints
 from conftest import applicable, as_sets, own_cluster
 
 pytestmark = pytest.mark.slow  # a fault-tolerance run takes about a minute
@@ -79,7 +79,7 @@ def kill_during_run(runtime, actor: str, after_steps: int = 500) -> None:
 
 def replay_rows(run_dir: Path) -> list[tuple]:
     """Every (obs, action) row of the newest checkpoint's replay, to look for duplicates."""
-    from afterstate_rl.distributed.replay import ReplayBuffer
+    from afterstate_rl.replay.buffer import ReplayBuffer
 
     buffer = ReplayBuffer.load(list_checkpoints(run_dir)[-1] / "replay.arrow")
     n = len(buffer)
@@ -161,7 +161,7 @@ def test_env_worker_killed_reports_what_it_lost_and_the_run_finishes(cluster, ti
     runtime = RayRuntime(config, Path("runs/worker"))
     kill_during_run(runtime, "worker 0")
     (restarted,) = [e for e in events(runtime.run_dir) if e["event"] == "env worker restarted"]
-    assert restarted["worker"] == 0 and 0 <= restarted["lost_transitions_at_least"] <= 3 * config.insert_chunk
+    assert restarted["worker"] == 0 and 0 <= restarted["lost_transitions_at_least"] <= 3 * config.ray.insert_chunk
     check_run(runtime.run_dir, 1600)
 
 
@@ -250,7 +250,7 @@ def test_wgan_policy_learner_killed_restarts_with_its_discriminator(cluster, tmp
 def test_a_learner_state_that_cannot_be_written_stops_the_ray_run_with_a_final_checkpoint(cluster, tiny, tmp_path):
     from afterstate_rl.distributed.ray_actors import LEARNER_STATE_DIR
     from afterstate_rl.distributed.ray_runtime import RayRuntime
-    from afterstate_rl.distributed.run_loop import RunStoppedError
+    from afterstate_rl.run.loop import RunStoppedError
 
     config = RunConfig.from_flat(applicable({**tiny, **FAULT, "algo": "sac", "total_steps": 1600}))
     run = tmp_path / "run"
@@ -269,7 +269,7 @@ def test_a_lost_node_is_reported_with_a_final_checkpoint_and_the_resume_hint(clu
     cannot restart; the run stops within resource_wait_s, the learners and replay (on the
     driver's node) still write the final checkpoint."""
     from afterstate_rl.distributed.ray_runtime import RayRuntime
-    from afterstate_rl.distributed.run_loop import RunStoppedError
+    from afterstate_rl.run.loop import RunStoppedError
 
     node = cluster.add_node(num_cpus=1, resources={"doomed": 2})
     cluster.wait_for_nodes()

@@ -5,9 +5,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
-from afterstate_rl.distributed.checkpoint import latest_checkpoint, list_checkpoints
-from afterstate_rl.distributed.config import ConfigError, RunConfig
-from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
+from afterstate_rl.run.checkpoint import latest_checkpoint, list_checkpoints
+from afterstate_rl.run.config import ConfigError, RunConfig
+from afterstate_rl.replay.buffer import ReplayBuffer, transition_fields
 from afterstate_rl.envs import Chunk, task_spec
 from afterstate_rl.learners import AlgoConfig, Batch, MBPOAgent, build
 from afterstate_rl.learners.mbpo import (
@@ -252,7 +252,7 @@ def _tensors(state, prefix: str = "") -> dict:
 def test_presets_hold_the_original_settings_or_say_they_cut_them(preset, updates):
     from pathlib import Path
 
-    from afterstate_rl.distributed.config import read_yaml_config
+    from afterstate_rl.run.config import read_yaml_config
 
     path = Path(__file__).resolve().parents[1] / preset
     config = RunConfig.from_flat(read_yaml_config(path))

@@ -119,7 +119,7 @@ def test_bf16_precision_rounds_matmul_inputs_inside_only_and_the_learners_use_it
 
 @pytest.mark.skipif(not cpu_has_bf16(), reason="this CPU has no bfloat16 matrix instructions")
 def test_autocast_bf16_computes_convolutions_in_bfloat16_and_keeps_paint_canvases_rewards_and_weights_float32():
-    from afterstate_rl.distributed import RunConfig
+    from afterstate_rl.run import RunConfig
     from afterstate_rl.envs import task_kind
 
     a = torch.randn(8, 16)

@@ -530,7 +530,7 @@ PAINT_TASK = dict(env="afterstate_rl/PaintGym-v0", canvas_size=32, num_envs=4, m
 
 @pytest.mark.parametrize("strokes,buffer_size,lanes", [(1, 1_000, 4), (2, 5_000, 16), (1, 30_000, 64)])
 def test_memory_estimate_matches_the_replays_allocation(strokes, buffer_size, lanes):
-    from afterstate_rl.distributed.replay import make_replay
+    from afterstate_rl.replay.buffer import make_replay
     from afterstate_rl.envs import TaskConfig, task_kind
 
     kind = task_kind(TaskConfig(**PAINT_TASK, strokes_per_step=strokes))
@@ -543,7 +543,7 @@ def test_memory_estimate_matches_the_replays_allocation(strokes, buffer_size, la
 
 
 def test_memory_check_prints_one_line_and_counts_a_mapped_data_set_at_zero(tmp_path, capsys):
-    from afterstate_rl.distributed.memory import check_memory
+    from afterstate_rl.run.memory import check_memory
     from afterstate_rl.envs import TaskConfig, task_kind
 
     _folder(tmp_path, n=8)
@@ -559,8 +559,8 @@ def test_memory_check_prints_one_line_and_counts_a_mapped_data_set_at_zero(tmp_p
 
 
 def test_a_run_that_does_not_fit_in_memory_is_refused_before_any_work(tmp_path, monkeypatch):
-    from afterstate_rl.distributed import ConfigError, LocalRuntime, RunConfig
-    from afterstate_rl.distributed import memory
+    from afterstate_rl.run import ConfigError, LocalRuntime, RunConfig
+    from afterstate_rl.run import memory
     from afterstate_rl.envs import TaskConfig, task_kind
 
     flat = {**PAINT_TASK, "batch_size": 16, "hidden_sizes": [32], "progress": False}
@@ -581,7 +581,7 @@ def test_a_run_that_does_not_fit_in_memory_is_refused_before_any_work(tmp_path, 
 
 
 def test_a_memory_mapped_data_set_feeds_the_env_the_replay_and_evaluation(tmp_path):
-    from afterstate_rl.distributed.replay import make_replay
+    from afterstate_rl.replay.buffer import make_replay
     from afterstate_rl.envs import TaskConfig, task_kind
 
     _folder(tmp_path, n=10)

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from afterstate_rl.distributed import LocalRuntime, RunConfig
+from afterstate_rl.run import LocalRuntime, RunConfig
 from afterstate_rl.envs.paint.env import GRID_LABEL_WIDTH
 
 from afterstate_rl.cli import main
@@ -221,7 +221,7 @@ def test_nothing_is_bootstrapped_past_the_last_stroke(algo):
     last = rows["terminated"] == 1
     assert last.sum() == 4 and (rows["step"][last] == config.task.max_episode_steps - 1).all()
     replay = kind.storage(4)
-    from afterstate_rl.distributed import make_replay
+    from afterstate_rl.replay import make_replay
 
     buffer = make_replay(replay, 100)
     buffer.add(chunk)
@@ -376,7 +376,7 @@ def test_hybrid_cvae_loss_is_the_elbo_plus_the_reconstruction_of_what_imaginatio
 def test_hybrid_cvae_predicts_the_next_canvas_better_than_the_elbo_alone():
     """With the ELBO alone the decoder learns to read the stroke from z, which prediction (z = 0)
     does not have; the hybrid objective trains the prediction itself (benchmarks/paint/model.py)."""
-    from afterstate_rl.distributed import make_replay
+    from afterstate_rl.replay import make_replay
     from afterstate_rl.envs import task_kind
     from afterstate_rl.learners.model_learner import ModelLearner
     from afterstate_rl.learners.paint_model import PaintWorldModel

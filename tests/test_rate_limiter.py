@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import ray
 
-from afterstate_rl.distributed.config import ConfigError, RunConfig
-from afterstate_rl.distributed.rate_limiter import RateLimiterConfigError, SampleToInsertRatio
+from afterstate_rl.run.config import ConfigError, RunConfig
+from afterstate_rl.replay.rate_limiter import RateLimiterConfigError, SampleToInsertRatio
 from afterstate_rl.envs import Chunk
 
 SPI, MIN_SIZE, CHUNK, SAMPLE = 4.0, 100, 10, 32
@@ -68,8 +68,8 @@ def test_replay_actor_holds_the_ratio_when_one_side_is_slow(ray_local, tmp_path,
     config = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "buffer_size": 100_000, "samples_per_insert": SPI,
                                   "limiter_tolerance": TOLERANCE, "warmup_steps": MIN_SIZE, "batch_size": SAMPLE,
                                   "chunk_size": CHUNK, "num_envs": 2, "sample_batches": 1})
-    assert config.rate_limiter() == (SPI, TOLERANCE) and config.min_replay_size == MIN_SIZE
-    replay = ReplayActor.remote(config.to_flat(), ("policy",), str(tmp_path))
+    assert config.ray.limiter == (SPI, TOLERANCE) and config.ray.min_replay_size == MIN_SIZE
+    replay = ReplayActor.remote(config, ("policy",), str(tmp_path))
     ray.get(replay.stats.remote())  # started
     stop = threading.Event()
 

@@ -7,11 +7,11 @@ import pytest
 
 from afterstate_rl.cli import main
 from conftest import applicable, as_sets
-from afterstate_rl.distributed import RunConfig
-from afterstate_rl.distributed.checkpoint import list_checkpoints
-from afterstate_rl.distributed.replay import ReplayBuffer
+from afterstate_rl.run import RunConfig
+from afterstate_rl.run.checkpoint import list_checkpoints
+from afterstate_rl.replay.buffer import ReplayBuffer
 from afterstate_rl.distributed.ray_runtime import RayRuntime
-from afterstate_rl.distributed.tensorboard import read_scalars
+from afterstate_rl.run.tensorboard import read_scalars
 
 RAY_TINY = {"runtime": "ray", "num_workers": 2, "chunk_size": 32, "sample_batches": 2, "publish_every": 20}
 
@@ -33,8 +33,8 @@ def test_as_sac_through_the_ray_runtime(env, tiny, ray_local, tmp_path):
     # No policy update before a model with model_warmup updates was published; the lag is logged
     # (both bounds, reached with a model learner held back: the test after this one).
     config = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "as-sac"})
-    assert config.model_warmup > 0
-    assert all(r["model_updates"] >= config.model_warmup for r in rows if r["policy_updates"])
+    assert config.ray.model_warmup > 0
+    assert all(r["model_updates"] >= config.ray.model_warmup for r in rows if r["policy_updates"])
     assert any(r.get("model_lag_max") is not None for r in rows)
     assert all(0.0 <= last[k] <= 1.0 for k in ("policy_learner_busy_fraction", "workers_busy_fraction", "replay_busy_fraction"))
     events = read_scalars(run)  # the driver's metrics as TensorBoard events too, same names and steps
@@ -126,15 +126,14 @@ def test_the_policy_learner_waits_for_the_model_warmup_and_never_outruns_the_lag
     config = RunConfig.from_flat({"runtime": "ray", "algo": "as-sac", "env": "Pendulum-v1", "samples_per_insert": 0,
                                   "warmup_steps": 16, "batch_size": 16, "hidden_sizes": [16], "model_hidden": 16,
                                   "sample_batches": 1, "max_model_lag": 8, "model_warmup_updates": 20, "publish_every": 1000})
-    flat = config.to_flat()
-    replay = ReplayActor.remote(flat, ("policy",), str(tmp_path))
+    replay = ReplayActor.remote(config, ("policy",), str(tmp_path))
     rng = np.random.default_rng(0)
     rows = {"obs": rng.normal(size=(64, 3)).astype(np.float32), "action": rng.uniform(-1, 1, (64, 1)).astype(np.float32),
             "reward": rng.normal(size=64).astype(np.float32), "next_obs": rng.normal(size=(64, 3)).astype(np.float32),
             "terminated": np.zeros(64, np.float32)}
     ray.get(replay.insert.remote(Chunk(rows, lanes=1), (0, 0, 0)))
     store = WeightStore.remote()
-    policy = LearnerActor.remote("policy", flat, replay, store)
+    policy = LearnerActor.remote("policy", config, replay, store)
     running = policy.run.remote()
     kind = task_kind(config.task, 0)
     weights = make_model_learner(config.algo, kind.obs_shape, kind.act_dim, kind.spec).model.state_dict()
@@ -180,16 +179,16 @@ def test_a_replay_actor_restarted_on_its_folder_holds_every_insert_once(ray_loca
 
     from afterstate_rl.distributed.ray_actors import ReplayActor
 
-    flat = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "samples_per_insert": 0, "buffer_size": 12, "num_envs": 4,
-                                "batch_size": 4, "warmup_steps": 4}).to_flat()
-    first = ReplayActor.remote(flat, ("policy",), str(tmp_path))
+    config = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "samples_per_insert": 0, "buffer_size": 12, "num_envs": 4,
+                                  "batch_size": 4, "warmup_steps": 4})
+    first = ReplayActor.remote(config, ("policy",), str(tmp_path))
     epoch = ray.get(first.register.remote(0))["epoch"]
     for i in range(4):  # 16 transitions into a 12-row ring
         assert ray.get(first.insert.remote(log_chunk(4 * i), (0, epoch, i))) == 4 * (i + 1)
     _, held = ray.get(first.contents.remote(0))
     ray.kill(first, no_restart=True)
 
-    second = ReplayActor.remote(flat, ("policy",), str(tmp_path))
+    second = ReplayActor.remote(config, ("policy",), str(tmp_path))
     stats = ray.get(second.stats.remote())
     assert stats["restored_inserted"] == 16 and stats["size"] == 12 and stats["inserted_by_source"] == {0: 16}
     _, rows = ray.get(second.contents.remote(0))

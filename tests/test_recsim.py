@@ -12,8 +12,8 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 from afterstate_rl.cli import main
-from afterstate_rl.distributed import RunConfig
-from afterstate_rl.distributed.config import ConfigError
+from afterstate_rl.run import RunConfig
+from afterstate_rl.run.config import ConfigError
 from afterstate_rl.envs import TaskConfig, recsim, task_kind
 from afterstate_rl.envs.kinds import greedy_affinity
 from afterstate_rl.learners import AlgoConfig, Batch, build, make_policy
@@ -311,7 +311,7 @@ def test_run_configs_that_do_not_fit_recsim_are_refused(flat, message):
 
 
 def test_the_paper_preset_keeps_table_4():
-    from afterstate_rl.distributed.config import read_yaml_config
+    from afterstate_rl.run.config import read_yaml_config
     from pathlib import Path
 
     config = RunConfig.from_flat(read_yaml_config(Path(__file__).parents[1] / "configs" / "recsim.yaml"))

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from afterstate_rl.distributed.replay import ReplayBuffer, ReplayError, transition_fields
+from afterstate_rl.replay.buffer import ReplayBuffer, ReplayError, transition_fields
 from afterstate_rl.envs import Chunk
 from afterstate_rl.learners import Batch, BatchError
 

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from afterstate_rl.distributed.replay import REPLAY_FILE, load_replay, make_replay
-from afterstate_rl.distributed.replay_log import SOURCES_FILE, ChunkId, LoggedReplay, ReplayLog, Sources
+from afterstate_rl.replay.buffer import REPLAY_FILE, load_replay, make_replay
+from afterstate_rl.replay.log import SOURCES_FILE, ChunkId, LoggedReplay, ReplayLog, Sources
 from afterstate_rl.envs import Chunk, VectorStorage, transition_fields
 
 

@@ -14,11 +14,11 @@ import pytest
 import torch
 
 from afterstate_rl.cli import main
-from afterstate_rl.distributed import LocalRuntime, RunConfig
+from afterstate_rl.run import LocalRuntime, RunConfig
 from afterstate_rl.report import (FIG4_ACTIONS, ReportError, collect_runs, learning_curve, q_landscape, slug, variant_label,
                                               write_report)
-from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, write_run_config
-from afterstate_rl.distributed.checkpoint import latest_checkpoint
+from afterstate_rl.run.folder import EVAL_SEED_OFFSET, write_run_config
+from afterstate_rl.run.checkpoint import latest_checkpoint
 from afterstate_rl.learners import AlgoConfig, build
 from conftest import applicable
 

@@ -152,7 +152,7 @@ def test_a_gpu_actor_lands_on_the_gpu_node_and_explains_missing_cuda(tmp_path):
         assert time.monotonic() - start < 5
 
         # Through the runtime: the learner is placed on the GPU node and refuses to run without CUDA.
-        from afterstate_rl.distributed import RunConfig
+        from afterstate_rl.run import RunConfig
         from afterstate_rl.distributed.ray_runtime import RayRuntime
 
         config = RunConfig.from_flat({"runtime": "ray", "algo": "sac", "total_steps": 400, "warmup_steps": 100, "batch_size": 32,

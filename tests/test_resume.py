@@ -14,8 +14,8 @@ import pytest
 import yaml
 
 from afterstate_rl.cli import main
-from afterstate_rl.distributed.checkpoint import list_checkpoints
-from afterstate_rl.distributed.run_folder import RunFolderInUseError, RunLock
+from afterstate_rl.run.checkpoint import list_checkpoints
+from afterstate_rl.run.folder import RunFolderInUseError, RunLock
 from conftest import applicable, as_sets as sets
 
 
@@ -158,8 +158,8 @@ def same_leaf(a, b) -> bool:
 def test_an_afterstate_run_resumed_ends_in_the_state_of_the_run_never_stopped(algo, tiny, tmp_path):
     """Every tensor of the final checkpoint: both learners' networks and optimisers (the model's
     included), α and its optimiser, the counters, the RNG states; and the replay."""
-    from afterstate_rl.distributed import LocalRuntime, RunConfig
-    from afterstate_rl.distributed.checkpoint import load_checkpoint
+    from afterstate_rl.run import LocalRuntime, RunConfig
+    from afterstate_rl.run.checkpoint import load_checkpoint
 
     def config(steps):
         return RunConfig.from_flat({**tiny, "algo": algo, "total_steps": steps, "max_episode_steps": 70, "checkpoint_interval": 200})

@@ -9,10 +9,10 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from afterstate_rl.distributed import CheckpointError, LocalRuntime, NonFiniteEnvError, RunConfig
+from afterstate_rl.run import CheckpointError, LocalRuntime, NonFiniteEnvError, RunConfig
 from conftest import applicable, as_sets
 from afterstate_rl.envs import kinds as kinds_module
-from afterstate_rl.distributed.checkpoint import list_checkpoints, load_checkpoint
+from afterstate_rl.run.checkpoint import list_checkpoints, load_checkpoint
 from afterstate_rl.envs.pendulum_gt import pendulum_dynamics
 
 

@@ -12,8 +12,9 @@ import pytest
 import torch
 
 from afterstate_rl.cli import main
-from afterstate_rl.distributed import Schedule, load_replay, make_replay
-from afterstate_rl.distributed.replay import ReplayError
+from afterstate_rl.replay import load_replay, make_replay
+from afterstate_rl.run import Schedule
+from afterstate_rl.replay.buffer import ReplayError
 from afterstate_rl.envs import (
     TASKS,
     Chunk,
@@ -142,10 +143,11 @@ def test_learners_split_and_merge_into_the_checkpoint_layout():
 
 
 def test_runtime_code_never_asks_which_task_it_runs():
-    for name in ("local.py", "ray_runtime.py", "ray_actors.py", "schedule.py", "run_folder.py"):
-        text = (ROOT / "distributed" / name).read_text()
+    for name in ("afterstate_rl/run/local.py", "distributed/ray_runtime.py", "distributed/ray_actors.py",
+                 "afterstate_rl/run/schedule.py", "afterstate_rl/run/folder.py", "afterstate_rl/run/loop.py"):
+        text = (ROOT / name).read_text()
         found = re.findall(r"paint(?!gym-v0)|canvas|is_paint|Pendulum", text, flags=re.IGNORECASE)
-        assert not found, f"distributed/{name} mentions {sorted(set(found))}"
+        assert not found, f"{name} mentions {sorted(set(found))}"
 
 
 def test_a_run_folder_written_before_the_task_seam_evaluates_and_resumes(tmp_path):

@@ -11,9 +11,9 @@ import pytest
 import torch
 
 from afterstate_rl.cli import main
-from afterstate_rl.distributed import LocalRuntime, RunConfig
-from afterstate_rl.distributed.checkpoint import list_checkpoints
-from afterstate_rl.distributed.storage import RunStore, StorageError
+from afterstate_rl.run import LocalRuntime, RunConfig
+from afterstate_rl.run.checkpoint import list_checkpoints
+from afterstate_rl.run.storage import RunStore, StorageError
 from conftest import applicable, as_sets
 
 moto_server = pytest.importorskip("moto.server")
@@ -149,7 +149,7 @@ def test_an_outage_mid_run_stops_it_with_everything_in_the_local_copy(tiny, tmp_
 
 
 def test_store_uris_and_paths():
-    from afterstate_rl.distributed.storage import is_store_uri, local_path
+    from afterstate_rl.run.storage import is_store_uri, local_path
 
     assert is_store_uri("s3://bucket/prefix") and is_store_uri("gs://bucket/run")
     assert not is_store_uri("runs/a") and not is_store_uri("/abs/run") and not is_store_uri("file:///tmp/run")

@@ -10,8 +10,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 import yaml
-from afterstate_rl.distributed import RunConfig
-from afterstate_rl.distributed.config import compose_preset, read_yaml_config
+from afterstate_rl.run import RunConfig
+from afterstate_rl.run.config import compose_preset, read_yaml_config
 from afterstate_rl.distributed.resources import actor_requests, placement_bundles
 from conftest import TINY
 

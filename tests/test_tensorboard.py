@@ -7,9 +7,9 @@ import struct
 import pyarrow.parquet as pq
 import pytest
 
-from afterstate_rl.distributed import LocalRuntime, RunConfig
-from afterstate_rl.distributed.metrics import MetricsLog
-from afterstate_rl.distributed.tensorboard import EVENT_GLOB, EventFileError, ScalarEvents, read_scalars
+from afterstate_rl.run import LocalRuntime, RunConfig
+from afterstate_rl.run.metrics import MetricsLog
+from afterstate_rl.run.tensorboard import EVENT_GLOB, EventFileError, ScalarEvents, read_scalars
 from conftest import applicable
 
 

@@ -6,8 +6,8 @@ import pytest
 
 import afterstate_rl
 from afterstate_rl.cli import main
-from afterstate_rl.distributed.checkpoint import CheckpointError
-from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, evaluate_run
+from afterstate_rl.run.checkpoint import CheckpointError
+from afterstate_rl.run.folder import EVAL_SEED_OFFSET, evaluate_run
 from afterstate_rl.envs.kinds import evaluate_vector
 
 from conftest import applicable, as_sets

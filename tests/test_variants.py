@@ -6,7 +6,7 @@ import dataclasses
 import pytest
 
 from afterstate_rl.cli import _parser, _train_config
-from afterstate_rl.distributed.config import RAY_ONLY_KEYS, ConfigError, RunConfig, RuntimeConfig
+from afterstate_rl.run.config import RAY_ONLY_KEYS, ConfigError, RunConfig, RuntimeConfig
 from afterstate_rl.report import variant_label
 from afterstate_rl.sweep import Grid, plan_sweep
 from afterstate_rl.learners.algorithms import UnknownVariantError, algorithms, variant_keys, variant_table

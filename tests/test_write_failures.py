@@ -10,8 +10,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from afterstate_rl.distributed import metrics
-from afterstate_rl.distributed.checkpoint import list_checkpoints, write_torch_file
+from afterstate_rl.run import metrics
+from afterstate_rl.run.checkpoint import list_checkpoints, write_torch_file
 from conftest import applicable, as_sets
 
 from afterstate_rl.cli import main

@@ -19,7 +19,7 @@ import re
 from pathlib import Path
 
 import numpy as np
-from afterstate_rl.distributed.run_folder import read_stored_flat
+from afterstate_rl.run.folder import read_stored_flat
 
 from afterstate_rl.report import find_run_folders, variant_label
 from benchmarks.harness import finish, parse, parser

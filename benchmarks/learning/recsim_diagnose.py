@@ -50,8 +50,8 @@ def diagnose(run_dirs: list[Path], episodes: int = 200) -> dict[str, list[dict]]
     item, the click probability it gives away per step (p of the oracle's item − p of its own),
     and the scale of Q against its spread over the candidates; by report label."""
     import torch
-    from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state
-    from afterstate_rl.distributed.run_folder import (
+    from afterstate_rl.run.checkpoint import latest_checkpoint, load_agent_state
+    from afterstate_rl.run.folder import (
         checkpoint_meta,
         read_run_config,
         read_stored_flat,

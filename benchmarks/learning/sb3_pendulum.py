@@ -18,7 +18,7 @@ from benchmarks.harness import finish, parse, parser
 def run_sb3(seed: int, steps: int, eval_every: int, warmup: int, eval_episodes: int) -> dict:
     import gymnasium as gym
     import torch
-    from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET
+    from afterstate_rl.run.folder import EVAL_SEED_OFFSET
     from afterstate_rl.envs import TaskConfig, make_eval_vector
     from afterstate_rl.envs.kinds import evaluate_vector
     from stable_baselines3 import SAC

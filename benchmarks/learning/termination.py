@@ -18,8 +18,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state
-from afterstate_rl.distributed.run_folder import checkpoint_meta, read_run_config
+from afterstate_rl.run.checkpoint import latest_checkpoint, load_agent_state
+from afterstate_rl.run.folder import checkpoint_meta, read_run_config
 from afterstate_rl.envs import task_kind
 from afterstate_rl.learners import build
 

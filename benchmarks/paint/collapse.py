@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from afterstate_rl.distributed import LocalRuntime, RunConfig
-from afterstate_rl.distributed.config import read_yaml_config
+from afterstate_rl.run import LocalRuntime, RunConfig
+from afterstate_rl.run.config import read_yaml_config
 from afterstate_rl.envs import task_kind
 
 from benchmarks.harness import finish, parse, parser

@@ -17,7 +17,7 @@ import cv2
 import gymnasium as gym
 import numpy as np
 import torch
-from afterstate_rl.distributed.canvas_replay import CanvasReplay
+from afterstate_rl.replay.canvas import CanvasReplay
 from afterstate_rl.envs.paint import (
     ENV_ID,
     PaintVectorEnv,

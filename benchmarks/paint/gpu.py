@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
-from afterstate_rl.distributed import LocalRuntime, RunConfig
-from afterstate_rl.distributed.config import flatten_yaml
+from afterstate_rl.run import LocalRuntime, RunConfig
+from afterstate_rl.run.config import flatten_yaml
 
 from benchmarks.harness import finish, parse, parser, rate_of
 

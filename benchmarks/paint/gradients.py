@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> dict:
         args.small, args.steps, args.every = True, 64, 2
     overrides = dict(TINY) if args.tiny else {}
     overrides.update(item.split("=", 1) for item in args.set)
-    from afterstate_rl.distributed import LocalRuntime
+    from afterstate_rl.run import LocalRuntime
 
     torch.set_num_threads(1)
     name = "-".join([args.variant, *(s.replace("=", "") for s in args.set), f"s{args.seed}"]) + ("-small" if args.small else "")

@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from afterstate_rl.distributed import RunConfig, make_replay
+from afterstate_rl.replay import make_replay
+from afterstate_rl.run import RunConfig
 from afterstate_rl.envs import task_kind
 from afterstate_rl.learners import configure_torch
 from afterstate_rl.learners.model_learner import ModelLearner

@@ -37,8 +37,9 @@ PRESET = "configs/paint-synthetic.yaml"
 
 
 def timings(overrides: dict[str, str], n: int, repeats: int, steps: int = 40) -> dict[str, float]:
-    from afterstate_rl.distributed import RunConfig, make_replay
-    from afterstate_rl.distributed.config import flatten_yaml
+    from afterstate_rl.replay import make_replay
+    from afterstate_rl.run import RunConfig
+    from afterstate_rl.run.config import flatten_yaml
     from afterstate_rl.envs import task_kind
     from afterstate_rl.learners import build, losses
 

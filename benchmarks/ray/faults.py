@@ -31,9 +31,9 @@ import time
 from pathlib import Path
 
 import pyarrow.parquet as pq
-from afterstate_rl.distributed import RunConfig
-from afterstate_rl.distributed.checkpoint import list_checkpoints
-from afterstate_rl.distributed.replay import ReplayBuffer
+from afterstate_rl.run import RunConfig
+from afterstate_rl.run.checkpoint import list_checkpoints
+from afterstate_rl.replay.buffer import ReplayBuffer
 
 from benchmarks.harness import finish, parse, parser
 
@@ -169,7 +169,7 @@ def second_driver(cluster, when: str, workdir: Path) -> dict:
 def lose_node(cluster, when: str, workdir: Path) -> dict:
     """The env workers' node is removed (its raylet dies) once collection is under way."""
     from afterstate_rl.distributed.ray_runtime import RayRuntime
-    from afterstate_rl.distributed.run_loop import RunStoppedError
+    from afterstate_rl.run.loop import RunStoppedError
 
     node = cluster.add_node(num_cpus=1, resources={"doomed": 2})
     cluster.wait_for_nodes()

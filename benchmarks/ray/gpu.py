@@ -19,8 +19,8 @@ import tempfile
 from pathlib import Path
 
 import yaml
-from afterstate_rl.distributed import RunConfig
-from afterstate_rl.distributed.config import flatten_yaml
+from afterstate_rl.run import RunConfig
+from afterstate_rl.run.config import flatten_yaml
 from afterstate_rl.distributed.ray_runtime import RayRuntime
 
 from benchmarks.harness import finish, parse, parser

@@ -42,8 +42,8 @@ POLL_S = 0.5  # the Ray runtime's driver poll period (distributed.ray_runtime.PO
 
 
 def _config(preset: str, tiny: bool, overrides: dict[str, Any]) -> Any:
-    from afterstate_rl.distributed import RunConfig
-    from afterstate_rl.distributed.config import read_yaml_config
+    from afterstate_rl.run import RunConfig
+    from afterstate_rl.run.config import read_yaml_config
 
     flat = {**read_yaml_config(Path(PRESETS[preset])), **overrides}
     if preset == "128":  # the paper's MNIST; the costs do not depend on the images: the synthetic set stands in
@@ -59,8 +59,8 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
     import ray
 
     from afterstate_rl.distributed.ray_actors import WeightStore, to_cpu
-    from afterstate_rl.distributed.replay import make_replay
-    from afterstate_rl.distributed.replay_log import ChunkId, LoggedReplay, ReplayLog
+    from afterstate_rl.replay.buffer import make_replay
+    from afterstate_rl.replay.log import ChunkId, LoggedReplay, ReplayLog
     from afterstate_rl.envs import task_kind
     from afterstate_rl.learners import configure_torch, make_model_learner, make_policy, make_policy_learner
 
@@ -75,9 +75,9 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
     env_rates, lanes_of = {}, {}
     for w in workers:
         config = base.replace(runtime="ray", num_workers=w)
-        lanes = lanes_of[str(w)] = config.envs_per_worker
+        lanes = lanes_of[str(w)] = config.ray.envs_per_worker
         collector = kind.collector(kind.make_vector(lanes, 0), 0)
-        steps = max(1, config.insert_chunk // lanes)
+        steps = max(1, config.ray.insert_chunk // lanes)
         collector.collect(None, steps)
         env_rates[str(w)] = interleaved_medians({"env": rate_of(lambda: collector.collect(policy.act, steps), steps * lanes)},
                                                 n, rounds)["env"]["median"]
@@ -194,7 +194,7 @@ def measured_rates(preset: str, workers: tuple[int, ...], steps: int, tiny: bool
 
 
 def _ray_only() -> tuple[str, ...]:
-    from afterstate_rl.distributed.config import RAY_ONLY_KEYS
+    from afterstate_rl.run.config import RAY_ONLY_KEYS
 
     return RAY_ONLY_KEYS
 

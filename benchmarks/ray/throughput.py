@@ -40,7 +40,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import ray
 import torch
-from afterstate_rl.distributed import LocalRuntime, RunConfig, make_replay
+from afterstate_rl.replay import make_replay
+from afterstate_rl.run import LocalRuntime, RunConfig
 from afterstate_rl.distributed.ray_actors import EnvWorker, ReplayActor, WeightStore
 from afterstate_rl.distributed.ray_runtime import RayRuntime
 from afterstate_rl.envs import make_vector, task_kind
@@ -75,9 +76,9 @@ def replay_rates(flat: dict, chunk_steps: int, batch: int = 256, batches: int = 
     config = RunConfig.from_flat({**flat, "runtime": "ray", "samples_per_insert": 0, "num_workers": 1, "warmup_steps": 0,
                                   "batch_size": batch})
     kind = task_kind(config.task)
-    collector = kind.collector(kind.make_vector(config.envs_per_worker, 0), 0)
+    collector = kind.collector(kind.make_vector(config.ray.envs_per_worker, 0), 0)
     chunk = collector.collect(None, chunk_steps)
-    local = make_replay(kind.storage(config.envs_per_worker), config.runtime.buffer_size)
+    local = make_replay(kind.storage(config.ray.envs_per_worker), config.runtime.buffer_size)
     rng = np.random.default_rng(0)
     out = {"chunk": len(chunk)}
     local_rates = interleaved_medians({"local_insert": rate_of(lambda: local.add(chunk), len(chunk)),
@@ -87,7 +88,7 @@ def replay_rates(flat: dict, chunk_steps: int, batch: int = 256, batches: int = 
     chunk_ref = ray.put(chunk)  # put once, as an env worker's chunk is shipped
     for logged in (False, True):  # the write-ahead log's cost: the same inserts with and without it
         with tempfile.TemporaryDirectory() as tmp:
-            actor = ReplayActor.remote(config.replace(replay_log=logged).to_flat(), ("policy",), tmp)
+            actor = ReplayActor.remote(config.replace(replay_log=logged), ("policy",), tmp)
             ray.get(actor.stats.remote())
             seq = iter(range(10**9))  # chunk ids: each insert a new chunk, as an env worker numbers them
             key = "ray_insert" if logged else "ray_insert_no_log"
@@ -120,9 +121,9 @@ def env_workers_rate(seconds: float = 8.0) -> dict:
     kind = task_kind(config.task)
     with tempfile.TemporaryDirectory() as tmp:
         store = WeightStore.remote()
-        replay = ReplayActor.remote(config.to_flat(), ("policy",), tmp)
+        replay = ReplayActor.remote(config, ("policy",), tmp)
         store.publish.remote("actor", 0, Policy(config.algo, kind.obs_shape, kind.act_dim).actor.state_dict())
-        workers = [EnvWorker.remote(config.to_flat(), i, replay, store) for i in range(2)]
+        workers = [EnvWorker.remote(config, i, replay, store) for i in range(2)]
         runs = [w.run.remote() for w in workers]
         time.sleep(2.0)  # start-up
         before = ray.get([w.stats.remote() for w in workers])
@@ -202,7 +203,7 @@ def mbpo_rates(steps: int, algo: str, model_side: dict) -> dict:
 
 def _preset(path: str) -> dict:
     import yaml
-    from afterstate_rl.distributed.config import flatten_yaml
+    from afterstate_rl.run.config import flatten_yaml
 
     return flatten_yaml(yaml.safe_load(Path(path).read_text()), path)
 

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 import torch
-from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
+from afterstate_rl.replay.buffer import ReplayBuffer, transition_fields
 from afterstate_rl.envs import Chunk
 from afterstate_rl.learners import AlgoConfig, Batch, MBPOAgent, build, configure_torch
 

@@ -25,8 +25,8 @@ import time
 
 import numpy as np
 import torch
-from afterstate_rl.distributed import LocalRuntime, RunConfig
-from afterstate_rl.distributed.replay import ReplayBuffer, transition_fields
+from afterstate_rl.run import LocalRuntime, RunConfig
+from afterstate_rl.replay.buffer import ReplayBuffer, transition_fields
 from afterstate_rl.envs import Chunk, make_vector, real_next_obs
 from afterstate_rl.learners import AlgoConfig, build, configure_torch
 from afterstate_rl.learners.algorithms import variant_table

@@ -33,7 +33,7 @@ AFTERSTATE_KEYS = ("critic_input",)  # what V sees
 AFTERSTATE_ACTOR_KEYS = ("reward_in_actor", "imagined_termination")  # an afterstate actor's objective
 WORLD_MODEL_KEYS = ("models", "model_hidden", "model_latent", "model_lr")  # f_trans and f_rew, learned or ground truth
 MLP_WORLD_MODEL_KEYS = ("dynamics_target",)  # the state-vector actor-critics' WorldModel (AS-DQN's candidate model has its own)
-# PaintGym's cVAE: read only on PaintGym with learned models (distributed.config checks the task).
+# PaintGym's cVAE: read only on PaintGym with learned models (afterstate_rl.run.config checks the task).
 PAINT_MODEL_KEYS = ("model_maps", "model_objective", "reward_model")
 DQN_KEYS = ("epsilon_start", "epsilon_final", "epsilon_decay_updates", "double_q")
 MBPO_KEYS = ("model_lr", "ensemble_size", "elites", "ensemble_hidden", "model_train_every", "model_max_epochs",

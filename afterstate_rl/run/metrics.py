@@ -4,7 +4,7 @@ Parquet files cannot be appended to, and a run logs a few hundred rows at most, 
 keeps the rows in memory and rewrites the file on `flush`. On resume it starts from the rows
 already on disk, dropping those logged after the checkpoint it resumes from.
 
-Every row also goes to TensorBoard event files beside the Parquet file (distributed.tensorboard),
+Every row also goes to TensorBoard event files beside the Parquet file (afterstate_rl.run.tensorboard),
 the same scalars under the same names; a resumed run's events purge the steps it logs again.
 """
 
@@ -17,7 +17,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from afterstate_rl.distributed.tensorboard import ScalarEvents
+from afterstate_rl.run.tensorboard import ScalarEvents
 
 
 class MetricsError(RuntimeError):

@@ -18,17 +18,29 @@ from typing import Any
 import numpy as np
 import torch
 
-from afterstate_rl.distributed.checkpoint import CheckpointError, latest_checkpoint, load_agent_state, save_checkpoint
-from afterstate_rl.distributed.config import ConfigError, RunConfig
-from afterstate_rl.distributed.interrupts import NonFiniteEnvError
-from afterstate_rl.distributed.memory import check_memory
-from afterstate_rl.distributed.run_loop import run_loop
-from afterstate_rl.distributed.replay import load_replay, make_replay
-from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, resume_seed, write_evaluation
-from afterstate_rl.distributed.schedule import Schedule
-from afterstate_rl.distributed.storage import RunStore, run_location
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import Agent, MBPOAgent, build, configure_torch
+from afterstate_rl.replay.buffer import load_replay, make_replay
+from afterstate_rl.run.checkpoint import (
+    CheckpointError,
+    latest_checkpoint,
+    load_agent_state,
+    save_checkpoint,
+)
+from afterstate_rl.run.config import ConfigError, RunConfig
+from afterstate_rl.run.folder import (
+    EVAL_SEED_OFFSET,
+    check_resumable,
+    checkpoint_meta,
+    open_run_folder,
+    resume_seed,
+    write_evaluation,
+)
+from afterstate_rl.run.interrupts import NonFiniteEnvError
+from afterstate_rl.run.loop import run_loop
+from afterstate_rl.run.memory import check_memory
+from afterstate_rl.run.schedule import Schedule
+from afterstate_rl.run.storage import RunStore, run_location
 
 
 def resolve_device(device: str) -> str:
@@ -57,7 +69,7 @@ class _Window:
 
 class LocalRuntime:
     """Trains one agent in this process. `resume=True` continues the run folder's latest checkpoint.
-    `run_dir`: a path or a store URI (distributed.storage), or the local copy of `run_store`."""
+    `run_dir`: a path or a store URI (afterstate_rl.run.storage), or the local copy of `run_store`."""
 
     def __init__(self, config: RunConfig, run_dir: str | Path, resume: bool = False, run_store: RunStore | None = None) -> None:
         if run_store is None:
@@ -184,7 +196,7 @@ class LocalRuntime:
         return _Window(now, self.env_step, self.updates, {}, 0, [])
 
     def run(self) -> dict[str, Any]:
-        """Train to `total_steps` (distributed.run_loop); returns the last metrics row."""
+        """Train to `total_steps` (afterstate_rl.run.loop); returns the last metrics row."""
         return run_loop(self)
 
     # ----- the phases the run loop drives ------------------------------------------------------

@@ -20,12 +20,19 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from afterstate_rl.distributed.checkpoint import Checkpoint, CheckpointError, latest_checkpoint, list_checkpoints, load_agent_state, load_checkpoint
-from afterstate_rl.distributed.config import RunConfig
-from afterstate_rl.distributed.storage import RunStore, is_store_uri, local_path
-from afterstate_rl.distributed.run_folder import EVAL_SEED_OFFSET, checkpoint_meta, read_run_config
 from afterstate_rl.envs import Evaluation, TaskKind, task_kind
 from afterstate_rl.learners import build
+from afterstate_rl.run.checkpoint import (
+    Checkpoint,
+    CheckpointError,
+    latest_checkpoint,
+    list_checkpoints,
+    load_agent_state,
+    load_checkpoint,
+)
+from afterstate_rl.run.config import RunConfig
+from afterstate_rl.run.folder import EVAL_SEED_OFFSET, checkpoint_meta, read_run_config
+from afterstate_rl.run.storage import RunStore, is_store_uri, local_path
 
 
 def _action_bounds(env: gym.vector.VectorEnv) -> tuple[np.ndarray, np.ndarray] | None:
@@ -94,7 +101,7 @@ def load(run_dir: str | Path, checkpoint: str | Path | None = None) -> TrainedAg
     """The agent of a run folder at its latest loadable checkpoint, or at `checkpoint` (a
     checkpoint folder, or its name such as step_000000010000). CheckpointError or ConfigError,
     naming the folder, when there is none or it does not fit the run. `run_dir` may be a store
-    URI (s3://..., distributed.storage): the run is pulled into its local copy first."""
+    URI (s3://..., afterstate_rl.run.storage): the run is pulled into its local copy first."""
     if is_store_uri(run_dir):
         run_dir = RunStore(str(run_dir)).pull()  # read only: nothing is written to the store
     run_dir = local_path(run_dir)

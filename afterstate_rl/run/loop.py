@@ -14,9 +14,9 @@ from typing import Any, Protocol
 
 from tqdm import tqdm
 
-from afterstate_rl.distributed.interrupts import NodeLostError, RunInterrupted, StopRequests
-from afterstate_rl.distributed.checkpoint import list_checkpoints
-from afterstate_rl.distributed.storage import StorageError
+from afterstate_rl.run.checkpoint import list_checkpoints
+from afterstate_rl.run.interrupts import NodeLostError, RunInterrupted, StopRequests
+from afterstate_rl.run.storage import StorageError
 
 POSTFIX_EVERY_S = 1.0  # progress-bar statistics at most this often
 
@@ -39,7 +39,7 @@ class Phases(Protocol):
 
 
 def _push(runtime: Any) -> None:
-    """Mirror the run folder to its store (`runtime.run_store`, distributed.storage), if it has one.
+    """Mirror the run folder to its store (`runtime.run_store`, afterstate_rl.run.storage), if it has one.
     A store that fails stops the run here, right after a checkpoint: StorageError says where the
     local copy is and how to go on."""
     store = getattr(runtime, "run_store", None)

@@ -26,8 +26,8 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 import pyarrow as pa
 
-from afterstate_rl.distributed.replay import REPLAY_FILE, ReplayError
 from afterstate_rl.envs import Chunk
+from afterstate_rl.replay.buffer import REPLAY_FILE, ReplayError
 
 _SEGMENT = re.compile(r"^from_(\d+)\.arrow$")
 SOURCES_FILE = "replay_sources.json"  # beside a snapshot: the (epoch, seq) applied per source

@@ -14,11 +14,18 @@ from typing import Any, Callable
 import numpy as np
 import yaml
 
-from afterstate_rl.distributed.checkpoint import latest_checkpoint, load_agent_state
-from afterstate_rl.distributed.config import KEY_SECTION, RAY_ONLY_KEYS, SECTIONS, ConfigError, RunConfig, read_yaml_config
-from afterstate_rl.distributed.metrics import MetricsLog
 from afterstate_rl.envs import Evaluation, TaskKind, recsim, task_kind
 from afterstate_rl.learners import build
+from afterstate_rl.run.checkpoint import latest_checkpoint, load_agent_state
+from afterstate_rl.run.config import (
+    KEY_SECTION,
+    RAY_ONLY_KEYS,
+    SECTIONS,
+    ConfigError,
+    RunConfig,
+    read_yaml_config,
+)
+from afterstate_rl.run.metrics import MetricsLog
 
 EVAL_SEED_OFFSET = 1_000_000  # eval episodes never share seeds with training envs
 

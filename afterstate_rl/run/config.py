@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import types
 import typing
 from dataclasses import dataclass, field
@@ -17,11 +18,19 @@ from typing import Any
 
 import yaml
 
-from afterstate_rl.distributed.rate_limiter import RateLimiterConfigError, SampleToInsertRatio
 from afterstate_rl.envs import TASKS, TaskConfig, task_spec
 from afterstate_rl.learners import AlgoConfig
-from afterstate_rl.learners.algorithms import UnknownVariantError, algorithm_spec, algorithms, readers
+from afterstate_rl.learners.algorithms import (
+    UnknownVariantError,
+    algorithm_spec,
+    algorithms,
+    readers,
+)
 from afterstate_rl.learners.algorithms.spec import PAINT_MODEL_KEYS
+from afterstate_rl.replay.rate_limiter import (
+    RateLimiterConfigError,
+    SampleToInsertRatio,
+)
 
 RUNTIMES = ("local", "ray")
 # Task keys that only some tasks read: set to anything but their default elsewhere, they would be
@@ -210,6 +219,42 @@ def _coerce(key: str, value: Any, annotation: Any) -> Any:
 
 
 @dataclass(frozen=True)
+class RayPlan:
+    """The Ray runtime's derived settings (RunConfig.ray).
+
+    envs_per_worker: envs in each EnvWorker's vector env (envs_per_worker, or num_envs split over
+        the workers, rounded up); insert_chunk: transitions per insert call (chunk_size rounded up
+        to whole vector steps); min_replay_size: transitions before any sample (warm-up or one
+        batch); limiter: (samples_per_insert, tolerance) in transitions, None when the limiter is
+        off; model_lead: model updates the limiter surely allows before the policy learner's
+        first; model_warmup: model updates the policy learner waits for.
+    """
+
+    envs_per_worker: int
+    insert_chunk: int
+    min_replay_size: int
+    limiter: tuple[float, float] | None
+    model_lead: int
+    model_warmup: int
+
+    @classmethod
+    def of(cls, config: RunConfig) -> RayPlan:
+        rt, batch = config.runtime, config.algo.batch_size
+        envs_per_worker = rt.envs_per_worker or -(-config.task.num_envs // rt.num_workers)
+        insert_chunk = -(-rt.chunk_size // envs_per_worker) * envs_per_worker
+        spi = rt.updates_per_step * batch if rt.samples_per_insert is None else rt.samples_per_insert
+        limiter = None
+        if spi != 0:
+            smallest = (insert_chunk * spi + batch * rt.sample_batches) / 2
+            limiter = (spi, 2 * smallest if rt.limiter_tolerance is None else rt.limiter_tolerance)
+        k = rt.sample_batches
+        model_lead = 2**62 if limiter is None else int(limiter[1] // (batch * k)) * k
+        wanted = rt.model_warmup_updates
+        return cls(envs_per_worker, insert_chunk, max(rt.warmup_steps, batch), limiter, model_lead,
+                   min(DEFAULT_MODEL_WARMUP, model_lead) if wanted is None else wanted)
+
+
+@dataclass(frozen=True)
 class RunConfig:
     task: TaskConfig = field(default_factory=TaskConfig)
     algo: AlgoConfig = field(default_factory=AlgoConfig)
@@ -241,11 +286,11 @@ class RunConfig:
                                   f"env={self.task.env!r} (outside this project's tasks) lacks")
         if self.algo.mbpo and (self.task.is_paint or task_spec(self.task.env).kind != "vector"):
             raise ConfigError(f"algo={self.algo.algo!r} needs a state-vector task (Pendulum-v1 or a MuJoCo task), not env={self.task.env!r}")
-        if self.runtime.runtime == "ray" and self.rate_limiter() is not None:
-            spi, tolerance = self.rate_limiter()
+        if self.runtime.runtime == "ray" and self.ray.limiter is not None:
+            spi, tolerance = self.ray.limiter
             try:
-                SampleToInsertRatio.check(spi, tolerance, self.min_replay_size, self.runtime.buffer_size,
-                                          self.insert_chunk, self.algo.batch_size * self.runtime.sample_batches)
+                SampleToInsertRatio.check(spi, tolerance, self.ray.min_replay_size, self.runtime.buffer_size,
+                                          self.ray.insert_chunk, self.algo.batch_size * self.runtime.sample_batches)
             except RateLimiterConfigError as exc:
                 raise ConfigError(str(exc)) from exc
         gpu_learners = self.runtime.device.startswith("cuda") or self.runtime.policy_learner_gpus > 0 or self.runtime.model_learner_gpus > 0
@@ -257,10 +302,10 @@ class RunConfig:
             raise ConfigError(f"device={self.runtime.device!r} is the local runtime's; on the Ray runtime each learner runs on "
                               "the device Ray assigns it: set policy_learner_gpus / model_learner_gpus (fractions allowed)")
         wanted = self.runtime.model_warmup_updates
-        if self.runtime.runtime == "ray" and wanted is not None and wanted > self._reachable_model_lead():
+        if self.runtime.runtime == "ray" and wanted is not None and wanted > self.ray.model_lead:
             raise ConfigError(f"model_warmup_updates={wanted}: the rate limiter lets the model learner run at most "
-                              f"{self._reachable_model_lead()} updates ahead of the policy learner (limiter_tolerance="
-                              f"{self.rate_limiter()[1]:g} sampled transitions); lower model_warmup_updates or raise limiter_tolerance")
+                              f"{self.ray.model_lead} updates ahead of the policy learner (limiter_tolerance="
+                              f"{self.ray.limiter[1]:g} sampled transitions); lower model_warmup_updates or raise limiter_tolerance")
         if self.task.is_paint and self.algo.critic_input in ("state-latent", "latent"):
             raise ConfigError(f"critic_input={self.algo.critic_input!r} is not available on PaintGym: the cVAE's latent is inferred "
                               "from the next canvas, which imagination does not have; use state-afterstate or afterstate")
@@ -289,45 +334,11 @@ class RunConfig:
             raise ConfigError(f"{what} would be ignored: {'it applies' if one else 'they apply'} to {who} only, "
                               f"and this run is algo={algo!r} on env={self.task.env!r}; remove {'it' if one else 'them'}")
 
-    # ----- derived settings of the Ray runtime -------------------------------------------------
-    def _reachable_model_lead(self) -> int:
-        """Updates the model learner is sure to be allowed before the policy learner's first
-        (within the limiter's band; unbounded with the limiter off)."""
-        limiter = self.rate_limiter()
-        if limiter is None:
-            return 2**62
-        k = self.runtime.sample_batches
-        return int(limiter[1] // (self.algo.batch_size * k)) * k
-
-    @property
-    def model_warmup(self) -> int:
-        """Model updates the policy learner waits for (model_warmup_updates, or its default)."""
-        wanted = self.runtime.model_warmup_updates
-        return min(DEFAULT_MODEL_WARMUP, self._reachable_model_lead()) if wanted is None else wanted
-
-    @property
-    def envs_per_worker(self) -> int:
-        rt = self.runtime
-        return rt.envs_per_worker or -(-self.task.num_envs // rt.num_workers)
-
-    @property
-    def insert_chunk(self) -> int:
-        """Transitions per insert: chunk_size rounded up to whole vector steps."""
-        n = self.envs_per_worker
-        return -(-self.runtime.chunk_size // n) * n
-
-    @property
-    def min_replay_size(self) -> int:
-        return max(self.runtime.warmup_steps, self.algo.batch_size)
-
-    def rate_limiter(self) -> tuple[float, float] | None:
-        """(samples_per_insert, tolerance) in transitions, or None when the limiter is off."""
-        rt = self.runtime
-        spi = rt.updates_per_step * self.algo.batch_size if rt.samples_per_insert is None else rt.samples_per_insert
-        if spi == 0:
-            return None
-        smallest = (self.insert_chunk * spi + self.algo.batch_size * rt.sample_batches) / 2
-        return spi, 2 * smallest if rt.limiter_tolerance is None else rt.limiter_tolerance
+    @functools.cached_property
+    def ray(self) -> RayPlan:
+        """What the Ray runtime derives from this config, worked out once per config object (and
+        carried with it to the actors, which receive the object)."""
+        return RayPlan.of(self)
 
     @classmethod
     def from_flat(cls, values: dict[str, Any]) -> "RunConfig":

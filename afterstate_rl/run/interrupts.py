@@ -37,7 +37,7 @@ class NonFiniteEnvError(RuntimeError):
 
 class NodeLostError(RuntimeError):
     """A node (its raylet) that held some of a run's actors died, and they did not come back: the
-    run stops as on a failed write (distributed.run_loop), with a final checkpoint if it can."""
+    run stops as on a failed write (afterstate_rl.run.loop), with a final checkpoint if it can."""
 
 
 class StopRequests:

@@ -11,16 +11,15 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
 
-from afterstate_rl.distributed.canvas_replay import CanvasReplay, ReplayError
 from afterstate_rl.envs import CanvasStorage, Chunk, VectorStorage
 from afterstate_rl.envs.kinds import FieldSpec, transition_fields
 from afterstate_rl.learners import Batch
+from afterstate_rl.replay.canvas import CanvasReplay, ReplayError
 
 __all__ = ["REPLAY_FILE", "CanvasReplay", "FieldSpec", "ReplayBuffer", "ReplayError", "load_replay", "make_replay", "transition_fields"]
 

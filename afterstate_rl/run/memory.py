@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from afterstate_rl.distributed.config import ConfigError
+from afterstate_rl.run.config import ConfigError
 
 
 def available_memory() -> int | None:

@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 import torch
 
-from afterstate_rl.distributed.replay import REPLAY_FILE, ReplayBuffer, ReplayError
+from afterstate_rl.replay.buffer import REPLAY_FILE, ReplayBuffer, ReplayError
 
 FORMAT_VERSION = 1
 STATE_FILE = "state.pt"
