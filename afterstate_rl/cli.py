@@ -234,11 +234,11 @@ def _print_plan(config: RunConfig, run_dir: Path, resume: bool, sources: dict[st
     print(f"plan: {'resume' if resume else 'train'} {label} ({algo.spec.summary}) on {config.task.env} to {rt.total_steps} env steps "
           f"in {run_dir}; runtime {rt.runtime}")
     if rt.runtime == "ray":
-        from afterstate_rl.distributed.resources import actor_requests
+        from afterstate_rl.distributed.ray_actors import actor_requests
 
         for name, request in actor_requests(config).items():
             print(f"  actor {name}: " + ", ".join(f"{k} {v:g}" for k, v in request.items() if v))
-        limiter = config.ray.limiter
+        limiter = config.ray_plan.limiter
         print(f"  rate limiter: {'off' if limiter is None else f'{limiter[0]:g} sampled transitions per insert, tolerance {limiter[1]:g}'}")
     else:
         print(f"  one process: {config.task.num_envs} envs, {rt.updates_per_step:g} updates per env step after {rt.warmup_steps} "

@@ -41,6 +41,7 @@ import os
 import warnings
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -48,16 +49,16 @@ import numpy as np
 import ray
 import torch
 
-from afterstate_rl.run.checkpoint import list_checkpoints, write_torch_file
-from afterstate_rl.run.config import RunConfig
-from afterstate_rl.replay.rate_limiter import SampleToInsertRatio
-from afterstate_rl.replay.buffer import load_replay, make_replay
-from afterstate_rl.replay.log import ChunkId, LoggedReplay, ReplayLog
 from afterstate_rl.distributed.resources import REPLAY_CPUS, WORKER_CPUS, ResourceError, current_learner_device
 from afterstate_rl.envs import Chunk, task_kind
 from afterstate_rl.learners import Batch, configure_torch, make_model_learner, make_policy, make_policy_learner
 from afterstate_rl.learners.batch import FIELDS
 from afterstate_rl.learners.mbpo import MBPOModelLearner, mixed_batch, real_rows
+from afterstate_rl.replay.buffer import load_replay, make_replay
+from afterstate_rl.replay.log import ChunkId, LoggedReplay, ReplayLog
+from afterstate_rl.replay.rate_limiter import SampleToInsertRatio
+from afterstate_rl.run.checkpoint import list_checkpoints, write_torch_file
+from afterstate_rl.run.config import RunConfig
 
 MAX_INFLIGHT = 2  # outstanding calls per producer or consumer: back-pressure, not a full object store
 WEIGHT_POLL_S = 0.2  # consumers ask the WeightStore for a newer version at most this often
@@ -176,7 +177,7 @@ class Subscription:
         return ray.get(ref)
 
 
-@ray.remote(num_cpus=REPLAY_CPUS)  # the share resources.actor_requests plans with
+@ray.remote(num_cpus=REPLAY_CPUS)  # the share actor_table plans with (the runtime passes it again)
 class ReplayActor:
     """The run's replay (the task kind's storage) behind Ray, with a per-learner samples-per-insert
     rate limiter and a write-ahead log (replay_log) that makes a restart lose nothing.
@@ -187,7 +188,7 @@ class ReplayActor:
 
     def __init__(self, config: RunConfig, consumers: tuple[str, ...], run_dir: str) -> None:
         kind = task_kind(config.task, config.runtime.seed)
-        storage = kind.storage(config.ray.envs_per_worker)
+        storage = kind.storage(config.ray_plan.envs_per_worker)
         self.run_dir = Path(run_dir)
         try:
             self.log = ReplayLog(self.run_dir / "replay_log") if config.runtime.replay_log else None
@@ -199,11 +200,11 @@ class ReplayActor:
         self.replay = LoggedReplay.restore(list_checkpoints(self.run_dir), lambda: make_replay(storage, config.runtime.buffer_size),
                                            lambda path: load_replay(path, storage), self.log)
         self.buffer = self.replay.buffer
-        self.min_size = config.ray.min_replay_size
+        self.min_size = config.ray_plan.min_replay_size
         self.limiter = None
         self.spi = 0.0
-        if config.ray.limiter is not None:
-            self.spi, tolerance = config.ray.limiter
+        if config.ray_plan.limiter is not None:
+            self.spi, tolerance = config.ray_plan.limiter
             self.limiter = SampleToInsertRatio(self.spi, self.min_size, tolerance, consumers, inserts=self.buffer.inserted)
             self.limiter.samples = {c: self._balanced() for c in consumers}  # a restored buffer owes nothing
         self.samples = {c: 0 for c in consumers}
@@ -314,7 +315,7 @@ class EnvWorker:
         self.acknowledged = 0  # transitions of this incarnation the replay confirmed
         seed = int(np.random.SeedSequence([config.runtime.seed, index, joined["inserted"], self.epoch]).generate_state(1)[0] % 2**31)
         kind = task_kind(config.task, config.runtime.seed)
-        self.collector = kind.collector(kind.make_vector(config.ray.envs_per_worker, seed), seed, source=index)
+        self.collector = kind.collector(kind.make_vector(config.ray_plan.envs_per_worker, seed), seed, source=index)
         self.policy = make_policy(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
         torch.manual_seed(seed)
         self.actor_weights = Subscription(self.store, "actor")
@@ -335,7 +336,7 @@ class EnvWorker:
     def run(self) -> int:
         """Collect until the replay holds `total_steps` transitions or `stop` is called."""
         configure_torch(1)  # this method's thread, not the constructor's, does the work
-        steps = self.config.ray.insert_chunk // self.collector.lanes
+        steps = self.config.ray_plan.insert_chunk // self.collector.lanes
         inflight: collections.deque = collections.deque()
         while not self._stop.is_set() and self.inserted < self.config.runtime.total_steps:
             start = time.perf_counter()
@@ -394,7 +395,7 @@ class LearnerActor:
         rt = config.runtime
         self.publish_every = rt.model_publish_every if role == "model" else rt.publish_every
         self.state_every = rt.publish_every  # updates between two full-state publications: at most this many are lost in a restart
-        self.model_warmup, self.max_model_lag = config.ray.model_warmup, rt.max_model_lag
+        self.model_warmup, self.max_model_lag = config.ray_plan.model_warmup, rt.max_model_lag
         # The starting state comes from the store, which owns it (the coordinator published a
         # resumed checkpoint's there), never from a constructor argument Ray may have freed.
         published = ray.get(self.store.get.remote(f"{role}_state"))
@@ -599,7 +600,7 @@ class MBPOModelActor:
         self.restored_updates = self.learner.updates
         self.snapshot = to_cpu(self.learner.state_dict())
         self.actor_weights = Subscription(self.store, "actor")
-        self.min_size = config.ray.min_replay_size
+        self.min_size = config.ray_plan.min_replay_size
         self.inserted = 0  # transitions in the replay at its latest poll
         self.losses: dict[str, float] = {}  # the newest fit's metrics (they describe the model in use until the next fit)
         self.clock = Clock()
@@ -666,3 +667,74 @@ class MBPOModelActor:
                 "version": updates, "restored_updates": self.restored_updates, "lost_updates": None,
                 "update_cpu_s": self.update_cpu_s, "model_fit_lag_env_steps": (self.inserted - trained_at) if trained_at >= 0 else None,
                 "device": self.device, "node": ray.get_runtime_context().get_node_id(), **self.clock.fractions()}
+
+
+# ----- the run's actors, in one table -----------------------------------------------------------
+@dataclass(frozen=True)
+class ActorEntry:
+    """One actor of a Ray-runtime run, as start, stop, restart detection, events and the
+    resource checks know it.
+
+    name: as errors, events and resource checks say it ("weight store", "replay", "model
+        learner", "policy learner", "env worker <i>").
+    kind: "store", "replay", "learner" or "worker": the group it starts and stops with.
+    actor_class: the @ray.remote class; args: its constructor's arguments (peers by their Ray
+        name, never a handle: a restart calls the constructor again with them).
+    request: Ray resources in units, e.g. {"CPU": 0.25} or a learner's {"CPU": 0.5, "GPU": 1}.
+    on_driver_node: pinned to the driver's node (the replay restores from the run folder's
+        snapshots there; the weight store writes the learners' states there).
+    """
+
+    name: str
+    kind: str
+    actor_class: Any = field(repr=False)
+    args: tuple = field(repr=False)
+    request: dict[str, float]
+    on_driver_node: bool
+
+    @property
+    def role(self) -> str:
+        """A learner's role ("model" or "policy"); "" for the others."""
+        return self.name.split()[0] if self.kind == "learner" else ""
+
+
+def actor_name(run_id: str, name: str) -> str:
+    """The Ray name of a run's actor (ray.get_actor finds it): unique to the run, as a sweep runs several on one cluster."""
+    return f"afterstate-{run_id}-{name.replace(' ', '-')}"
+
+
+def actor_table(config: RunConfig, run_dir: str = "", run_id: str = "run") -> list[ActorEntry]:
+    """Every actor of a Ray-runtime run of `config`, in the order they start: the weight store,
+    the replay, the learners (MBPO's model actor before the policy learner that samples its
+    buffer), the env workers. `run_dir` and `run_id` only fill the constructors' arguments."""
+    rt, algo = config.runtime, config.algo
+    peer_of = {role: actor_name(run_id, name) for role, name in (("store", "weight store"), ("replay", "replay"), ("model", "model learner"))}
+    roles = ("model", "policy") if algo.has_model_learner else ("policy",)
+    consumers = ("policy",) if algo.mbpo else roles  # MBPO's model actor reads the whole replay at each fit, unlimited
+    table = [ActorEntry("weight store", "store", WeightStore, (run_dir,), {}, True),
+             ActorEntry("replay", "replay", ReplayActor, (config, consumers, run_dir), {"CPU": REPLAY_CPUS}, True)]
+    for role in roles:
+        request = {"CPU": getattr(rt, f"{role}_learner_cpus"), "GPU": getattr(rt, f"{role}_learner_gpus")}
+        if role == "model" and algo.mbpo:
+            cls, args = MBPOModelActor, (config, peer_of["replay"], peer_of["store"])
+        else:
+            cls, args = LearnerActor, (role, config, peer_of["replay"], peer_of["store"], *((peer_of["model"],) if algo.mbpo else ()))
+        table.append(ActorEntry(f"{role} learner", "learner", cls, args, request, False))
+    worker = {"CPU": WORKER_CPUS, **({rt.worker_resource: 1.0} if rt.worker_resource else {})}
+    table += [ActorEntry(f"env worker {i}", "worker", EnvWorker, (config, i, peer_of["replay"], peer_of["store"]), dict(worker), False)
+              for i in range(rt.num_workers)]
+    return table
+
+
+def actor_requests(config: RunConfig) -> dict[str, dict[str, float]]:
+    """Every actor's Ray resource request in a Ray-runtime run of `config`, by name (actor_table):
+    "env worker <i>" ({"CPU": 0.25} and one unit of `worker_resource` if set), "replay"
+    ({"CPU": 0.25}), "<role> learner" (`<role>_learner_cpus`, `<role>_learner_gpus`; the model
+    learner only for algorithms with learned models and MBPO); the weight store asks for nothing."""
+    return {e.name: dict(e.request) for e in actor_table(config) if e.request}
+
+
+def driver_node_actors(config: RunConfig) -> tuple[str, ...]:
+    """The names of the actors pinned to the driver's node."""
+    return tuple(e.name for e in actor_table(config) if e.on_driver_node)
+

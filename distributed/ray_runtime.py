@@ -24,20 +24,20 @@ import torch
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm  # the type of the run loop's bar
 
-from afterstate_rl.run.checkpoint import latest_checkpoint, list_checkpoints, load_agent_state, save_checkpoint
-from afterstate_rl.run.config import RunConfig
-from afterstate_rl.run.interrupts import NodeLostError, NonFiniteEnvError
-from afterstate_rl.run.loop import run_loop
-from afterstate_rl.run.memory import check_memory
-from afterstate_rl.distributed.ray_actors import EnvWorker, LearnerActor, MBPOModelActor, ReplayActor, WeightStore, learner_state_path
-from afterstate_rl.replay.buffer import load_replay
-from afterstate_rl.distributed.resources import ResourceError, actor_requests, check_address, check_resources, placement_bundles
-from afterstate_rl.run.folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, write_evaluation
-from afterstate_rl.run.schedule import Schedule
-from afterstate_rl.run.storage import RunStore, run_location
+from afterstate_rl.distributed.ray_actors import ActorEntry, actor_name, actor_table, learner_state_path
+from afterstate_rl.distributed.resources import ResourceError, check_address, check_resources, placement_bundles
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import build, configure_torch, make_policy
 from afterstate_rl.learners.agent_state import merge_states, split_state
+from afterstate_rl.replay.buffer import load_replay
+from afterstate_rl.run.checkpoint import latest_checkpoint, list_checkpoints, load_agent_state, save_checkpoint
+from afterstate_rl.run.config import RunConfig
+from afterstate_rl.run.folder import EVAL_SEED_OFFSET, check_resumable, checkpoint_meta, open_run_folder, write_evaluation
+from afterstate_rl.run.interrupts import NodeLostError, NonFiniteEnvError
+from afterstate_rl.run.loop import run_loop
+from afterstate_rl.run.memory import check_memory
+from afterstate_rl.run.schedule import Schedule
+from afterstate_rl.run.storage import RunStore, run_location
 
 RESTART = {"max_restarts": -1, "max_task_retries": -1}
 POLL_S = 0.5
@@ -71,13 +71,10 @@ class RayRuntime:
         check_address(rt.address, rt.resource_wait_s)  # before anything is made: an unreachable cluster leaves no folder
         configure_torch(rt.torch_threads)
         self.kind = task_kind(config.task, rt.seed)
-        check_memory(self.kind, rt.buffer_size, config.ray.envs_per_worker, dataset_copies=2)  # the driver's and the replay actor's, one node
+        check_memory(self.kind, rt.buffer_size, config.ray_plan.envs_per_worker, dataset_copies=2)  # the driver's and the replay actor's, one node
         self.eval_env = self.kind.make_eval_env(rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
         self.reward = self.kind.learned_reward()  # the eval env's: loaded from the policy learner's before each evaluation
         self.roles = ("model", "policy") if config.algo.has_model_learner else ("policy",)
-        # The learners that sample the replay, each under the rate limiter: MBPO's model learner
-        # reads the whole replay at each fit instead (MBPOModelActor).
-        self.replay_consumers = ("policy",) if config.algo.mbpo else self.roles
         self.initial_parts: dict[str, dict] | None = None  # a resumed run's learner states, by role
         self.resumed: dict | None = None  # what a resume restored, for events.jsonl
         self.env_step = 0
@@ -85,7 +82,7 @@ class RayRuntime:
         self.schedule = Schedule.of(rt)
         self.last_eval: float | None = None
         if resume:
-            storage = self.kind.storage(config.ray.envs_per_worker)
+            storage = self.kind.storage(config.ray_plan.envs_per_worker)
             ckpt = latest_checkpoint(self.run_dir, self.meta, lambda path: load_replay(path, storage))
             agent = build(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec)
             load_agent_state(agent, ckpt)  # proves the state fits before anything is started or written
@@ -133,8 +130,22 @@ class RayRuntime:
 
     # ----- actors --------------------------------------------------------------------------
     def resource_requests(self) -> dict[str, dict[str, float]]:
-        """Every actor's Ray resource request, by the name errors and events use (`resources.actor_requests`)."""
-        return actor_requests(self.config)
+        """Every actor's Ray resource request, by the name errors and events use (ray_actors.actor_table)."""
+        return {e.name: dict(e.request) for e in actor_table(self.config) if e.request}
+
+    def _options(self, entry: ActorEntry, placed: Any, driver_node: str) -> dict[str, Any]:
+        """An actor's Ray options: its table entry's request and name; in a sweep's placement group
+        its bundle, else the driver's node for the pinned actors and a spread for the env workers."""
+        request = dict(entry.request)
+        options: dict[str, Any] = {**RESTART, "name": actor_name(self.run_id, entry.name), "num_cpus": request.pop("CPU", 0.0),
+                                   "num_gpus": request.pop("GPU", 0.0), **({"resources": request} if request else {})}
+        if placed:
+            options["scheduling_strategy"] = placed(entry.name)
+        elif entry.on_driver_node:
+            options["scheduling_strategy"] = NodeAffinitySchedulingStrategy(driver_node, soft=False)
+        elif entry.kind == "worker":
+            options["scheduling_strategy"] = "SPREAD"
+        return options
 
     def _placement(self) -> Any:
         """actor name -> its scheduling strategy inside the placement group this driver runs in
@@ -145,41 +156,34 @@ class RayRuntime:
         group = get_current_placement_group()
         if group is None:
             return None
-        _, index = placement_bundles(self.resource_requests(), {})
+        pinned = [e.name for e in actor_table(self.config) if e.on_driver_node]
+        _, index = placement_bundles(self.resource_requests(), {}, pinned)
         return lambda name: PlacementGroupSchedulingStrategy(group, placement_group_bundle_index=index.get(name, 0),
                                                              placement_group_capture_child_tasks=False)
 
     def _start_actors(self) -> None:
-        c, rt = self.config, self.config.runtime
-        check_resources(self.resource_requests(), rt.resource_wait_s)
+        check_resources(self.resource_requests(), self.config.runtime.resource_wait_s)
+        # Actors find each other by name (ray_actors.actor_name), unique to this run: a sweep runs several on one cluster.
+        self.run_id = uuid.uuid4().hex[:12]
+        self.table = actor_table(self.config, str(self.run_dir), self.run_id)
         placed = self._placement()
         self.driver_node = ray.get_runtime_context().get_node_id()
-        here = NodeAffinitySchedulingStrategy(self.driver_node, soft=False)
-        # The replay lives on the driver's node: it restores from snapshots in the run folder. In a
-        # sweep's placement group, bundle 0 is the driver's, so the replay and the store share it.
-        # Actors find each other by name (ray_actors.peer), unique to this run: a sweep runs several on one cluster.
-        peers = {role: f"afterstate-{uuid.uuid4().hex[:12]}-{role}" for role in ("replay", "store", "model")}
-        self.store = WeightStore.options(**RESTART, name=peers["store"], scheduling_strategy=placed("weight store") if placed else here
-                                         ).remote(str(self.run_dir))
-        self.replay = ReplayActor.options(**RESTART, name=peers["replay"], scheduling_strategy=placed("replay") if placed else here).remote(
-            c, self.replay_consumers, str(self.run_dir))
+        self.actors: dict[str, Any] = {}
+
+        def start(kinds: tuple[str, ...]) -> None:
+            for entry in (e for e in self.table if e.kind in kinds):
+                self.actors[entry.name] = entry.actor_class.options(**self._options(entry, placed, self.driver_node)).remote(*entry.args)
+
+        start(("store", "replay"))
+        self.store, self.replay = self.actors["weight store"], self.actors["replay"]
         if self.initial_parts is not None:  # the store owns the resumed state: a learner restarted at any moment finds it
             ray.get([self.store.publish.remote(f"{role}_state", int(part["counters"][f"{role}_updates"]), part)
                      for role, part in self.initial_parts.items()], timeout=CALL_TIMEOUT_S)
-        def learner_options(role: str) -> dict[str, Any]:
-            return {**RESTART, "num_cpus": getattr(rt, f"{role}_learner_cpus"), "num_gpus": getattr(rt, f"{role}_learner_gpus"),
-                    **({"scheduling_strategy": placed(f"{role} learner")} if placed else {})}
-
-        if c.algo.mbpo:  # the model learner first: the policy learner samples its model buffer
-            model = MBPOModelActor.options(**learner_options("model"), name=peers["model"]).remote(c, peers["replay"], peers["store"])
-            self.learners = {"model": model, "policy": LearnerActor.options(**learner_options("policy")).remote(
-                "policy", c, peers["replay"], peers["store"], peers["model"])}
-        else:
-            self.learners = {role: LearnerActor.options(**learner_options(role)).remote(role, c, peers["replay"], peers["store"])
-                             for role in self.roles}
-        for name, actor in [("replay", self.replay), *((f"{r} learner", l) for r, l in self.learners.items())]:
+        start(("learner",))
+        self.learners = {e.role: self.actors[e.name] for e in self.table if e.kind == "learner"}
+        for name in ("replay", *(e.name for e in self.table if e.kind == "learner")):
             try:  # constructed, or the reason it could not be
-                ray.get(actor.stats.remote(), timeout=CALL_TIMEOUT_S)
+                ray.get(self.actors[name].stats.remote(), timeout=CALL_TIMEOUT_S)
             except ray.exceptions.RayActorError as exc:
                 _start_failure(name, exc)
         if not list_checkpoints(self.run_dir):
@@ -187,13 +191,9 @@ class RayRuntime:
             # driver killed before the first scheduled one resumes from it, the replay's log and the
             # learners' newest states.
             self.save()
-        worker_options: dict[str, Any] = {**RESTART, "scheduling_strategy": "SPREAD"}
-        if rt.worker_resource:
-            worker_options["resources"] = {rt.worker_resource: 1}
-        self.workers = [EnvWorker.options(**{**worker_options, **({"scheduling_strategy": placed(f"env worker {i}")} if placed else {})}
-                                          ).remote(c, i, peers["replay"], peers["store"]) for i in range(rt.num_workers)]
-        self.running = {w.run.remote(): f"worker {i}" for i, w in enumerate(self.workers)}
-        self.running.update({learner.run.remote(): f"{role} learner" for role, learner in self.learners.items()})
+        start(("worker",))
+        self.workers = [self.actors[e.name] for e in self.table if e.kind == "worker"]
+        self.running = {self.actors[e.name].run.remote(): e.name for e in self.table if e.kind in ("worker", "learner")}
         self.pids: dict[str, int] = {}
         self.collected: dict[int, int] = {}  # per worker: transitions collected, all its incarnations, at the last poll
 
@@ -201,18 +201,19 @@ class RayRuntime:
         # Workers first, while the learners still sample (a rate-limited insert in flight would
         # otherwise wait for them forever); then the learners; then everything is released.
         # After a failure nothing is waited for.
-        for group in (self.workers, list(self.learners.values())) if graceful else ():
-            for actor in group:
-                actor.stop.remote()
-            names = {f"worker {i}" for i in range(len(self.workers))} if group is self.workers else {f"{r} learner" for r in self.learners}
+        for kind in ("worker", "learner") if graceful else ():
+            names = {e.name for e in self.table if e.kind == kind}
+            for name in names:
+                self.actors[name].stop.remote()
             refs = [ref for ref, name in self.running.items() if name in names]
             if refs:
                 ray.wait(refs, num_returns=len(refs), timeout=CALL_TIMEOUT_S)
-        for actor in [*self.workers, *self.learners.values(), self.replay, self.store]:
+        for actor in self.actors.values():
             ray.kill(actor, no_restart=True)
 
     def _await_workers(self) -> None:
-        refs = [ref for ref, name in self.running.items() if name.startswith("worker ")]
+        workers = {e.name for e in self.table if e.kind == "worker"}
+        refs = [ref for ref, name in self.running.items() if name in workers]
         if refs:
             ray.wait(refs, num_returns=len(refs), timeout=CALL_TIMEOUT_S)
 
@@ -272,7 +273,7 @@ class RayRuntime:
                         restored_transitions=replay["restored_inserted"], lost_transitions=replay["lost_acknowledged"])
         self.pids["replay"] = replay["pid"]
         for i, w in enumerate(workers):
-            key = f"worker {i}"
+            key = f"env worker {i}"
             if key in self.pids and w["pid"] != self.pids[key]:
                 # What the dead incarnation collected (at the last poll) against what reached the replay from it.
                 seen = self.collected.get(i, w["inserted_base"])
@@ -305,9 +306,9 @@ class RayRuntime:
         if now - self.unreachable_since < self.config.runtime.resource_wait_s or self.stats is None:
             return
         dead = {n["NodeID"]: n.get("NodeManagerAddress", "?") for n in ray.nodes() if not n["Alive"]}
-        held = {**{f"env worker {i}": w["node"] for i, w in enumerate(self.stats["workers"])},
-                **{f"{role} learner": l["node"] for role, l in self.stats["learners"].items()},
-                "replay": self.driver_node, "weight store": self.driver_node}
+        held = {**{e.name: self.driver_node for e in self.table if e.on_driver_node},
+                **{f"env worker {i}": w["node"] for i, w in enumerate(self.stats["workers"])},
+                **{f"{role} learner": l["node"] for role, l in self.stats["learners"].items()}}
         lost: dict[str, list[str]] = {}
         for name, node in held.items():
             if node in dead:
@@ -455,7 +456,7 @@ class RayRuntime:
         if "model_lag_mean" in policy:
             row["model_lag_mean"], row["model_lag_max"] = policy["model_lag_mean"], policy["model_lag_max"]
         model = stats["learners"].get("model", {})
-        if "fits" in model:  # MBPO's model learner: its fits, and how far the replay has moved past the newest one's data
+        if "fits" in model:  # a model learner that refits on the whole replay: its fits, and how far the replay has moved past the newest one's data
             row["model_fits"], row["model_fit_lag_env_steps"] = model["fits"], model["model_fit_lag_env_steps"]
         self.metrics.append(row)
         self.metrics.flush()

@@ -11,22 +11,15 @@ from __future__ import annotations
 import re
 import socket
 import time
-from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Collection, Mapping
 
 import ray
 import torch
-
-if TYPE_CHECKING:
-    from afterstate_rl.run.config import RunConfig
 
 EPS = 1e-6  # tolerance when comparing fractional resource amounts
 POLL_S = 0.5  # seconds between two looks at the cluster while waiting for nodes
 
 WORKER_CPUS = REPLAY_CPUS = 0.25  # each env worker's and the replay actor's CPU request
-# Actors that must run on the driver's node (the replay restores from the run folder's snapshots);
-# the weight store asks for nothing and is placed there too.
-DRIVER_NODE_ACTORS = ("replay",)
 
 _LEARNER = re.compile(r"\b(model|policy)[ _]learner\b", re.IGNORECASE)
 _HOST_PORT = re.compile(r"^(?:ray://)?(?P<host>\[[^\]]+\]|[^:/]+):(?P<port>\d+)$")
@@ -90,34 +83,22 @@ def current_learner_device(role: str) -> str:
     return learner_device(role, ray.get_gpu_ids(), torch.cuda.is_available(), torch.cuda.device_count())
 
 
-def actor_requests(config: "RunConfig") -> dict[str, dict[str, float]]:
-    """Every actor's Ray resource request in a Ray-runtime run of `config`, by the names errors and
-    events use: "env worker <i>" ({"CPU": 0.25} and one unit of `worker_resource` if set),
-    "replay" ({"CPU": 0.25}) and "<role> learner" for each learner role (`<role>_learner_cpus`,
-    `<role>_learner_gpus`; the model learner only for algorithms with learned models and MBPO)."""
-    rt = config.runtime
-    worker = {"CPU": WORKER_CPUS, **({rt.worker_resource: 1.0} if rt.worker_resource else {})}
-    requests: dict[str, dict[str, float]] = {f"env worker {i}": dict(worker) for i in range(rt.num_workers)}
-    requests["replay"] = {"CPU": REPLAY_CPUS}
-    for role in (("model", "policy") if config.algo.has_model_learner else ("policy",)):
-        requests[f"{role} learner"] = {"CPU": getattr(rt, f"{role}_learner_cpus"), "GPU": getattr(rt, f"{role}_learner_gpus")}
-    return requests
-
-
-def placement_bundles(requests: Mapping[str, Mapping[str, float]], driver: Mapping[str, float]) -> tuple[list[dict[str, float]], dict[str, int]]:
+def placement_bundles(requests: Mapping[str, Mapping[str, float]], driver: Mapping[str, float],
+                      on_driver_node: Collection[str]) -> tuple[list[dict[str, float]], dict[str, int]]:
     """A placement group's bundles for one Ray-runtime run, and each actor's bundle index.
 
-    Bundle 0 holds the driver's own request (`driver`) and the actors of DRIVER_NODE_ACTORS,
-    which must share its node; every other actor with a nonzero request gets a bundle of its
-    own; actors asking for nothing are placed in bundle 0. A run placed in the group this
-    describes either gets every actor's resources at once or waits for them.
+    requests: actor name -> its request (ray_actors.actor_requests). Bundle 0 holds the driver's
+    own request (`driver`) and the actors named in `on_driver_node`, which must share its node;
+    every other actor with a nonzero request gets a bundle of its own; actors asking for nothing
+    are placed in bundle 0. A run placed in the group this describes either gets every actor's
+    resources at once or waits for them.
     """
     first = {r: float(a) for r, a in driver.items() if float(a)}
     index: dict[str, int] = {}
     bundles: list[dict[str, float]] = [first]
     for name, req in requests.items():
         wanted = {r: float(a) for r, a in req.items() if float(a)}
-        if name in DRIVER_NODE_ACTORS or not wanted:
+        if name in on_driver_node or not wanted:
             for r, a in wanted.items():
                 first[r] = first.get(r, 0.0) + a
             index[name] = 0

@@ -159,9 +159,9 @@ def test_env_worker_killed_reports_what_it_lost_and_the_run_finishes(cluster, ti
     monkeypatch.chdir(tmp_path)
     config = RunConfig.from_flat(applicable({**tiny, **FAULT, "algo": "sac", "total_steps": 1600}))
     runtime = RayRuntime(config, Path("runs/worker"))
-    kill_during_run(runtime, "worker 0")
+    kill_during_run(runtime, "env worker 0")
     (restarted,) = [e for e in events(runtime.run_dir) if e["event"] == "env worker restarted"]
-    assert restarted["worker"] == 0 and 0 <= restarted["lost_transitions_at_least"] <= 3 * config.ray.insert_chunk
+    assert restarted["worker"] == 0 and 0 <= restarted["lost_transitions_at_least"] <= 3 * config.ray_plan.insert_chunk
     check_run(runtime.run_dir, 1600)
 
 

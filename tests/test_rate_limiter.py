@@ -68,7 +68,7 @@ def test_replay_actor_holds_the_ratio_when_one_side_is_slow(ray_local, tmp_path,
     config = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "buffer_size": 100_000, "samples_per_insert": SPI,
                                   "limiter_tolerance": TOLERANCE, "warmup_steps": MIN_SIZE, "batch_size": SAMPLE,
                                   "chunk_size": CHUNK, "num_envs": 2, "sample_batches": 1})
-    assert config.ray.limiter == (SPI, TOLERANCE) and config.ray.min_replay_size == MIN_SIZE
+    assert config.ray_plan.limiter == (SPI, TOLERANCE) and config.ray_plan.min_replay_size == MIN_SIZE
     replay = ReplayActor.remote(config, ("policy",), str(tmp_path))
     ray.get(replay.stats.remote())  # started
     stop = threading.Event()

@@ -33,8 +33,8 @@ def test_as_sac_through_the_ray_runtime(env, tiny, ray_local, tmp_path):
     # No policy update before a model with model_warmup updates was published; the lag is logged
     # (both bounds, reached with a model learner held back: the test after this one).
     config = RunConfig.from_flat({**tiny, **RAY_TINY, "algo": "as-sac"})
-    assert config.ray.model_warmup > 0
-    assert all(r["model_updates"] >= config.ray.model_warmup for r in rows if r["policy_updates"])
+    assert config.ray_plan.model_warmup > 0
+    assert all(r["model_updates"] >= config.ray_plan.model_warmup for r in rows if r["policy_updates"])
     assert any(r.get("model_lag_max") is not None for r in rows)
     assert all(0.0 <= last[k] <= 1.0 for k in ("policy_learner_busy_fraction", "workers_busy_fraction", "replay_busy_fraction"))
     events = read_scalars(run)  # the driver's metrics as TensorBoard events too, same names and steps

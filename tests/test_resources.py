@@ -167,3 +167,35 @@ def test_a_gpu_actor_lands_on_the_gpu_node_and_explains_missing_cuda(tmp_path):
     finally:
         ray.shutdown()
         cluster.shutdown()
+
+
+# ---------------------------------------------------------------------------------------
+# the actor table: what start, stop, restart detection and the resource checks read
+
+
+def test_the_actor_table_names_every_actor_its_request_and_its_node():
+    from afterstate_rl.distributed.ray_actors import (WORKER_CPUS, LearnerActor, MBPOModelActor, actor_name, actor_requests,
+                                                      actor_table, driver_node_actors)
+    from afterstate_rl.run import RunConfig
+
+    config = RunConfig.from_flat({"runtime": "ray", "algo": "as-sac", "num_workers": 3, "worker_resource": "env_slot",
+                                  "model_learner_gpus": 0.5})
+    table = actor_table(config, "/runs/r", "abc")
+    assert [e.name for e in table] == ["weight store", "replay", "model learner", "policy learner",
+                                       "env worker 0", "env worker 1", "env worker 2"]
+    assert [e.kind for e in table] == ["store", "replay", "learner", "learner", "worker", "worker", "worker"]
+    assert driver_node_actors(config) == ("weight store", "replay")
+    requests = actor_requests(config)
+    assert "weight store" not in requests  # it asks for nothing
+    assert requests["model learner"] == {"CPU": 0.5, "GPU": 0.5} and requests["env worker 2"] == {"CPU": WORKER_CPUS, "env_slot": 1.0}
+    # peers by the names the runtime gives them, never a handle
+    policy = table[3]
+    assert policy.actor_class is LearnerActor and policy.role == "policy"
+    assert policy.args[2:] == (actor_name("abc", "replay"), actor_name("abc", "weight store"))
+    assert table[1].args[1:] == (("model", "policy"), "/runs/r")  # both learners sample under the limiter
+
+    assert [e.name for e in actor_table(RunConfig.from_flat({"runtime": "ray", "algo": "sac"})) if e.kind == "learner"] == ["policy learner"]
+    mbpo = {e.name: e for e in actor_table(RunConfig.from_flat({"runtime": "ray", "algo": "mbpo"}), "/runs/m", "m")}
+    assert mbpo["model learner"].actor_class is MBPOModelActor
+    assert mbpo["replay"].args[1] == ("policy",)  # MBPO's model actor reads the whole replay, outside the limiter
+    assert mbpo["policy learner"].args[-1] == actor_name("m", "model learner")  # it samples the model actor's buffer

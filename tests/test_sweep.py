@@ -12,7 +12,8 @@ import pytest
 import yaml
 from afterstate_rl.run import RunConfig
 from afterstate_rl.run.config import compose_preset, read_yaml_config
-from afterstate_rl.distributed.resources import actor_requests, placement_bundles
+from afterstate_rl.distributed.ray_actors import actor_requests, driver_node_actors
+from afterstate_rl.distributed.resources import placement_bundles
 from conftest import TINY
 
 from afterstate_rl.cli import main
@@ -165,7 +166,7 @@ def test_presets_name_the_papers_method_and_its_variants():
 def test_seeds_and_placement_bundles():
     assert parse_seeds(3) == parse_seeds("3") == [0, 1, 2] and parse_seeds("0-2,7") == [0, 1, 2, 7] and parse_seeds([4, 1]) == [1, 4]
     config = RunConfig.from_flat({"runtime": "ray", "num_workers": 2, "policy_learner_gpus": 0.5})
-    bundles, index = placement_bundles(actor_requests(config), {"CPU": DRIVER_CPUS})
+    bundles, index = placement_bundles(actor_requests(config), {"CPU": DRIVER_CPUS}, driver_node_actors(config))
     assert bundles[0] == {"CPU": 0.5}  # the driver and the replay, which must share its node
     assert sorted(map(str, bundles[1:])) == sorted(map(str, [{"CPU": 0.25}, {"CPU": 0.25}, {"CPU": 0.5}, {"CPU": 0.5, "GPU": 0.5}]))
     assert index["replay"] == 0 and bundles[index["policy learner"]] == {"CPU": 0.5, "GPU": 0.5}

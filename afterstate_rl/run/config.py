@@ -220,7 +220,7 @@ def _coerce(key: str, value: Any, annotation: Any) -> Any:
 
 @dataclass(frozen=True)
 class RayPlan:
-    """The Ray runtime's derived settings (RunConfig.ray).
+    """The Ray runtime's derived settings (RunConfig.ray_plan).
 
     envs_per_worker: envs in each EnvWorker's vector env (envs_per_worker, or num_envs split over
         the workers, rounded up); insert_chunk: transitions per insert call (chunk_size rounded up
@@ -286,11 +286,11 @@ class RunConfig:
                                   f"env={self.task.env!r} (outside this project's tasks) lacks")
         if self.algo.mbpo and (self.task.is_paint or task_spec(self.task.env).kind != "vector"):
             raise ConfigError(f"algo={self.algo.algo!r} needs a state-vector task (Pendulum-v1 or a MuJoCo task), not env={self.task.env!r}")
-        if self.runtime.runtime == "ray" and self.ray.limiter is not None:
-            spi, tolerance = self.ray.limiter
+        if self.runtime.runtime == "ray" and self.ray_plan.limiter is not None:
+            spi, tolerance = self.ray_plan.limiter
             try:
-                SampleToInsertRatio.check(spi, tolerance, self.ray.min_replay_size, self.runtime.buffer_size,
-                                          self.ray.insert_chunk, self.algo.batch_size * self.runtime.sample_batches)
+                SampleToInsertRatio.check(spi, tolerance, self.ray_plan.min_replay_size, self.runtime.buffer_size,
+                                          self.ray_plan.insert_chunk, self.algo.batch_size * self.runtime.sample_batches)
             except RateLimiterConfigError as exc:
                 raise ConfigError(str(exc)) from exc
         gpu_learners = self.runtime.device.startswith("cuda") or self.runtime.policy_learner_gpus > 0 or self.runtime.model_learner_gpus > 0
@@ -302,10 +302,10 @@ class RunConfig:
             raise ConfigError(f"device={self.runtime.device!r} is the local runtime's; on the Ray runtime each learner runs on "
                               "the device Ray assigns it: set policy_learner_gpus / model_learner_gpus (fractions allowed)")
         wanted = self.runtime.model_warmup_updates
-        if self.runtime.runtime == "ray" and wanted is not None and wanted > self.ray.model_lead:
+        if self.runtime.runtime == "ray" and wanted is not None and wanted > self.ray_plan.model_lead:
             raise ConfigError(f"model_warmup_updates={wanted}: the rate limiter lets the model learner run at most "
-                              f"{self.ray.model_lead} updates ahead of the policy learner (limiter_tolerance="
-                              f"{self.ray.limiter[1]:g} sampled transitions); lower model_warmup_updates or raise limiter_tolerance")
+                              f"{self.ray_plan.model_lead} updates ahead of the policy learner (limiter_tolerance="
+                              f"{self.ray_plan.limiter[1]:g} sampled transitions); lower model_warmup_updates or raise limiter_tolerance")
         if self.task.is_paint and self.algo.critic_input in ("state-latent", "latent"):
             raise ConfigError(f"critic_input={self.algo.critic_input!r} is not available on PaintGym: the cVAE's latent is inferred "
                               "from the next canvas, which imagination does not have; use state-afterstate or afterstate")
@@ -335,7 +335,7 @@ class RunConfig:
                               f"and this run is algo={algo!r} on env={self.task.env!r}; remove {'it' if one else 'them'}")
 
     @functools.cached_property
-    def ray(self) -> RayPlan:
+    def ray_plan(self) -> RayPlan:
         """What the Ray runtime derives from this config, worked out once per config object (and
         carried with it to the actors, which receive the object)."""
         return RayPlan.of(self)

@@ -91,7 +91,7 @@ def kill_actor(cluster, target: str, when: str, workdir: Path) -> dict:
     result: dict = {}
     thread = threading.Thread(target=lambda: result.update(last=runtime.run()), daemon=True)
     thread.start()
-    key = {"env worker": "worker 0"}.get(target, target)
+    key = {"env worker": "env worker 0"}.get(target, target)
     # Before the first checkpoint: once collection is under way; after a resume: as soon as the actor is up.
     wait_until(lambda: key in getattr(runtime, "pids", {}) and (when == "after resume" or runtime.env_step > 500), 300)
     os.kill(runtime.pids[key], signal.SIGKILL)

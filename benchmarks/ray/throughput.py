@@ -76,9 +76,9 @@ def replay_rates(flat: dict, chunk_steps: int, batch: int = 256, batches: int = 
     config = RunConfig.from_flat({**flat, "runtime": "ray", "samples_per_insert": 0, "num_workers": 1, "warmup_steps": 0,
                                   "batch_size": batch})
     kind = task_kind(config.task)
-    collector = kind.collector(kind.make_vector(config.ray.envs_per_worker, 0), 0)
+    collector = kind.collector(kind.make_vector(config.ray_plan.envs_per_worker, 0), 0)
     chunk = collector.collect(None, chunk_steps)
-    local = make_replay(kind.storage(config.ray.envs_per_worker), config.runtime.buffer_size)
+    local = make_replay(kind.storage(config.ray_plan.envs_per_worker), config.runtime.buffer_size)
     rng = np.random.default_rng(0)
     out = {"chunk": len(chunk)}
     local_rates = interleaved_medians({"local_insert": rate_of(lambda: local.add(chunk), len(chunk)),
