@@ -267,9 +267,13 @@ def test_ray_sizing_measures_every_component_and_predicts_the_smallest_bound(tmp
 
 
 @pytest.mark.slow
-def test_ray_sizing_check_runs_the_ray_runtime(tmp_path):  # both runtimes, tens of seconds
-    r = run_script("benchmarks.ray.sizing", ["--workers", "1", "--check"], tmp_path / "r.json", subprocess_run=True)
-    assert positive(r["measured"]["ray_1_workers"]["env_steps_per_s"]) and "error" in r["predicted"]["1"]
+def test_ray_sizing_check_runs_the_ray_runtime(tmp_path):  # both runtimes, then two nodes: about a minute
+    r = run_script("benchmarks.ray.sizing", ["--workers", "2", "--check", "--check-nodes", "2", "1"], tmp_path / "r.json",
+                   subprocess_run=True)
+    assert positive(r["measured"]["ray_2_workers"]["env_steps_per_s"]) and "error" in r["predicted"]["2"]
+    on_nodes = r["measured_on_nodes"]["ray_2_workers"]
+    assert positive(on_nodes["env_steps_per_s"]) and "error" in on_nodes
+    assert len(set(on_nodes["placed"]["worker_nodes"])) == 2  # spread: one env worker on each node
 
 
 @pytest.mark.slow

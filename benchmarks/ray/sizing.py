@@ -22,7 +22,9 @@ The model (`predict`): with u = updates_per_step, W env workers, C cores in all,
                               (CPU learners only; a GPU learner's update costs its driver core ~0)
 and the run goes at the smallest of these (the rate limiter ties env steps to updates); that term
 is the first bottleneck. `python -m benchmarks.ray.sizing --cluster CPUS_PER_NODE NODES GPUS`
-prints the prediction for a cluster from the costs measured here.
+prints the prediction for a cluster from the costs measured here; `--check` runs the Ray runtime
+with each number of workers and compares, and `--check-nodes NODES CPUS_PER_NODE` runs them again
+on a `ray.cluster_utils` cluster of several small nodes on this machine.
 """
 
 from __future__ import annotations
@@ -75,9 +77,9 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
     env_rates, lanes_of = {}, {}
     for w in workers:
         config = base.replace(runtime="ray", num_workers=w)
-        lanes = lanes_of[str(w)] = config.ray.envs_per_worker
+        lanes = lanes_of[str(w)] = config.ray_plan.envs_per_worker
         collector = kind.collector(kind.make_vector(lanes, 0), 0)
-        steps = max(1, config.ray.insert_chunk // lanes)
+        steps = max(1, config.ray_plan.insert_chunk // lanes)
         collector.collect(None, steps)
         env_rates[str(w)] = interleaved_medians({"env": rate_of(lambda: collector.collect(policy.act, steps), steps * lanes)},
                                                 n, rounds)["env"]["median"]
@@ -193,6 +195,45 @@ def measured_rates(preset: str, workers: tuple[int, ...], steps: int, tiny: bool
         ray.shutdown()
 
 
+def measured_on_nodes(preset: str, workers: tuple[int, ...], steps: int, tiny: bool, overrides: dict, nodes: int,
+                      cpus_per_node: int) -> dict[str, Any]:
+    """The Ray runtime's rates with each number of env workers on a `ray.cluster_utils` cluster of
+    `nodes` small nodes on this machine, `cpus_per_node` logical CPUs each: the driver's node holds
+    the replay and the weight store, and the env workers spread over the nodes. The cores are this
+    machine's as on one node; what the several nodes add is the placement and the transfers
+    between the nodes' object stores, which the model does not count."""
+    import json
+
+    import ray
+    from ray.cluster_utils import Cluster
+
+    from afterstate_rl.distributed.ray_runtime import RayRuntime
+    from afterstate_rl.run import RunConfig
+    from benchmarks.ray.throughput import window_rates
+
+    after = min(1000, steps // 3) + max(32, steps // 10)
+    base = {**_config(preset, tiny, overrides).to_flat(), "total_steps": steps, "warmup_steps": min(1000, steps // 3),
+            "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": max(32, steps // 20), "checkpoint_interval": 10 * steps,
+            "progress": False, "runtime": "ray"}
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": cpus_per_node, "node_ip_address": "127.0.0.1"})
+    try:
+        for _ in range(nodes - 1):
+            cluster.add_node(num_cpus=cpus_per_node, node_ip_address="127.0.0.1")
+        cluster.wait_for_nodes()
+        ray.init(address=cluster.address, include_dashboard=False)
+        out: dict[str, Any] = {"nodes": nodes, "cpus_per_node": cpus_per_node}
+        with tempfile.TemporaryDirectory() as tmp:
+            for n in workers:
+                run = Path(tmp) / f"nodes{n}"
+                RayRuntime(RunConfig.from_flat({**base, "num_workers": n}), run).run()
+                placed = [e for e in map(json.loads, (run / "events.jsonl").read_text().splitlines()) if e["event"] == "actors placed"]
+                out[f"ray_{n}_workers"] = {**window_rates(run, after), "placed": {k: placed[0][k] for k in ("worker_nodes", "learners")}}
+        return out
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+
+
 def _ray_only() -> tuple[str, ...]:
     from afterstate_rl.run.config import RAY_ONLY_KEYS
 
@@ -209,6 +250,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--cluster", type=float, nargs=3, metavar=("CPUS_PER_NODE", "NODES", "GPUS"),
                    help="predict for this cluster instead of this machine")
     p.add_argument("--gpu-update-s", type=float, help="seconds per GPU learner update (default: not measured: CPU learners)")
+    p.add_argument("--check-nodes", type=int, nargs=2, metavar=("NODES", "CPUS_PER_NODE"),
+                   help="with --check: also run on a ray.cluster_utils cluster of NODES nodes of CPUS_PER_NODE logical CPUs")
     args = parse(p, argv, "benchmarks.ray.sizing")
     overrides = {"reward": args.reward} if args.reward != "l2" else {}
     costs = measure(args.preset, args.tiny, tuple(args.workers), overrides)
@@ -230,6 +273,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             results["predicted"][str(w)]["measured_env_steps_per_s"] = got
             results["predicted"][str(w)]["error"] = want / got - 1
             print(f"{w} env workers: measured {got:.1f} env steps/s, predicted {want:.1f} ({want / got - 1:+.0%})")
+    if args.check and args.check_nodes:
+        nodes, cpus = args.check_nodes
+        on_nodes = measured_on_nodes(args.preset, tuple(args.workers), args.steps if not args.tiny else 480, args.tiny, overrides,
+                                     nodes, cpus)
+        results["measured_on_nodes"] = on_nodes
+        for w in args.workers:
+            got, want = on_nodes[f"ray_{w}_workers"]["env_steps_per_s"], predictions[str(w)]["env_steps_per_s"]
+            on_nodes[f"ray_{w}_workers"]["error"] = want / got - 1
+            print(f"{w} env workers on {nodes} nodes: measured {got:.1f} env steps/s, predicted {want:.1f} ({want / got - 1:+.0%}); "
+                  f"workers on nodes {on_nodes[f'ray_{w}_workers']['placed']['worker_nodes']}")
     return finish(args, results)
 
 
