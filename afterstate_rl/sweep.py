@@ -494,8 +494,8 @@ def _run_ray(trials: Sequence[Trial], todo: list[Trial], skipped: list[str], out
 
     started = not ray.is_initialized()
     if started:
-        if address is None:
-            ray.init(num_cpus=jobs or os.cpu_count() or 1, include_dashboard=False)
+        if address is None:  # a new local instance, even where a cluster runs on this machine (ray.init would join it)
+            ray.init(address="local", num_cpus=jobs or os.cpu_count() or 1, include_dashboard=False)
         else:
             check_address(address, min((t.config.runtime.resource_wait_s for t in trials), default=10.0))
             ray.init(address=address)

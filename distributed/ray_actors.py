@@ -4,10 +4,11 @@ the same objects the local runtime composes:
     EnvWorker ×N (a TaskKind collector) --Chunks--> ReplayActor (a replay) --Batches--> LearnerActor ×2
     model LearnerActor (ModelLearner) --model weights--> policy LearnerActor (PolicyLearner) --actor weights--> EnvWorkers
 
-MBPO replaces the model LearnerActor with an MBPOModelActor (MBPOModelLearner), which reads the
-whole replay at each fit and serves the policy LearnerActor imagined batches from its model buffer:
+An algorithm with a data model (its spec's `data_model`: a model refitted on the whole replay that
+supplies imagined transitions) has a DataModelActor in place of the model LearnerActor; it reads
+the whole replay at each fit and serves the policy LearnerActor imagined batches from its buffer:
 
-    ReplayActor --contents--> MBPOModelActor --imagined Batches, ensemble weights--> policy LearnerActor
+    ReplayActor --contents--> DataModelActor --imagined Batches, model weights--> policy LearnerActor
 
 A reward the task trains alongside the agent (the task kind's `learned_reward`) lives in the policy
 learner: it recomputes each sampled batch's rewards with it, steps it once per update, keeps it
@@ -52,8 +53,7 @@ import torch
 from afterstate_rl.distributed.resources import REPLAY_CPUS, WORKER_CPUS, ResourceError, current_learner_device
 from afterstate_rl.envs import Chunk, task_kind
 from afterstate_rl.learners import Batch, configure_torch, make_model_learner, make_policy, make_policy_learner
-from afterstate_rl.learners.batch import FIELDS
-from afterstate_rl.learners.mbpo import MBPOModelLearner, mixed_batch, real_rows
+from afterstate_rl.learners.batch import FIELDS, mixed_batch
 from afterstate_rl.replay.buffer import load_replay, make_replay
 from afterstate_rl.replay.log import ChunkId, LoggedReplay, ReplayLog
 from afterstate_rl.replay.rate_limiter import SampleToInsertRatio
@@ -63,7 +63,7 @@ from afterstate_rl.run.config import RunConfig
 MAX_INFLIGHT = 2  # outstanding calls per producer or consumer: back-pressure, not a full object store
 WEIGHT_POLL_S = 0.2  # consumers ask the WeightStore for a newer version at most this often
 MODEL_WAIT_S = 0.002  # polling period while the policy learner waits for a fresh enough model
-POLL_EMPTY_S = 0.05  # polling period while MBPO's policy learner waits for imagined rows, or its model learner for replay rows
+POLL_EMPTY_S = 0.05  # polling period while a policy learner waits for imagined rows, or a data model for replay rows
 
 
 def _reconstructed() -> bool:
@@ -277,7 +277,7 @@ class ReplayActor:
 
     def contents(self, at_least: int) -> tuple[int, dict[str, np.ndarray] | None]:
         """(transitions ever inserted, every filled row by field once `at_least` transitions were
-        inserted, else None): what MBPO's model learner fits on. Only read."""
+        inserted, else None): what a data model fits on. Only read."""
         return self.buffer.inserted, (self.buffer.contents() if self.buffer.inserted >= at_least else None)
 
     def save(self, path: str) -> int:
@@ -380,8 +380,8 @@ class LearnerActor:
     def __init__(self, role: str, config: RunConfig, replay: Any, store: Any, model_learner: Any = None) -> None:
         configure_torch(1)
         self.role, self.replay, self.store = role, peer(replay), peer(store)
-        # MBPO's policy learner: each real batch is mixed with imagined rows sampled from the
-        # model learner's buffer (learners.mbpo.mixed_batch), as MBPOAgent does in one process.
+        # With a data model, each real batch is mixed with imagined rows sampled from the data
+        # model actor's buffer (learners.batch.mixed_batch), as the agent does in one process.
         self.model_learner = None if model_learner is None else peer(model_learner)
         self.config = config
         self.device = current_learner_device(role)
@@ -412,7 +412,7 @@ class LearnerActor:
             self.learner.updates = self.restored_updates + self.lost_updates[1]
             self.replay.rebase.remote(role)
         self.model_weights = Subscription(self.store, "model") if "model" in self.learner.needs else None
-        self.real_rows = real_rows(config.algo)  # MBPO's policy batches: the rest are imagined
+        self.real_rows = config.algo.real_rows  # the rest of a batch is imagined, with a data model
         self.model_version = -1  # model updates of the model the policy learner imagines with
         self.lag_sum, self.lag_count, self.lag_max = 0, 0, 0
         self.losses: dict[str, float] = {}
@@ -451,10 +451,10 @@ class LearnerActor:
     def _fresh_model(self) -> bool:
         """Hold a model with at least max(model_warmup, updates + 1 − max_model_lag) updates before
         the next policy update, waiting for the model learner if need be; False if stopped.
-        MBPO's ensemble is refit every model_train_every env steps, not per policy update: any
-        fitted one will do, the newest published is taken as it comes and no lag is counted."""
-        mbpo = self.config.algo.mbpo
-        needed = 1 if mbpo else max(self.model_warmup, self.learner.updates + 1 - self.max_model_lag)
+        A data model is refit every so many env steps, not per policy update: any fitted one
+        will do, the newest published is taken as it comes and no lag is counted."""
+        refitted = self.model_learner is not None
+        needed = 1 if refitted else max(self.model_warmup, self.learner.updates + 1 - self.max_model_lag)
         self._take_model(force=False)
         start = time.perf_counter()
         while self.model_version < needed:
@@ -464,21 +464,21 @@ class LearnerActor:
             if self.model_version < needed:
                 time.sleep(MODEL_WAIT_S)
         self.clock.blocked += time.perf_counter() - start
-        if not mbpo:
+        if not refitted:
             lag = self.learner.updates + 1 - self.model_version
             self.lag_sum, self.lag_count, self.lag_max = self.lag_sum + lag, self.lag_count + 1, max(self.lag_max, lag)
         return True
 
     def _sample_imagined(self) -> Any:
-        """A ref to sample_batches stacked batches of imagined rows (MBPO), or None."""
+        """A ref to sample_batches stacked batches of imagined rows (with a data model), or None."""
         if self.model_learner is None:
             return None
         imagined_rows = self.config.algo.batch_size - self.real_rows
         return self.model_learner.sample_imagined.remote(imagined_rows, self.config.runtime.sample_batches)
 
     def _imagined(self, ref: Any) -> list[Batch | None] | None:
-        """The imagined batches of `ref` (one None per real batch without MBPO), waiting while the
-        model learner's buffer is empty (before its first rollout, or after a restart that lost
+        """The imagined batches of `ref` (one None per real batch without a data model), waiting while
+        the data model's buffer is empty (before its first rollout, or after a restart that lost
         it); None if stopped meanwhile."""
         k = self.config.runtime.sample_batches
         if ref is None:
@@ -568,21 +568,21 @@ class LearnerActor:
 
 
 @ray.remote(num_cpus=0.5, max_concurrency=4)  # the runtime gives it model_learner_cpus
-class MBPOModelActor:
-    """MBPO's model learner (learners.mbpo.MBPOModelLearner) on the device Ray assigned it.
+class DataModelActor:
+    """An algorithm's data model (learners.algorithms.spec.DataModel) on the device Ray assigned it.
 
-    Each time the replay has received `model_train_every` more transitions (the first time: the
-    warm-up) it fits the ensemble on the whole replay, rolls out from its states with the newest
-    actor the policy learner published, and adds the rows to its model buffer. The policy learner
-    samples that buffer (`sample_imagined`) while this actor fits, so SAC's updates run beside
-    the model's fits instead of waiting for them (the local runtime's MBPOAgent stops collecting
-    and updating during a fit). What that changes: the rollouts of a fit start from the replay
-    and the actor of the moment its fit began, and a slow fit lets the policy learner go on
-    with older imagined rows; `model_fit_lag_env_steps` in its stats says by how much.
+    Each time the replay holds the transitions of its next fit (`next_fit_at`; the first time:
+    the warm-up) it fits on the whole replay, rolls out from its states with the newest actor the
+    policy learner published, and adds the rows to its buffer. The policy learner samples that
+    buffer (`sample_imagined`) while this actor fits, so the policy updates run beside the fits
+    instead of waiting for them (in one process collecting and updating stop during a fit). What
+    that changes: the rollouts of a fit start from the replay and the actor of the moment its fit
+    began, and a slow fit lets the policy learner go on with older imagined rows;
+    `model_fit_lag_env_steps` in its stats says by how much.
 
-    After each fit it publishes the ensemble as "model" (mbpo-as's policy learner imagines with
-    it) and its full state, model buffer included, as "model_state": a restart resumes from
-    there, and `state()` (checkpoints) is that state, as of the last finished fit.
+    After each fit it publishes its weights as "model" (an afterstate critic imagines with them)
+    and its full state, buffer included, as "model_state": a restart resumes from there, and
+    `state()` (checkpoints) is that state, as of the last finished fit.
     """
 
     def __init__(self, config: RunConfig, replay: Any, store: Any) -> None:
@@ -593,33 +593,33 @@ class MBPOModelActor:
         torch.manual_seed(config.runtime.seed + 1)
         kind = task_kind(config.task, config.runtime.seed)
         self.policy = make_policy(config.algo, kind.obs_shape, kind.act_dim, kind.spec, self.device)  # rolls out with the published actor
-        self.learner = MBPOModelLearner(config.algo, kind.obs_shape[0], kind.act_dim, kind.spec, self.policy.actor, self.device)
+        self.learner = config.algo.spec.data_model(config.algo, kind.obs_shape[0], kind.act_dim, kind.spec, self.policy.actor, self.device)
         published = ray.get(self.store.get.remote("model_state"))
         if published is not None:
             self.learner.load_state_dict(ray.get(published[1][0]))
         self.restored_updates = self.learner.updates
-        self.snapshot = to_cpu(self.learner.state_dict())
+        self._lock = threading.Lock()  # what _keep sets: the newest fit's state, metrics and counts
+        self._keep(to_cpu(self.learner.state_dict()), {})
         self.actor_weights = Subscription(self.store, "actor")
         self.min_size = config.ray_plan.min_replay_size
         self.inserted = 0  # transitions in the replay at its latest poll
-        self.losses: dict[str, float] = {}  # the newest fit's metrics (they describe the model in use until the next fit)
         self.clock = Clock()
         self.update_cpu_s = 0.0
-        self._lock = threading.Lock()  # self.snapshot and self.losses
         self._stop = threading.Event()
 
-    def _next_fit_at(self) -> int:
-        """Transitions the replay must hold before the next fit (learners.mbpo's `due`)."""
-        trained_at = self.learner.trained_at
-        return self.min_size if trained_at < 0 else trained_at + self.config.algo.model_train_every
+    def _keep(self, snapshot: dict, metrics: dict[str, float]) -> None:
+        """The state and counts as of the newest finished fit: what checkpoints and stats report."""
+        with self._lock:
+            self.snapshot, self.losses = snapshot, metrics  # the fit's metrics describe the model in use until the next fit
+            self.fitted = {"updates": self.learner.updates, "fits": self.learner.fits, "trained_at": self.learner.trained_at}
 
     def run(self) -> int:
         configure_torch(1)  # this method's thread, not the constructor's, does the work
-        if self.learner.trained_at >= 0:  # a resumed or restarted ensemble: mbpo-as's policy learner imagines with it from the start
-            self.store.publish.remote("model", self.learner.updates, self.snapshot["ensemble"])
+        if self.learner.trained_at >= 0:  # a resumed or restarted model: a policy learner that imagines with it has it from the start
+            self.store.publish.remote("model", self.learner.updates, to_cpu(self.learner.weights()))
         while not self._stop.is_set():
             start = time.perf_counter()
-            self.inserted, contents = ray.get(self.replay.contents.remote(self._next_fit_at()))
+            self.inserted, contents = ray.get(self.replay.contents.remote(self.learner.next_fit_at(self.min_size)))
             if contents is None or self._newest_actor() < 0:  # not due, or no actor published yet
                 time.sleep(POLL_EMPTY_S)
                 self.clock.blocked += time.perf_counter() - start
@@ -627,12 +627,11 @@ class MBPOModelActor:
             begun, cpu_start = time.perf_counter(), time.thread_time()
             self.clock.blocked += begun - start
             metrics = self.learner.fit_and_rollout(contents, self.inserted)
-            snapshot = to_cpu(self.learner.state_dict())  # its "ensemble" part: the ensemble's weights, scaler and elites
+            snapshot = to_cpu(self.learner.state_dict())
             version = self.learner.updates
-            self.store.publish.remote("model", version, snapshot["ensemble"])
+            self.store.publish.remote("model", version, to_cpu(self.learner.weights()))
             self.store.publish.remote("model_state", version, snapshot)
-            with self._lock:
-                self.snapshot, self.losses = snapshot, metrics
+            self._keep(snapshot, metrics)
             self.update_cpu_s += time.thread_time() - cpu_start
             self.clock.busy += time.perf_counter() - begun
         return self.learner.updates
@@ -645,14 +644,14 @@ class MBPOModelActor:
 
     def sample_imagined(self, rows: int, num_batches: int) -> Batch | None:
         """`num_batches` batches of `rows` imagined transitions, stacked (num_batches, rows, ...)
-        on the CPU; None while the model buffer is empty."""
+        on the CPU; None while the buffer is empty."""
         batch = self.learner.sample(rows * num_batches)
         if batch is None:
             return None
         return Batch(*(getattr(batch, f).reshape(num_batches, rows, *getattr(batch, f).shape[1:]).cpu() for f in FIELDS))
 
     def state(self) -> dict:
-        """The state as of the last finished fit (or as restored), model buffer included."""
+        """The state as of the last finished fit (or as restored), buffer included."""
         with self._lock:
             return self.snapshot
 
@@ -661,10 +660,10 @@ class MBPOModelActor:
 
     def stats(self) -> dict[str, Any]:
         with self._lock:  # counted as of the last finished fit, which is what a restart resumes from
-            losses, snapshot = dict(self.losses), self.snapshot
-        trained_at, updates = snapshot["mbpo"]["trained_at"], int(snapshot["counters"]["model_updates"])
-        return {"updates": updates, "fits": int(snapshot["ensemble_counters"]["fits"]), "losses": losses, "pid": os.getpid(),
-                "version": updates, "restored_updates": self.restored_updates, "lost_updates": None,
+            losses, fitted = dict(self.losses), dict(self.fitted)
+        trained_at = fitted["trained_at"]
+        return {"updates": fitted["updates"], "fits": fitted["fits"], "losses": losses, "pid": os.getpid(),
+                "version": fitted["updates"], "restored_updates": self.restored_updates, "lost_updates": None,
                 "update_cpu_s": self.update_cpu_s, "model_fit_lag_env_steps": (self.inserted - trained_at) if trained_at >= 0 else None,
                 "device": self.device, "node": ray.get_runtime_context().get_node_id(), **self.clock.fractions()}
 
@@ -705,20 +704,21 @@ def actor_name(run_id: str, name: str) -> str:
 
 def actor_table(config: RunConfig, run_dir: str = "", run_id: str = "run") -> list[ActorEntry]:
     """Every actor of a Ray-runtime run of `config`, in the order they start: the weight store,
-    the replay, the learners (MBPO's model actor before the policy learner that samples its
+    the replay, the learners (a data model's actor before the policy learner that samples its
     buffer), the env workers. `run_dir` and `run_id` only fill the constructors' arguments."""
     rt, algo = config.runtime, config.algo
     peer_of = {role: actor_name(run_id, name) for role, name in (("store", "weight store"), ("replay", "replay"), ("model", "model learner"))}
     roles = ("model", "policy") if algo.has_model_learner else ("policy",)
-    consumers = ("policy",) if algo.mbpo else roles  # MBPO's model actor reads the whole replay at each fit, unlimited
+    data_model = algo.spec.data_model is not None
+    consumers = ("policy",) if data_model else roles  # a data model reads the whole replay at each fit, outside the limiter
     table = [ActorEntry("weight store", "store", WeightStore, (run_dir,), {}, True),
              ActorEntry("replay", "replay", ReplayActor, (config, consumers, run_dir), {"CPU": REPLAY_CPUS}, True)]
     for role in roles:
         request = {"CPU": getattr(rt, f"{role}_learner_cpus"), "GPU": getattr(rt, f"{role}_learner_gpus")}
-        if role == "model" and algo.mbpo:
-            cls, args = MBPOModelActor, (config, peer_of["replay"], peer_of["store"])
+        if role == "model" and data_model:
+            cls, args = DataModelActor, (config, peer_of["replay"], peer_of["store"])
         else:
-            cls, args = LearnerActor, (role, config, peer_of["replay"], peer_of["store"], *((peer_of["model"],) if algo.mbpo else ()))
+            cls, args = LearnerActor, (role, config, peer_of["replay"], peer_of["store"], *((peer_of["model"],) if data_model else ()))
         table.append(ActorEntry(f"{role} learner", "learner", cls, args, request, False))
     worker = {"CPU": WORKER_CPUS, **({rt.worker_resource: 1.0} if rt.worker_resource else {})}
     table += [ActorEntry(f"env worker {i}", "worker", EnvWorker, (config, i, peer_of["replay"], peer_of["store"]), dict(worker), False)
@@ -730,7 +730,7 @@ def actor_requests(config: RunConfig) -> dict[str, dict[str, float]]:
     """Every actor's Ray resource request in a Ray-runtime run of `config`, by name (actor_table):
     "env worker <i>" ({"CPU": 0.25} and one unit of `worker_resource` if set), "replay"
     ({"CPU": 0.25}), "<role> learner" (`<role>_learner_cpus`, `<role>_learner_gpus`; the model
-    learner only for algorithms with learned models and MBPO); the weight store asks for nothing."""
+    learner only for algorithms with learned models or a data model); the weight store asks for nothing."""
     return {e.name: dict(e.request) for e in actor_table(config) if e.request}
 
 

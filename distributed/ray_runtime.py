@@ -376,8 +376,8 @@ class RayRuntime:
         rt = self.config.runtime
         started = not ray.is_initialized()
         if started:
-            if rt.address is None:
-                ray.init(num_cpus=os.cpu_count() or 2, include_dashboard=False)
+            if rt.address is None:  # a new local instance, even where a cluster runs on this machine (ray.init would join it)
+                ray.init(address="local", num_cpus=os.cpu_count() or 2, include_dashboard=False)
             else:
                 ray.init(address=rt.address)
         try:

@@ -77,3 +77,14 @@ class Batch:
 
     def replace(self, **changes: Array) -> "Batch":
         return dataclasses.replace(self, **changes)
+
+
+def mixed_batch(real: Batch, imagined: Batch | None, real_rows: int) -> Batch:
+    """A policy batch of an algorithm with a data model: the first `real_rows` rows of `real`,
+    then the rows of `imagined` (its model buffer's), all of `real` when there are no imagined
+    rows yet. Both on one device."""
+    if imagined is None:
+        return real
+    n_real = min(real_rows, len(real))
+    return Batch(*(torch.cat([getattr(real, f)[:n_real], getattr(imagined, f)]) for f in FIELDS))
+

@@ -192,8 +192,15 @@ class AlgoConfig:
 
     @property
     def mbpo(self) -> bool:
-        """MBPO or MBPO + AS: a Gaussian ensemble, branched rollouts, a model buffer (learners.mbpo)."""
-        return self.spec.mbpo
+        """MBPO or MBPO + AS: a data model (a Gaussian ensemble, branched rollouts, a model buffer:
+        learners.mbpo) in place of the world model."""
+        return self.spec.data_model is not None
+
+    @property
+    def real_rows(self) -> int:
+        """Real rows in each policy batch: all batch_size, or with a data model int(B · real_ratio)
+        (the original MBPO's int(256 · 0.05) = 12), the other rows imagined."""
+        return int(self.batch_size * self.real_ratio) if self.mbpo else self.batch_size
 
     @property
     def learned_models(self) -> bool:

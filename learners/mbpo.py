@@ -33,7 +33,7 @@ import torch
 
 from afterstate_rl.envs import TaskSpec
 from afterstate_rl.learners.agent_state import MBPO_MODEL_PARTS, merge_states, split_state
-from afterstate_rl.learners.batch import FIELDS, Batch
+from afterstate_rl.learners.batch import FIELDS, Batch, mixed_batch
 from afterstate_rl.learners.config import AlgoConfig
 from afterstate_rl.learners.mbpo_model import EnsembleLearner, GaussianEnsemble
 from afterstate_rl.learners.networks import GaussianActor
@@ -133,21 +133,6 @@ class ModelBuffer:
             self.add(**{f: rows[f].to(self.device) for f in FIELDS})
 
 
-def real_rows(config: AlgoConfig) -> int:
-    """Real rows in each policy batch: int(B · real_ratio), the original's int(256 · 0.05) = 12;
-    the other B − that many are imagined."""
-    return int(config.batch_size * config.real_ratio)
-
-
-def mixed_batch(real: Batch, imagined: Batch | None, real_rows: int) -> Batch:
-    """A policy batch: the first `real_rows` rows of `real`, then the rows of `imagined` (the
-    model buffer's), all of `real` when there are no imagined rows yet. Both on one device."""
-    if imagined is None:
-        return real
-    n_real = min(real_rows, len(real))
-    return Batch(*(torch.cat([getattr(real, f)[:n_real], getattr(imagined, f)]) for f in FIELDS))
-
-
 class RealReplay(Protocol):
     """What MBPO reads of the real replay (afterstate_rl.replay.buffer.ReplayBuffer): never writes."""
 
@@ -179,6 +164,19 @@ class MBPOModelLearner:
     def updates(self) -> int:
         """Gradient steps of the ensemble, over all fits (the run's `model_updates`)."""
         return self.fitter.updates
+
+    @property
+    def fits(self) -> int:
+        return self.fitter.fits
+
+    def next_fit_at(self, min_size: int) -> int:
+        """Transitions the replay must hold before the next fit: `min_size` before the first, then
+        `model_train_every` more than at the last (as `due` counts)."""
+        return min_size if self.trained_at < 0 else self.trained_at + self.config.model_train_every
+
+    def weights(self) -> dict:
+        """The ensemble's weights, scaler and elites: what mbpo-as's policy learner imagines with."""
+        return self.ensemble.state_dict()
 
     def due(self, env_step: int) -> bool:
         """Whether a fit is due at this env step: the first call, then every `model_train_every`."""
@@ -280,7 +278,7 @@ class MBPOAgent:
         self.policy_learner = PolicyLearner(config, (obs_dim,), act_dim, task, ensemble if config.afterstate else None, self.device)
         self.policy: Policy = self.policy_learner.policy
         self.model_learner = MBPOModelLearner(config, obs_dim, act_dim, task, self.policy.actor, self.device, ensemble)
-        self.real_rows = real_rows(config)
+        self.real_rows = config.real_rows
 
     def after_collect(self, replay: RealReplay, env_step: int) -> Metrics:
         """Every `model_train_every` env steps (and the first time it is called): fit the ensemble
@@ -323,4 +321,4 @@ class MBPOAgent:
 
 
 __all__ = ["DEFAULT_ROLLOUT_SCHEDULE", "MBPOAgent", "MBPOModelLearner", "ModelBuffer", "ROLLOUT_SCHEDULES", "make_ensemble",
-           "mixed_batch", "model_buffer_capacity", "real_rows", "rollout_length", "rollout_schedule"]
+           "mixed_batch", "model_buffer_capacity", "rollout_length", "rollout_schedule"]

@@ -20,7 +20,7 @@ def test_every_algorithm_key_is_read_by_some_algorithm_and_every_spec_key_exists
         assert set(spec.keys) <= fields and set(COMMON_KEYS) <= fields, spec.name
 
 
-@pytest.mark.parametrize("name", [n for n in algorithms() if not algorithms()[n].mbpo])
+@pytest.mark.parametrize("name", [n for n in algorithms() if algorithms()[n].data_model is None])
 def test_the_learners_of_every_algorithm_are_learners(name):
     run = RunConfig.from_flat({"algo": name, "env": RECSIM if algorithm_spec(name).discrete else "Pendulum-v1"})
     config, kind = dataclasses.replace(run.algo, hidden_sizes=(8,), model_hidden=8), task_kind(run.task, 0)

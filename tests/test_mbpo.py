@@ -359,3 +359,12 @@ def test_the_ray_learners_take_their_parts_of_an_mbpo_checkpoint():
     assert policy.needs == ("model",) and model.updates == agent.model_learner.updates > 0
     assert torch.equal(model.model_buffer.rows()["reward"], agent.model_learner.model_buffer.rows()["reward"])
     assert model.trained_at == 300 and model.due(400) and not model.due(399)
+    # What the Ray runtime's data model actor reads of it, through the spec: the DataModel protocol.
+    from afterstate_rl.learners.algorithms import DataModel, algorithm_spec
+
+    built = algorithm_spec("mbpo-as").data_model(agent.config, HOPPER_OBS, HOPPER_ACT, task,
+                                                 make_policy(agent.config, HOPPER_OBS, HOPPER_ACT, task).actor, "cpu")
+    assert isinstance(built, DataModel) and isinstance(model, DataModel) and not isinstance(agent.policy_learner, DataModel)
+    assert built.next_fit_at(250) == 250 and model.next_fit_at(250) == 300 + agent.config.model_train_every
+    assert model.fits == agent.model_learner.fits == 1
+    assert all(torch.equal(v, model_part["ensemble"][k]) for k, v in model.weights().items()) and model.weights().keys() == model_part["ensemble"].keys()

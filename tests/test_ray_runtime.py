@@ -198,3 +198,30 @@ def test_a_replay_actor_restarted_on_its_folder_holds_every_insert_once(ray_loca
     assert ray.get(second.stats.remote())["duplicates_dropped"] == 1
     assert ray.get(second.register.remote(0))["epoch"] == epoch + 1  # a restarted worker numbers afresh
     ray.kill(second, no_restart=True)
+
+
+class _Started(Exception):
+    pass
+
+
+def test_without_an_address_both_commands_start_a_local_instance_of_their_own(tiny, tmp_path, monkeypatch):
+    """A cluster already running on this machine (`ray start`) is not joined: ray.init without an
+    address would connect to it, and then refuse the num_cpus given."""
+    import ray
+
+    from afterstate_rl.sweep import Trial, run_sweep
+
+    calls = []
+
+    def init(**kwargs):
+        calls.append(kwargs)
+        raise _Started
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", init)
+    config = RunConfig.from_flat(applicable({**tiny, "runtime": "ray", "algo": "sac", "total_steps": 300}))
+    with pytest.raises(_Started):
+        RayRuntime(config, tmp_path / "run").run()
+    with pytest.raises(_Started):
+        run_sweep([Trial("t", tmp_path / "trial", config.to_flat(), config, "new", 0)], tmp_path, jobs=1)
+    assert [c["address"] for c in calls] == ["local", "local"] and calls[1]["num_cpus"] == 1

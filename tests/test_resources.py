@@ -174,7 +174,7 @@ def test_a_gpu_actor_lands_on_the_gpu_node_and_explains_missing_cuda(tmp_path):
 
 
 def test_the_actor_table_names_every_actor_its_request_and_its_node():
-    from afterstate_rl.distributed.ray_actors import (WORKER_CPUS, LearnerActor, MBPOModelActor, actor_name, actor_requests,
+    from afterstate_rl.distributed.ray_actors import (WORKER_CPUS, LearnerActor, DataModelActor, actor_name, actor_requests,
                                                       actor_table, driver_node_actors)
     from afterstate_rl.run import RunConfig
 
@@ -196,6 +196,6 @@ def test_the_actor_table_names_every_actor_its_request_and_its_node():
 
     assert [e.name for e in actor_table(RunConfig.from_flat({"runtime": "ray", "algo": "sac"})) if e.kind == "learner"] == ["policy learner"]
     mbpo = {e.name: e for e in actor_table(RunConfig.from_flat({"runtime": "ray", "algo": "mbpo"}), "/runs/m", "m")}
-    assert mbpo["model learner"].actor_class is MBPOModelActor
+    assert mbpo["model learner"].actor_class is DataModelActor
     assert mbpo["replay"].args[1] == ("policy",)  # MBPO's model actor reads the whole replay, outside the limiter
     assert mbpo["policy learner"].args[-1] == actor_name("m", "model learner")  # it samples the model actor's buffer

@@ -389,7 +389,7 @@ def _filled_termination(values: dict[str, Any]) -> dict[str, Any]:
         known = task_spec(str(values.get("env", TaskConfig.env))).termination_fn is not None
     except ValueError:
         return {}
-    learned_model = str(values.get("models", AlgoConfig.models)) == "learned" and not spec.mbpo
+    learned_model = str(values.get("models", AlgoConfig.models)) == "learned" and spec.data_model is None
     if "imagined_termination" in values or known or not learned_model or not spec.reads("imagined_termination"):
         return {}
     return {"imagined_termination": "learned"}

@@ -14,7 +14,7 @@ import difflib
 import importlib
 from typing import Any
 
-from afterstate_rl.learners.algorithms.spec import COMMON_KEYS, AlgorithmSpec, Learner, Rule, Settings
+from afterstate_rl.learners.algorithms.spec import COMMON_KEYS, AlgorithmSpec, DataModel, Learner, Rule, Settings
 
 _BUILT_IN = ("sac", "td3", "ddpg", "dqn", "mbpo")  # the modules here, imported on the first lookup
 _REGISTRY: dict[str, AlgorithmSpec] = {}
@@ -116,5 +116,5 @@ def readers(key: str) -> list[str]:
     return [name for name, spec in algorithms().items() if spec.reads(key)]
 
 
-__all__ = ["COMMON_KEYS", "AlgorithmSpec", "Learner", "Rule", "Settings", "UnknownVariantError", "algorithm_spec", "algorithms",
+__all__ = ["COMMON_KEYS", "AlgorithmSpec", "DataModel", "Learner", "Rule", "Settings", "UnknownVariantError", "algorithm_spec", "algorithms",
            "readers", "register", "variant_keys", "variant_table"]

@@ -7,6 +7,11 @@ from __future__ import annotations
 from afterstate_rl.learners.algorithms.sac import sac_rule
 from afterstate_rl.learners.algorithms.spec import (ACTOR_KEYS, AFTERSTATE_ACTOR_KEYS, AFTERSTATE_KEYS, MBPO_KEYS, SAC_KEYS,
                                                     AlgorithmSpec, afterstate_label, plain_label)
+from afterstate_rl.learners.mbpo import MBPOModelLearner
+
+
+def mbpo_data_model(config, obs_dim: int, act_dim: int, task, actor, device: str) -> MBPOModelLearner:
+    return MBPOModelLearner(config, obs_dim, act_dim, task, actor, device)
 
 
 def check_mbpo_as(config) -> None:
@@ -17,9 +22,9 @@ def check_mbpo_as(config) -> None:
 
 KEYS = (*ACTOR_KEYS, *SAC_KEYS, *MBPO_KEYS)
 MBPO = AlgorithmSpec("mbpo", "mbpo", "MBPO: SAC on real and branched-rollout data of a Gaussian ensemble", KEYS, plain_label,
-                     rule=sac_rule, stochastic_actor=True, mbpo=True)
+                     rule=sac_rule, stochastic_actor=True, data_model=mbpo_data_model)
 MBPO_AS = AlgorithmSpec("mbpo-as", "mbpo", "MBPO + AS: MBPO whose SAC has the afterstate critic on the ensemble's elite mean",
                         (*KEYS, *AFTERSTATE_KEYS, *AFTERSTATE_ACTOR_KEYS), afterstate_label, rule=sac_rule, stochastic_actor=True,
-                        afterstate=True, mbpo=True, check=check_mbpo_as,
+                        afterstate=True, data_model=mbpo_data_model, check=check_mbpo_as,
                         variants={"mbpo-as": {"reward_in_actor": False}, "mbpo-as-ar": {"reward_in_actor": True}})
 SPECS = (MBPO, MBPO_AS)

@@ -80,6 +80,31 @@ class Learner(Protocol):
     def load_state_dict(self, state: dict) -> None: ...
 
 
+@runtime_checkable
+class DataModel(Protocol):
+    """A model learner that refits on the whole replay and supplies imagined transitions to the
+    policy learner's batches (MBPO's ensemble and model buffer, learners.mbpo.MBPOModelLearner).
+    On the Ray runtime it has an actor of its own: once the replay holds `next_fit_at(min_size)`
+    transitions it fits on all of them and rolls out with the newest published actor, publishes
+    `weights()` as "model" (what an afterstate critic imagines with), and the policy learner
+    mixes `sample(rows)` into each batch (AlgoConfig.real_rows of its rows are real)."""
+
+    updates: int  # gradient steps over all fits
+    fits: int
+    trained_at: int  # env step of the newest fit (on Ray: the replay's transitions then); -1: never fitted
+
+    def next_fit_at(self, min_size: int) -> int: ...
+    def fit_and_rollout(self, replay: dict, env_step: int) -> dict[str, float]: ...
+    def sample(self, rows: int) -> "Batch | None": ...
+    def weights(self) -> dict: ...
+    def state_dict(self) -> dict: ...
+    def load_state_dict(self, state: dict) -> None: ...
+
+
+# (config, obs_dim, act_dim, task spec, the actor it rolls out with, device) -> its data model
+DataModelFactory = Callable[[AlgoConfig, int, int, Any, "nn.Module", str], DataModel]
+
+
 @dataclass(frozen=True)
 class AlgorithmSpec:
     """One algorithm, as the registry knows it.
@@ -93,7 +118,8 @@ class AlgorithmSpec:
     stochastic_actor: π(·|s) sampled (SAC) rather than μ(s) plus noise.
     afterstate: an afterstate critic V(s, f_trans(s, a)) instead of Q(s, a).
     discrete: chooses among a task's candidate actions (DQN family) instead of an actor's output.
-    mbpo: MBPO's Gaussian ensemble, branched rollouts and model buffer (learners.mbpo).
+    data_model: builds its DataModel (a model refitted on the whole replay that supplies imagined
+        transitions: MBPO's Gaussian ensemble, branched rollouts and model buffer), or None.
     variants: variant name → the keys it sets (besides algo); the bare name is added as itself.
     label: the report's label of a run from its settings (`Settings`) and its task id.
     check: algorithm-specific consistency checks of a config; raise ValueError naming the value.
@@ -111,7 +137,7 @@ class AlgorithmSpec:
     stochastic_actor: bool = False
     afterstate: bool = False
     discrete: bool = False
-    mbpo: bool = False
+    data_model: DataModelFactory | None = None
     variants: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     check: Callable[[AlgoConfig], None] | None = None
     options: Mapping[str, bool | int | float | str] = field(default_factory=dict)
