@@ -124,7 +124,7 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
     # weight broadcast and the driver's poll: through Ray, in this process and one actor
     started = not ray.is_initialized()
     if started:
-        ray.init(num_cpus=2, include_dashboard=False)
+        ray.init(address="local", num_cpus=2, include_dashboard=False)
     try:
         weights = to_cpu(policy.actor.state_dict())
         nbytes = sum(t.numel() * t.element_size() for t in weights.values())
@@ -175,19 +175,24 @@ def predict(costs: dict[str, Any], workers: int, cores: float, gpu_update_s: flo
             "bounds": bounds, "workers_to_feed_learners": math.ceil(bounds["learners"] / r_env)}
 
 
+def _check_run(preset: str, tiny: bool, overrides: dict, steps: int) -> dict[str, Any]:
+    """The flat config of a check's run: `steps` env steps, a third of them (at most 1,000) warm-up,
+    no evaluation or checkpoint inside the run."""
+    return {**_config(preset, tiny, overrides).to_flat(), "total_steps": steps, "warmup_steps": min(1000, steps // 3),
+            "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": max(32, steps // 20), "checkpoint_interval": 10 * steps,
+            "progress": False, "runtime": "local"}
+
+
 def measured_rates(preset: str, workers: tuple[int, ...], steps: int, tiny: bool, overrides: dict) -> dict[str, Any]:
     """The Ray runtime's rates with each number of env workers (benchmarks.ray.throughput's runs)."""
     from benchmarks.ray.throughput import local_and_ray
 
-    base = {**_config(preset, tiny, overrides).to_flat(), "total_steps": steps, "warmup_steps": min(1000, steps // 3),
-            "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": max(32, steps // 20), "checkpoint_interval": 10 * steps,
-            "progress": False, "runtime": "local"}
-    base = {k: v for k, v in base.items() if k not in _ray_only()}
+    base = {k: v for k, v in _check_run(preset, tiny, overrides, steps).items() if k not in _ray_only()}
     import ray
 
     # Logical CPUs: env workers and the replay take 0.25 each, the two learners 0.5 each; past 2
     # workers this oversubscribes the machine's cores, which is what it measures.
-    ray.init(num_cpus=max(2, math.ceil(0.25 * (max(workers) + 1) + 1.0)), include_dashboard=False)
+    ray.init(address="local", num_cpus=max(2, math.ceil(0.25 * (max(workers) + 1) + 1.0)), include_dashboard=False)
     try:
         with tempfile.TemporaryDirectory() as tmp:
             return local_and_ray(base, Path(tmp), min(1000, steps // 3) + max(32, steps // 10), workers)
@@ -212,13 +217,11 @@ def measured_on_nodes(preset: str, workers: tuple[int, ...], steps: int, tiny: b
     from benchmarks.ray.throughput import window_rates
 
     after = min(1000, steps // 3) + max(32, steps // 10)
-    base = {**_config(preset, tiny, overrides).to_flat(), "total_steps": steps, "warmup_steps": min(1000, steps // 3),
-            "eval_interval": 10 * steps, "eval_episodes": 2, "log_interval": max(32, steps // 20), "checkpoint_interval": 10 * steps,
-            "progress": False, "runtime": "ray"}
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": cpus_per_node, "node_ip_address": "127.0.0.1"})
+    base = {**_check_run(preset, tiny, overrides, steps), "runtime": "ray"}
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": cpus_per_node, "include_dashboard": False})
     try:
         for _ in range(nodes - 1):
-            cluster.add_node(num_cpus=cpus_per_node, node_ip_address="127.0.0.1")
+            cluster.add_node(num_cpus=cpus_per_node)
         cluster.wait_for_nodes()
         ray.init(address=cluster.address, include_dashboard=False)
         out: dict[str, Any] = {"nodes": nodes, "cpus_per_node": cpus_per_node}

@@ -219,7 +219,7 @@ def ray_started(num_cpus: int, num_gpus: float = 0):
     (a test's); only one started here is shut down."""
     started = not ray.is_initialized()
     if started:
-        ray.init(num_cpus=num_cpus, num_gpus=num_gpus, include_dashboard=False)
+        ray.init(address="local", num_cpus=num_cpus, num_gpus=num_gpus, include_dashboard=False)
     try:
         yield
     finally:
