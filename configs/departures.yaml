@@ -37,7 +37,7 @@ departures:
     value: known
     paper_value: value
     applies: {algo: [as-sac, as-td3, as-ddpg, mbpo-as], imagined_termination: [known]}
-    measured: "Hopper-v5, CPU budget, 3 seeds: known 1708 ± 556, learned 2102 ± 984, value (the paper's) 737 ± 161 final return (docs/benchmarks/mujoco.md, Imagined termination); Walker2d not measured yet"
+    measured: "Hopper-v5, CPU budget, 3 seeds: known 1708 ± 556, learned 2102 ± 984, value (the paper's) 737 ± 161 final return (docs/benchmarks/mujoco.md, Imagined termination); Walker2d-v5, 3 seeds: known 601 ± 458 final, 320 ± 142 late mean, learned 526 ± 268 and 349 ± 29 (within one std); value not measured yet there"
 
   - id: imagined-termination-learned
     paper: "Eq. 2 and 3 bootstrap V′ at every imagined next state; no termination function is assumed (§4)"
@@ -47,7 +47,7 @@ departures:
     value: learned
     paper_value: value
     applies: {algo: [as-sac, as-td3, as-ddpg], imagined_termination: [learned]}
-    measured: "Hopper-v5, CPU budget, 3 seeds: final return 2102 ± 984 against known 1708 ± 556 and value 737 ± 161; held-out recall 0.94 on the policy's states, 0.99 on random play (docs/benchmarks/mujoco.md)"
+    measured: "Hopper-v5, CPU budget, 3 seeds: final return 2102 ± 984 against known 1708 ± 556 and value 737 ± 161; held-out recall 0.94 on the policy's states, 0.99 on random play; Walker2d-v5: 526 ± 268 final, 349 ± 29 late mean against known 601 ± 458 and 320 ± 142 (docs/benchmarks/mujoco.md)"
 
   - id: delta-state-dynamics
     paper: "D.2: the dynamics model is an autoencoder that reconstructs the next state s₁ (decoder output = state size), MSE"
