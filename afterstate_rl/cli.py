@@ -107,8 +107,9 @@ def _parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="tables and figures of the paper from run folders (nothing is re-run)",
                          description="Final-return table (Markdown and CSV), learning curves, Fig. 4 (Q landscape), Fig. 6 "
                                      "(learned vs GT models) and Fig. 3 (paint grids) from run folders.")
-    rep.add_argument("runs", nargs="+", type=Path, metavar="RUNS",
-                     help="run folders, folders holding run folders (e.g. runs), or .tar.gz archives of run folders")
+    rep.add_argument("runs", nargs="+", metavar="RUNS",
+                     help="run folders, folders holding run folders (e.g. runs), .tar.gz archives of run folders, or a "
+                          "store URI holding run folders (s3://bucket/prefix, gs://...; credentials from the environment)")
     rep.add_argument("--archive", type=Path, metavar="FILE.tar.gz",
                      help="instead of a report: pack the run folders into one archive of what a report reads (config, metrics, evaluations)")
     rep.add_argument("--out", type=Path, default=Path("report"), help="report folder (default report)")

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import fnmatch
 import io
 import json
 import re
@@ -54,12 +55,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from afterstate_rl.run.checkpoint import CheckpointError, latest_checkpoint, load_agent_state
-from afterstate_rl.run.config import ConfigError
 from afterstate_rl.departures import departures_markdown, load_ledger
-from afterstate_rl.run.folder import EVAL_SEED_OFFSET, checkpoint_meta, read_run_config, read_stored_flat
 from afterstate_rl.envs import TASKS, TaskConfig, paint, task_kind
 from afterstate_rl.learners import AlgoConfig, algorithm_spec, build
+from afterstate_rl.run.checkpoint import CheckpointError, latest_checkpoint, load_agent_state
+from afterstate_rl.run.config import ConfigError
+from afterstate_rl.run.folder import EVAL_SEED_OFFSET, checkpoint_meta, read_run_config, read_stored_flat
+from afterstate_rl.run.storage import RunStore, is_store_uri
 
 FAMILIES = ("sac", "td3", "ddpg", "dqn")  # table column order; other families follow, alphabetically
 OURS = "AS-SAC"  # the paper's method: as-sac, state-afterstate input, learned models, no reward in the actor
@@ -153,11 +155,27 @@ def _unpack(archive: Path) -> Path:
     return Path(folder.name)
 
 
+def _fetch(uri: str) -> Path:
+    """The run folders at or under a store URI (s3://, gs://: run_dir's forms, credentials from
+    the environment), only what a report reads (ARCHIVED), copied into a temporary folder that
+    lives as long as this process."""
+    folder = tempfile.TemporaryDirectory(prefix="afterstate-report-")
+    _unpacked.append(folder)
+    store = RunStore(uri, local=Path(folder.name) / uri.rstrip("/").rpartition("/")[2])  # a run at the URI keeps its name
+    files = store.remote_files()
+    runs = [name[: -len("config.yaml")] for name in files if name == "config.yaml" or name.endswith("/config.yaml")]
+    wanted = [name for name in files for run in runs
+              if name.startswith(run) and any(fnmatch.fnmatch(name[len(run):], pattern) for pattern in ARCHIVED)]
+    return store.fetch(dict.fromkeys(wanted))
+
+
 def find_run_folders(paths: Iterable[str | Path], notes: list[str]) -> list[Path]:
     """Every run folder (a folder with config.yaml) at or under `paths`, in order, each once; a
-    path may also be a .tar(.gz) archive of run folders."""
+    path may also be a .tar(.gz) archive of run folders, or a store URI (s3://bucket/prefix)
+    under which run folders are."""
     found: list[Path] = []
-    for path in map(Path, paths):
+    for given in paths:
+        path = _fetch(str(given)) if is_store_uri(given) else Path(given)
         if path.is_file() and path.name.endswith(ARCHIVE_SUFFIXES):
             path = _unpack(path)
         if (path / "config.yaml").is_file():

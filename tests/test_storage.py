@@ -181,3 +181,26 @@ def test_a_ray_run_to_s3_carries_its_replay_log_and_resumes_from_the_store(s3, t
     assert resumed.env_step == held
     resumed.run()
     assert resumed.env_step >= held + 240
+
+
+def test_a_report_reads_the_runs_a_store_holds(s3, tiny, tmp_path, monkeypatch):
+    import tarfile
+
+    _use(monkeypatch, s3, tmp_path / "machine-a")
+    _bucket(s3, "runs-report")
+    for seed in (0, 1):
+        assert main(["train", "--algo", "sac", "--run-dir", f"s3://runs-report/sweep/sac-s{seed}", *as_sets(_config(tiny, seed=seed))]) == 0
+    assert main(["report", str(tmp_path / "machine-a" / "s3" / "runs-report" / "sweep"), "--out", str(tmp_path / "local")]) == 0
+
+    _use(monkeypatch, s3, tmp_path / "machine-b")  # another machine: the store alone
+    assert main(["report", "s3://runs-report/sweep", "--out", str(tmp_path / "stored")]) == 0
+    table = (tmp_path / "stored" / "table.md").read_text()
+    assert "Pendulum-v1" in table and table == (tmp_path / "local" / "table.md").read_text()
+    assert not (tmp_path / "machine-b").exists()  # read into a temporary folder, not a run's local copy
+
+    assert main(["report", "s3://runs-report/sweep/sac-s1", "--archive", str(tmp_path / "one.tar.gz")]) == 0
+    with tarfile.open(tmp_path / "one.tar.gz") as tar:
+        names = tar.getnames()
+    assert "sac-s1/config.yaml" in names and "sac-s1/metrics.parquet" in names and not any("checkpoints" in n for n in names)
+    assert main(["report", "s3://runs-report/nothing-here", "--out", str(tmp_path / "none")]) == 2  # no run there: one line
+

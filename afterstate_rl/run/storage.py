@@ -28,6 +28,7 @@ import os
 import time
 import urllib.parse
 from pathlib import Path
+from collections.abc import Iterable
 from typing import Any, Callable, TypeVar
 
 import pyarrow.fs as pafs
@@ -162,17 +163,22 @@ class RunStore:
             print(f"afterstate: note: the local copy {self.local} is at a newer checkpoint than {self.uri}; continuing from it "
                   "(it is pushed to the store from now on)")
             return self.local
-        for name, size in remote.items():
-            if local_files.get(name) != size:
-                target = self.local / name
-                target.parent.mkdir(parents=True, exist_ok=True)
-                self._retry(f"reading {name}", lambda name=name, target=target: self._download(name, target))
+        self.fetch(name for name, size in remote.items() if local_files.get(name) != size)
         for name in local_files.keys() - remote.keys():  # what the store's run does not hold (an older local copy's files)
             if name.split("/")[0] in _MIRRORED:
                 (self.local / name).unlink()
         for name in remote:
             path = self.local / name
             self.pushed[name] = (path.stat().st_size, path.stat().st_mtime_ns)
+        return self.local
+
+    def fetch(self, names: Iterable[str]) -> Path:
+        """Download `names` (paths relative to the store's run, as `remote_files` lists them) into
+        the local copy, each whole or not at all; returns the local copy."""
+        for name in names:
+            target = self.local / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            self._retry(f"reading {name}", lambda name=name, target=target: self._download(name, target))
         return self.local
 
     def _download(self, name: str, target: Path) -> None:
