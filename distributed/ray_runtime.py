@@ -24,7 +24,8 @@ import torch
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm  # the type of the run loop's bar
 
-from afterstate_rl.distributed.ray_actors import ActorEntry, actor_name, actor_table, learner_state_path
+from afterstate_rl.distributed.ray_actors import (ActorEntry, actor_name, actor_requests, actor_table, driver_node_actors,
+                                                  learner_state_path)
 from afterstate_rl.distributed.resources import ResourceError, check_address, check_resources, placement_bundles
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import build, configure_torch, make_policy
@@ -131,7 +132,7 @@ class RayRuntime:
     # ----- actors --------------------------------------------------------------------------
     def resource_requests(self) -> dict[str, dict[str, float]]:
         """Every actor's Ray resource request, by the name errors and events use (ray_actors.actor_table)."""
-        return {e.name: dict(e.request) for e in actor_table(self.config) if e.request}
+        return actor_requests(self.config)
 
     def _options(self, entry: ActorEntry, placed: Any, driver_node: str) -> dict[str, Any]:
         """An actor's Ray options: its table entry's request and name; in a sweep's placement group
@@ -156,8 +157,7 @@ class RayRuntime:
         group = get_current_placement_group()
         if group is None:
             return None
-        pinned = [e.name for e in actor_table(self.config) if e.on_driver_node]
-        _, index = placement_bundles(self.resource_requests(), {}, pinned)
+        _, index = placement_bundles(self.resource_requests(), {}, driver_node_actors(self.config))
         return lambda name: PlacementGroupSchedulingStrategy(group, placement_group_bundle_index=index.get(name, 0),
                                                              placement_group_capture_child_tasks=False)
 
