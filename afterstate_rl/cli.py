@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import sys
 import time
@@ -14,7 +15,7 @@ import yaml
 from afterstate_rl.run import CheckpointError, ConfigError, LocalRuntime, NonFiniteEnvError, RunConfig, evaluate_run, read_run_config
 from afterstate_rl import __version__
 from afterstate_rl.run.checkpoint import list_checkpoints
-from afterstate_rl.run.config import RuntimeConfig, compose_preset, describe_keys, read_yaml_config
+from afterstate_rl.run.config import RayConfig, RuntimeConfig, compose_preset, describe_keys, key_reference_markdown, read_yaml_config
 from afterstate_rl.run.folder import RunLock
 from afterstate_rl.run.interrupts import RunInterrupted
 from afterstate_rl.run.metrics import MetricsError
@@ -45,7 +46,7 @@ def run_folder_name(algo: str, env: str, seed: int, stamp: str) -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
-    rt, task, algo = RuntimeConfig(), TaskConfig(), AlgoConfig()
+    rt, ray, task, algo = RuntimeConfig(), RayConfig(), TaskConfig(), AlgoConfig()
     parser = argparse.ArgumentParser(prog="afterstate", description="Model-based afterstate RL.", epilog=epilog(),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
@@ -56,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--env", help=f"a task id, see the list below (default {task.env})")
     train.add_argument("--steps", type=int, help=f"total env steps, summed over parallel envs (default {rt.total_steps}, or the preset's)")
     train.add_argument("--seed", type=int, help=f"run seed, >= 0 (default {rt.seed})")
-    train.add_argument("--config", type=Path, help="YAML preset (flat keys or task/algo/runtime sections; default: none, the built-in defaults)")
+    train.add_argument("--config", type=Path, help="YAML preset (flat keys, or nested under the sections task, paint, recsim, algo, runtime, ray; default: none, the built-in defaults)")
     train.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                        help="override any config key; repeatable")
     train.add_argument("--run-dir", help="run folder: a path, or a store URI (s3://bucket/prefix, gs://..., file://...) the run is "
@@ -68,15 +69,14 @@ def _parser() -> argparse.ArgumentParser:
     ray_group = train.add_argument_group("distributed runtime (--runtime ray)")
     ray_group.add_argument("--runtime", choices=["local", "ray"], help=f"local: one process; ray: Ray actors (default {rt.runtime})")
     ray_group.add_argument("--address", help="join this Ray cluster (auto, ray://host:port or host:port); default: start a local one")
-    ray_group.add_argument("--num-workers", type=int, help=f"env worker actors (default {rt.num_workers})")
+    ray_group.add_argument("--num-workers", type=int, help=f"env worker actors (default {ray.num_workers})")
     ray_group.add_argument("--envs-per-worker", type=int, help="envs per worker (default num_envs / num_workers)")
-    ray_group.add_argument("--samples-per-insert", type=float,
-                           help="transitions each learner samples per transition inserted (default updates_per_step x batch_size; 0: off)")
     keys = sub.add_parser("config", help="list every config key: section, type, default and what reads it",
                           description="Every key `--set` and presets take. With --algo / --env, only the keys that "
                                       "algorithm and task read (the others would be refused).")
     keys.add_argument("--algo", help="only the algorithm keys this algorithm or variant reads")
     keys.add_argument("--env", help="only the task keys this task reads")
+    keys.add_argument("--markdown", action="store_true", help="every key as README's key reference table")
     ev = sub.add_parser("eval", help="evaluate a run's latest checkpoint")
     ev.add_argument("run_dir", help="a run folder: a path or a store URI")
     ev.add_argument("--episodes", type=int, default=10, help="deterministic episodes (default 10)")
@@ -126,7 +126,7 @@ def _train_config(args: argparse.Namespace, dry_run: bool = False) -> tuple[RunC
     flat: dict = {}
     if args.resume is not None:
         conflicting = [f"--{n.replace('_', '-')}" for n in ("algo", "env", "seed", "config", "run_dir", "runtime", "num_workers",
-                                                             "envs_per_worker", "samples_per_insert") if getattr(args, n) is not None]
+                                                             "envs_per_worker") if getattr(args, n) is not None]
         if conflicting or args.overrides:
             raise ConfigError(f"--resume continues a run with its own config; it takes only --steps, not {' '.join(conflicting + (['--set'] if args.overrides else []))}")
         config = read_run_config(args.resume)
@@ -185,7 +185,7 @@ def _train_config(args: argparse.Namespace, dry_run: bool = False) -> tuple[RunC
 
 
 _FLAG_KEYS = (("env", "env"), ("steps", "total_steps"), ("seed", "seed"), ("runtime", "runtime"), ("address", "address"),
-              ("num_workers", "num_workers"), ("envs_per_worker", "envs_per_worker"), ("samples_per_insert", "samples_per_insert"))
+              ("num_workers", "num_workers"), ("envs_per_worker", "envs_per_worker"))
 
 
 def _as_paths(args: argparse.Namespace) -> None:
@@ -215,18 +215,15 @@ def _key_sources(args: argparse.Namespace) -> dict[str, str]:
 
 def _reads(config: RunConfig, row: dict[str, str]) -> bool:
     """Whether the run of `config` reads the key of a `describe_keys` row."""
-    who = row["read by"]
     if row["section"] == "algo":
         return config.algo.spec.reads(row["key"])
-    if who.startswith("env "):
-        return who == f"env {config.task.env}"
-    return who != "runtime: ray" or config.runtime.runtime == "ray"
+    return row["section"] in config.sections_read()
 
 
 def _print_plan(config: RunConfig, run_dir: Path, resume: bool, sources: dict[str, str]) -> None:
     rows = describe_keys(config, sources)
     width = max(len(r["key"]) for r in rows)
-    for section in ("task", "algo", "runtime"):
+    for section in config.sections_read():
         print(f"{section}:")
         for r in (r for r in rows if r["section"] == section and _reads(config, r)):
             print(f"  {r['key']:<{width}}  {r['value']:<24} {r['from']}")
@@ -240,13 +237,17 @@ def _print_plan(config: RunConfig, run_dir: Path, resume: bool, sources: dict[st
         for name, request in actor_requests(config).items():
             print(f"  actor {name}: " + ", ".join(f"{k} {v:g}" for k, v in request.items() if v))
         limiter = config.ray_plan.limiter
-        print(f"  rate limiter: {'off' if limiter is None else f'{limiter[0]:g} sampled transitions per insert, tolerance {limiter[1]:g}'}")
+        print(f"  rate limiter: {'off' if limiter is None else f'{limiter[0]:g} sampled transitions per inserted one (updates_per_step '}"
+              f"{'' if limiter is None else f'{rt.updates_per_step:g} x batch_size {algo.batch_size}) per learner, tolerance {limiter[1]:g}'}")
     else:
         print(f"  one process: {config.task.num_envs} envs, {rt.updates_per_step:g} updates per env step after {rt.warmup_steps} "
               f"warm-up steps, {rt.torch_threads} torch thread(s) on {rt.device}")
 
 
 def _list_keys(args: argparse.Namespace) -> None:
+    if args.markdown:
+        print(key_reference_markdown(), end="")
+        return
     spec = None
     if args.algo is not None:
         try:
@@ -260,10 +261,10 @@ def _list_keys(args: argparse.Namespace) -> None:
             continue
         if task is not None and r["read by"].startswith("env ") and r["read by"] != f"env {task.env}":
             continue
-        print(f"{r['section']:<8} {r['key']:<22} {r['type']:<22} {r['default']:<18} {r['read by']}")
+        print(f"{r['section']:<8} {r['key']:<22} {r['type']:<14} {r['default']:<18} {r['read by']}: {r['meaning']}")
     if spec is not None:
         for key, default in spec.options.items():
-            print(f"{'algo':<8} {key:<22} {type(default).__name__:<22} {str(default):<18} {spec.name} (its own key)")
+            print(f"{'algo':<8} {key:<22} {type(default).__name__:<14} {str(default):<18} {spec.name} (its own key)")
 
 
 def _sweep_grid(args: argparse.Namespace) -> Grid:
@@ -415,6 +416,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ClusterUnreachableError, StorageError, RunStoppedError) as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)
         return 1
+    except BrokenPipeError:  # the reader of our output closed it (`afterstate config | head`): nothing to report
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python's exit flush must not raise again
+        return 0
     except OSError as exc:  # disk full, read-only, not a directory, permission: the environment, not the input
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"afterstate: error: {where}{exc.strerror or exc} ({type(exc).__name__}); what was written before stays "

@@ -497,7 +497,7 @@ def _run_ray(trials: Sequence[Trial], todo: list[Trial], skipped: list[str], out
         if address is None:  # a new local instance, even where a cluster runs on this machine (ray.init would join it)
             ray.init(address="local", num_cpus=jobs or os.cpu_count() or 1, include_dashboard=False)
         else:
-            check_address(address, min((t.config.runtime.resource_wait_s for t in trials), default=10.0))
+            check_address(address, min((t.config.ray.resource_wait_s for t in trials), default=10.0))
             ray.init(address=address)
     remote_trial = ray.remote(max_retries=0)(run_trial)
     progress = Progress(trials, write)
@@ -505,7 +505,7 @@ def _run_ray(trials: Sequence[Trial], todo: list[Trial], skipped: list[str], out
     interrupted = False
     try:
         for t in todo:  # each trial alone must fit the cluster, or it would wait forever
-            check_resources({f"trial {t.name} bundle {i}": b for i, b in enumerate(t.bundles())}, t.config.runtime.resource_wait_s)
+            check_resources({f"trial {t.name} bundle {i}": b for i, b in enumerate(t.bundles())}, t.config.ray.resource_wait_s)
         pending = list(todo)
         inflight: dict[Any, tuple[Trial, Any]] = {}
         limit = jobs or math.inf

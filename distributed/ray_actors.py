@@ -191,7 +191,7 @@ class ReplayActor:
         storage = kind.storage(config.ray_plan.envs_per_worker)
         self.run_dir = Path(run_dir)
         try:
-            self.log = ReplayLog(self.run_dir / "replay_log") if config.runtime.replay_log else None
+            self.log = ReplayLog(self.run_dir / "replay_log") if config.ray.replay_log else None
         except OSError as exc:
             raise ResourceError(f"the replay actor on node {ray.get_runtime_context().get_node_id()} cannot write the run "
                                 f"folder {run_dir} ({exc}); give a run folder every node of the cluster reaches") from None
@@ -392,7 +392,7 @@ class LearnerActor:
         # The learned reward (None for most tasks) shares its discriminator with kind.spec's
         # transition reward, so the agent's imagined rewards read the same weights.
         self.reward = kind.learned_reward() if role == "policy" else None
-        rt = config.runtime
+        rt = config.ray
         self.publish_every = rt.model_publish_every if role == "model" else rt.publish_every
         self.state_every = rt.publish_every  # updates between two full-state publications: at most this many are lost in a restart
         self.model_warmup, self.max_model_lag = config.ray_plan.model_warmup, rt.max_model_lag
@@ -474,13 +474,13 @@ class LearnerActor:
         if self.model_learner is None:
             return None
         imagined_rows = self.config.algo.batch_size - self.real_rows
-        return self.model_learner.sample_imagined.remote(imagined_rows, self.config.runtime.sample_batches)
+        return self.model_learner.sample_imagined.remote(imagined_rows, self.config.ray.sample_batches)
 
     def _imagined(self, ref: Any) -> list[Batch | None] | None:
         """The imagined batches of `ref` (one None per real batch without a data model), waiting while
         the data model's buffer is empty (before its first rollout, or after a restart that lost
         it); None if stopped meanwhile."""
-        k = self.config.runtime.sample_batches
+        k = self.config.ray.sample_batches
         if ref is None:
             return [None] * k
         start = time.perf_counter()
@@ -495,7 +495,7 @@ class LearnerActor:
 
     def run(self) -> int:
         configure_torch(1)  # this method's thread, not the constructor's, does the work
-        rt, batch_size = self.config.runtime, self.config.algo.batch_size
+        rt, batch_size = self.config.ray, self.config.algo.batch_size
         if self.learner.publishes == "actor":
             self._publish()  # env workers act with this learner's actor from the start
         pending = self.replay.sample.remote(self.role, batch_size, rt.sample_batches, self.learner.updates)
@@ -706,7 +706,7 @@ def actor_table(config: RunConfig, run_dir: str = "", run_id: str = "run") -> li
     """Every actor of a Ray-runtime run of `config`, in the order they start: the weight store,
     the replay, the learners (a data model's actor before the policy learner that samples its
     buffer), the env workers. `run_dir` and `run_id` only fill the constructors' arguments."""
-    rt, algo = config.runtime, config.algo
+    rt, algo = config.ray, config.algo
     peer_of = {role: actor_name(run_id, name) for role, name in (("store", "weight store"), ("replay", "replay"), ("model", "model learner"))}
     roles = ("model", "policy") if algo.has_model_learner else ("policy",)
     data_model = algo.spec.data_model is not None

@@ -69,7 +69,7 @@ class RayRuntime:
         # Absolute before any actor sees it: an actor's working directory is not the driver's.
         self.config, self.run_dir, self.run_store = config, Path(run_dir).resolve(), run_store
         rt = config.runtime
-        check_address(rt.address, rt.resource_wait_s)  # before anything is made: an unreachable cluster leaves no folder
+        check_address(config.ray.address, config.ray.resource_wait_s)  # before anything is made: an unreachable cluster leaves no folder
         configure_torch(rt.torch_threads)
         self.kind = task_kind(config.task, rt.seed)
         check_memory(self.kind, rt.buffer_size, config.ray_plan.envs_per_worker, dataset_copies=2)  # the driver's and the replay actor's, one node
@@ -162,7 +162,7 @@ class RayRuntime:
                                                              placement_group_capture_child_tasks=False)
 
     def _start_actors(self) -> None:
-        check_resources(self.resource_requests(), self.config.runtime.resource_wait_s)
+        check_resources(self.resource_requests(), self.config.ray.resource_wait_s)
         # Actors find each other by name (ray_actors.actor_name), unique to this run: a sweep runs several on one cluster.
         self.run_id = uuid.uuid4().hex[:12]
         self.table = actor_table(self.config, str(self.run_dir), self.run_id)
@@ -303,7 +303,7 @@ class RayRuntime:
         room (a restart is an event, the run goes on), and a run whose actors cannot come back
         stops instead of waiting for ever."""
         now = time.monotonic()
-        if now - self.unreachable_since < self.config.runtime.resource_wait_s or self.stats is None:
+        if now - self.unreachable_since < self.config.ray.resource_wait_s or self.stats is None:
             return
         dead = {n["NodeID"]: n.get("NodeManagerAddress", "?") for n in ray.nodes() if not n["Alive"]}
         held = {**{e.name: self.driver_node for e in self.table if e.on_driver_node},
@@ -373,13 +373,13 @@ class RayRuntime:
     def run(self) -> dict[str, Any]:
         """Train to `total_steps` (afterstate_rl.run.loop: the actors move the run on, the driver
         polls them); returns the last metrics row."""
-        rt = self.config.runtime
+        address = self.config.ray.address
         started = not ray.is_initialized()
         if started:
-            if rt.address is None:  # a new local instance, even where a cluster runs on this machine (ray.init would join it)
+            if address is None:  # a new local instance, even where a cluster runs on this machine (ray.init would join it)
                 ray.init(address="local", num_cpus=os.cpu_count() or 2, include_dashboard=False)
             else:
-                ray.init(address=rt.address)
+                ray.init(address=address)
         try:
             return run_loop(self)
         finally:

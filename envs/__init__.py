@@ -13,7 +13,10 @@ from afterstate_rl.envs.kinds import (
     task_kind,
     transition_fields,
 )
+from afterstate_rl.envs.paint.config import PaintConfig
+from afterstate_rl.envs.recsim import RecSimParams
 from afterstate_rl.envs.tasks import (
+    TASK_SECTIONS,
     TASKS,
     TaskConfig,
     TaskSpec,
@@ -27,6 +30,9 @@ from afterstate_rl.envs.tasks import (
 __all__ = [
     "KINDS",
     "TASKS",
+    "TASK_SECTIONS",
+    "PaintConfig",
+    "RecSimParams",
     "CanvasStorage",
     "Chunk",
     "Evaluation",

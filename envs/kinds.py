@@ -465,8 +465,8 @@ def paint_memory_estimate(task: TaskConfig, buffer_size: int, images: paint.Imag
     linear form, replay_fixed_bytes + buffer_size · replay_bytes_per_transition (at most one
     frame more than replay_bytes), from which a runtime finds the largest buffer that fits."""
     lanes = task.num_envs if max_lanes is None else max_lanes
-    frame = task.canvas_size * task.canvas_size * 3
-    row = canvas_row_bytes(paint.STROKE_DIM * task.strokes_per_step)
+    frame = task.paint.canvas_size * task.paint.canvas_size * 3
+    row = canvas_row_bytes(paint.STROKE_DIM * task.paint.strokes_per_step)
     replay = canvas_frame_count(buffer_size, task.episode_steps, lanes) * frame + buffer_size * row
     mapped = images.mapped
     in_ram = 0 if mapped else images.nbytes * dataset_copies
@@ -494,20 +494,20 @@ class CanvasTask:
         self.config, self.device, self.seed = config, device, seed
         self.episode_steps = config.episode_steps
         # reward="wgan": one discriminator, trained alongside, rewards the envs and imagined steps.
-        self.wgan = paint.WGANReward(device, target_tau=config.wgan_target_tau) if config.reward == "wgan" else None
+        self.wgan = paint.WGANReward(device, target_tau=config.paint.wgan_target_tau) if config.paint.reward == "wgan" else None
         self.spec = config.spec()
         if self.wgan is not None:
             self.spec = dataclasses.replace(self.spec, gt_transition_reward=self._wgan_planes_reward)
-        size = config.canvas_size
+        size = config.paint.canvas_size
         self.obs_shape = (7, size, size)
-        self.act_dim = paint.STROKE_DIM * config.strokes_per_step
+        self.act_dim = paint.STROKE_DIM * config.paint.strokes_per_step
 
     @functools.cached_property
     def images(self) -> paint.ImageSet:
         """The run's target images, loaded on first use: learners, which need only the shapes and
         the spec, never read the data set. mnist, cub and folder are read-only memmaps of the
         image cache (envs.paint.datasets), so consumers index them and read only what they use."""
-        c = self.config
+        c = self.config.paint
         return paint.load_images(c.dataset, c.data_path, c.canvas_size, seed=self.seed, limit=c.dataset_limit)
 
     def memory_estimate(self, buffer_size: int, max_lanes: int, dataset_copies: int = 1) -> dict[str, int | bool]:
@@ -519,7 +519,7 @@ class CanvasTask:
         return self.wgan.reward(obs[:, :3], next_obs[:, :3], obs[:, 3:6])
 
     def _env(self, num_envs: int, images: np.ndarray) -> gym.vector.VectorEnv:
-        c = self.config
+        c = self.config.paint
         with warnings.catch_warnings():  # a cached data set is a read-only memmap, which torch never writes
             warnings.filterwarnings("ignore", "The given NumPy array is not writable", UserWarning)
             env = paint.PaintVectorEnv(num_envs, episode_steps=self.episode_steps, strokes_per_step=c.strokes_per_step, images=images,
@@ -536,7 +536,7 @@ class CanvasTask:
         return CanvasCollector(env, seed, source, self.episode_steps)
 
     def storage(self, max_lanes: int) -> CanvasStorage:
-        size = self.config.canvas_size
+        size = self.config.paint.canvas_size
         return CanvasStorage((size, size, 3), self.act_dim, self.images.train, self.episode_steps, max_lanes)
 
     def learner_obs(self, obs: Any) -> np.ndarray:
@@ -647,7 +647,7 @@ class CandidateTask:
 
     def __init__(self, config: TaskConfig, seed: int = 0, device: str = "cpu") -> None:
         self.config, self.seed = config, seed
-        self.params = config.recsim_params()
+        self.params = config.recsim
         self.spec = config.spec()
         self.catalogue = recsim.Catalogue.sample(self.params, seed)
         self.obs_shape = (self.params.observation_size,)

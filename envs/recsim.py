@@ -43,25 +43,15 @@ INTEREST_UPDATES = ("whole", "category")
 
 @dataclass(frozen=True)
 class RecSimParams:
-    """The user and catalogue model.
+    """The user and catalogue model (each key's meaning beside it)."""
 
-    categories: n, the number of item categories (and the size of e_u and e_i).
-    candidates: K, items offered per step (the action is one of them).
-    catalogue_size: M, items in the catalogue (K ≤ M).
-    score_skip: the skip option's score; 0 makes a click on an item of zero affinity a coin flip.
-    interest_step: y ∈ [0, 1], how far one click moves the interest.
-    item_spread: standard deviation of the items around their category's centre.
-    interest_update: "whole" (C.1: a click moves every category of e_u) or "category" (only the
-        clicked item's category, RecSim's masked form).
-    """
-
-    categories: int = 10
-    candidates: int = 10
-    catalogue_size: int = 1000
-    score_skip: float = 0.0
-    interest_step: float = 0.1
-    item_spread: float = 0.1
-    interest_update: str = "whole"
+    categories: int = 10  # n, the number of item categories (and the size of e_u and e_i)
+    candidates: int = 10  # K, items offered per step (the action is one of them)
+    catalogue_size: int = 1000  # M, items in the catalogue (K ≤ M)
+    score_skip: float = 0.0  # the skip option's score; 0 makes a click on an item of zero affinity a coin flip
+    interest_step: float = 0.1  # y ∈ [0, 1], how far one click moves the interest
+    item_spread: float = 0.1  # standard deviation of the items around their category's centre
+    interest_update: str = "whole"  # whole (C.1: a click moves every category of e_u) or category (the clicked one's, RecSim's mask)
 
     def __post_init__(self) -> None:
         if self.categories < 1:

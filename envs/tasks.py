@@ -16,7 +16,6 @@ import functools
 import importlib
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable
 
 import gymnasium as gym
@@ -24,6 +23,7 @@ import numpy as np
 import torch
 
 from afterstate_rl.envs import paint, pendulum_gt, recsim
+from afterstate_rl.envs.paint.config import PaintConfig
 from afterstate_rl.envs.termination import (
     TerminationFn,
     ant_terminated,
@@ -141,52 +141,29 @@ def check_general_spaces(task_id: str) -> None:
                                "and finite bounds)")
 
 
+# The task's sub-sections: section name -> (its dataclass, the env that reads it). Keys of a
+# sub-section set away from their defaults on any other env would be ignored, so RunConfig refuses them.
+TASK_SECTIONS: dict[str, tuple[type, str]] = {"paint": (PaintConfig, paint.ENV_ID), "recsim": (recsim.RecSimParams, recsim.ENV_ID)}
+
+
 @dataclass(frozen=True)
 class TaskConfig:
-    """Which task to train on and how its episodes are cut.
+    """Which task to train on and how its episodes are cut (each key's meaning beside it).
 
-    max_episode_steps: training episode length (time-limit truncation, bootstrapped through);
-        None keeps Gymnasium's default (200 for Pendulum-v1, 1000 for most MuJoCo tasks).
-    eval_max_episode_steps: evaluation episode length; None keeps Gymnasium's default, so eval
-        returns compare with other libraries whatever the training cut.
-
-    PaintGym only (``env: afterstate_rl/PaintGym-v0``; its episodes are `max_episode_steps` long,
-    default 50, for training and evaluation alike):
-    canvas_size: canvas side in pixels (64 is the CPU preset, 128 the paper's); a multiple of 16.
-    strokes_per_step: strokes per action (13 values each).
-    dataset, data_path, dataset_limit: the target images (envs.paint.datasets.load_images);
-        evaluation paints the held-out test split.
-    reward: "l2" (normalised L2 progress) or "wgan" (D(C₁, I) − D(C, I), the discriminator
-        trained alongside, as Huang et al.).
-    wgan_target_tau: with reward "wgan", the Polyak rate of the target discriminator that pays
-        the rewards (Learning to Paint's 1e-3; 1.0: the online discriminator).
-
-    RecSim only (``env: afterstate_rl/RecSim-v0``; 20-step episodes; envs.recsim.RecSimParams):
-    categories (n), candidates (K), catalogue_size (M), score_skip, interest_step (y),
-    item_spread, interest_update ("whole", C.1's; "category", RecSim's mask). The catalogue is
-    drawn from the run seed.
+    paint: PaintGym's own keys (``env: afterstate_rl/PaintGym-v0``; envs.paint.config.PaintConfig;
+        its episodes are `max_episode_steps` long, default 50, for training and evaluation alike).
+    recsim: RecSim's own keys (``env: afterstate_rl/RecSim-v0``; 20-step episodes;
+        envs.recsim.RecSimParams: categories n, candidates K, catalogue_size M, score_skip,
+        interest_step y, item_spread, interest_update). The catalogue is drawn from the run seed.
     """
 
-    env: str = "Pendulum-v1"
-    num_envs: int = 16
-    max_episode_steps: int | None = None
-    eval_max_episode_steps: int | None = None
-    env_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)  # passed to gym.make (state-vector tasks)
-    canvas_size: int = 64
-    strokes_per_step: int = 1
-    dataset: str = "synthetic"
-    data_path: str | None = None
-    dataset_limit: int | None = None
-    reward: str = "l2"
-    wgan_target_tau: float = 1e-3
-    # RecSim's keys, with envs.recsim.RecSimParams' defaults (one place for the values)
-    categories: int = recsim.RecSimParams.categories
-    candidates: int = recsim.RecSimParams.candidates
-    catalogue_size: int = recsim.RecSimParams.catalogue_size
-    score_skip: float = recsim.RecSimParams.score_skip
-    interest_step: float = recsim.RecSimParams.interest_step
-    item_spread: float = recsim.RecSimParams.item_spread
-    interest_update: str = recsim.RecSimParams.interest_update
+    env: str = "Pendulum-v1"  # a task id: this project's (afterstate train --help) or any Gymnasium env id, `package.module:Id-v0`
+    num_envs: int = 16  # parallel envs (one vector env; on Ray split over the env workers)
+    max_episode_steps: int | None = None  # training episode length (a time limit, bootstrapped through); null: Gymnasium's default
+    eval_max_episode_steps: int | None = None  # evaluation episode length; null: Gymnasium's default, so returns compare with other libraries
+    env_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)  # gym.make's keyword arguments (state-vector tasks)
+    paint: PaintConfig = dataclasses.field(default_factory=PaintConfig)
+    recsim: recsim.RecSimParams = dataclasses.field(default_factory=recsim.RecSimParams)
 
     def __post_init__(self) -> None:
         spec = task_spec(self.env)
@@ -202,32 +179,17 @@ class TaskConfig:
             if value is not None and value < 1:
                 raise ValueError(f"{name} must be >= 1 or null, got {value}")
         if self.is_paint:
-            if self.canvas_size < 16 or self.canvas_size % 16:
-                raise ValueError(f"canvas_size must be a multiple of 16 (16, 32, 64, 128, ...), got {self.canvas_size}")
-            if self.strokes_per_step < 1:
-                raise ValueError(f"strokes_per_step must be >= 1, got {self.strokes_per_step}")
-            if self.reward not in paint.REWARDS:
-                raise ValueError(f"reward={self.reward!r} is not one of {', '.join(paint.REWARDS)}")
-            if not 0 < self.wgan_target_tau <= 1:
-                raise ValueError(f"wgan_target_tau={self.wgan_target_tau!r} must be in (0, 1] (1: rewards from the online discriminator)")
-            if self.reward != "wgan" and self.wgan_target_tau != TaskConfig.wgan_target_tau:
-                raise ValueError(f"wgan_target_tau={self.wgan_target_tau!r} would be ignored: it applies to reward: wgan only, "
-                                 f"and this run has reward={self.reward!r}; remove it or set reward=wgan")
-            if self.dataset not in paint.DATASETS:
-                raise ValueError(f"dataset={self.dataset!r} is not one of {', '.join(paint.DATASETS)}")
-            if self.dataset in ("mnist", "cub", "folder") and not self.data_path:
-                raise ValueError(f"dataset={self.dataset!r} needs data_path (the folder that holds it)")
-            if self.dataset in ("mnist", "cub", "folder") and not Path(self.data_path).is_dir():
-                # here, not at the first env: a run with a mistyped path fails before any work
-                what = "is not a directory" if Path(self.data_path).exists() else "does not exist"
-                raise ValueError(f"dataset={self.dataset!r}: data_path {self.data_path} {what}; it must be the folder that holds the data set")
+            self.paint.check_data_path()
             if self.eval_max_episode_steps is not None and self.eval_max_episode_steps != self.max_episode_steps:
                 raise ValueError("PaintGym evaluates with the training episode length; leave eval_max_episode_steps unset")
         if self.is_recsim:
-            self.recsim_params()  # validates n, K, M, y, spread
             for name in ("max_episode_steps", "eval_max_episode_steps"):
                 if getattr(self, name) not in (None, recsim.EPISODE_STEPS):
                     raise ValueError(f"{name}={getattr(self, name)}: RecSim episodes are {recsim.EPISODE_STEPS} steps (Table 4); leave it unset")
+
+    def unread_sections(self) -> dict[str, Any]:
+        """The sub-sections this task does not read, name -> its settings here."""
+        return {name: getattr(self, name) for name, (_, env_id) in TASK_SECTIONS.items() if env_id != self.env}
 
     @property
     def is_paint(self) -> bool:
@@ -236,9 +198,6 @@ class TaskConfig:
     @property
     def is_recsim(self) -> bool:
         return self.env == recsim.ENV_ID
-
-    def recsim_params(self) -> recsim.RecSimParams:
-        return recsim.RecSimParams(**{f.name: getattr(self, f.name) for f in dataclasses.fields(recsim.RecSimParams)})
 
     @property
     def episode_steps(self) -> int:
@@ -249,7 +208,7 @@ class TaskConfig:
         """What the learners may know about this task, with its options applied."""
         if self.is_paint:
             return paint_spec(self.episode_steps)
-        return recsim_spec(self.recsim_params()) if self.is_recsim else task_spec(self.env)
+        return recsim_spec(self.recsim) if self.is_recsim else task_spec(self.env)
 
 
 def make_vector(

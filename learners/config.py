@@ -13,8 +13,8 @@ ENCODERS = ("small", "resnet18")  # conv encoders for image observations (conv_n
 MODEL_MAPS = ("stroke", "full")  # PaintWorldModel decoders (learners/paint_model.py)
 MODEL_OBJECTIVES = ("hybrid", "elbo")  # PaintWorldModel losses: Sohn et al.'s hybrid, or the ELBO alone
 FP32_PRECISIONS = ("ieee", "bf16", "autocast-bf16")  # torch's names (torch.backends.mkldnn.matmul.fp32_precision), and autocast
-REWARD_MODELS = ("exact", "learned")
-DYNAMICS_TARGETS = ("delta", "next_state")  # learners.world_model.WorldModel's (kept equal there)  # PaintWorldModel f_rew: the task's reward of the predicted canvas, or a learned net
+REWARD_MODELS = ("exact", "learned")  # PaintWorldModel f_rew: the task's reward of the predicted canvas, or a learned net
+DYNAMICS_TARGETS = ("delta", "next_state")  # learners.world_model.WorldModel's (kept equal there)
 
 
 def cpu_has_bf16() -> bool:
@@ -64,46 +64,46 @@ class AlgoConfig:
     the ensemble's.
     """
 
-    algo: str = "as-sac"
-    gamma: float = 0.99
-    tau: float = 0.005
-    batch_size: int = 256
-    actor_lr: float = 1e-3
-    critic_lr: float = 1e-3
-    model_lr: float = 1e-3
-    alpha_lr: float = 1e-3
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    init_alpha: float = 1.0
-    target_entropy: float | None = None  # None: −act_dim
+    algo: str = "as-sac"  # the algorithm or variant name (afterstate train --help lists them)
+    gamma: float = 0.99  # discount γ
+    tau: float = 0.005  # Polyak rate of the target networks
+    batch_size: int = 256  # transitions per gradient update (each learner's)
+    actor_lr: float = 1e-3  # Adam learning rate of the actor
+    critic_lr: float = 1e-3  # Adam learning rate of the critic (Q, or the afterstate V)
+    model_lr: float = 1e-3  # Adam learning rate of the learned models (f_trans, f_rew; MBPO's ensemble)
+    alpha_lr: float = 1e-3  # SAC: Adam learning rate of the temperature log α
+    hidden_sizes: tuple[int, ...] = (256, 256)  # the actor's and critic's hidden layer widths
+    init_alpha: float = 1.0  # SAC: the temperature α at the start
+    target_entropy: float | None = None  # SAC: the entropy α is tuned to; null: −act_dim
     exploration_noise: float = 0.1  # TD3/DDPG: std of Gaussian noise on normalised actions
-    action_penalty: float = 0.0  # TD3/DDPG: weight λ of λ·mean(u²) on the actor's pre-tanh output u
-    target_noise: float = 0.2  # TD3 target policy smoothing
-    target_noise_clip: float = 0.5
-    policy_delay: int = 2  # TD3; SAC and DDPG update the actor every step
-    critic_input: str = "state-afterstate"
-    reward_in_actor: bool = False
-    models: str = "learned"
-    imagined_termination: str = "known"
-    model_hidden: int = 256
-    model_latent: int = 32
+    action_penalty: float = 0.0  # TD3/DDPG: weight λ of λ·mean(u²) on the actor's pre-tanh output u (0: off)
+    target_noise: float = 0.2  # TD3: std of the target policy smoothing noise
+    target_noise_clip: float = 0.5  # TD3: the smoothing noise is clipped to ± this
+    policy_delay: int = 2  # TD3: critic updates per actor update (SAC and DDPG update the actor every step)
+    critic_input: str = "state-afterstate"  # what V sees: state-afterstate V(s, s₁), afterstate V(s₁), state-latent V(s, z), latent V(z)
+    reward_in_actor: bool = False  # AR: the actor ascends f_rew + γV (Eq. 3 as written); false: γV alone, the paper's "Ours"
+    models: str = "learned"  # f_trans and f_rew: learned on replay, or ground-truth (GT: the task's exact models)
+    imagined_termination: str = "known"  # at imagined next states: known (the task's termination function), learned (a classifier), value (V alone)
+    model_hidden: int = 256  # hidden width of the learned world model
+    model_latent: int = 32  # the dynamics encoder's latent z (Latent variants; PaintGym's cVAE latent)
     dynamics_target: str = "delta"  # the MLP world model's output: "delta" (Δs = s₁ − s) or "next_state" (s₁, the paper's D.2)
     encoder: str = "small"  # image observations only: "small" (CPU) or "resnet18" (the paper's)
     # DQN family (dqn, as-dqn): ε-greedy over the candidates, ε decaying linearly with updates
-    epsilon_start: float = 1.0
-    epsilon_final: float = 0.05
-    epsilon_decay_updates: int = 5_000
-    double_q: bool = False  # Double DQN's bootstrap: argmax by the online network, value by the target
+    epsilon_start: float = 1.0  # DQN family: ε at the first update
+    epsilon_final: float = 0.05  # DQN family: ε after the decay
+    epsilon_decay_updates: int = 5_000  # DQN family: updates over which ε decays linearly
+    double_q: bool = False  # DQN family: Double DQN's bootstrap (argmax by the online network, value by the target)
     # MBPO (mbpo, mbpo-as; Janner et al. 2019, the defaults of its PyTorch port Xingyu-Lin/mbpo_pytorch)
-    ensemble_size: int = 7  # Gaussian dynamics-and-reward networks
-    elites: int = 5  # members with the lowest held-out MSE, the ones rollouts sample from
-    ensemble_hidden: int = 200  # width of each member's 4 hidden layers
-    model_train_every: int = 250  # env steps between two model fits (each followed by a rollout)
-    model_max_epochs: int | None = None  # cap on epochs per fit (None: early stopping alone, as the original)
-    rollout_batch_size: int = 100_000  # real start states per rollout
-    rollout_schedule: tuple[int, ...] | None = None  # (min_epoch, max_epoch, min_length, max_length); None: the task's (learners.mbpo)
-    epoch_length: int = 1_000  # env steps per MBPO epoch (the schedule's unit)
-    model_retain_epochs: int = 1  # the model buffer holds this many epochs of rollouts
-    real_ratio: float = 0.05  # share of real transitions in each policy batch
+    ensemble_size: int = 7  # MBPO: Gaussian dynamics-and-reward networks
+    elites: int = 5  # MBPO: members with the lowest held-out MSE, the ones rollouts sample from
+    ensemble_hidden: int = 200  # MBPO: width of each member's 4 hidden layers
+    model_train_every: int = 250  # MBPO: env steps between two model fits (each followed by a rollout)
+    model_max_epochs: int | None = None  # MBPO: cap on epochs per fit (null: early stopping alone, as the original)
+    rollout_batch_size: int = 100_000  # MBPO: real start states per rollout
+    rollout_schedule: tuple[int, ...] | None = None  # MBPO: [min_epoch, max_epoch, min_length, max_length]; null: the task's (learners.mbpo)
+    epoch_length: int = 1_000  # MBPO: env steps per epoch (the schedule's unit)
+    model_retain_epochs: int = 1  # MBPO: the model buffer holds this many epochs of rollouts
+    real_ratio: float = 0.05  # MBPO: share of real transitions in each policy batch
     model_maps: str = "stroke"  # PaintGym's cVAE decoder: "stroke" (opacity by pixel shuffle, one colour) or the first, "full"
     model_objective: str = "hybrid"  # PaintGym's cVAE loss: "hybrid" (ELBO + the z = 0 prediction's BCE) or "elbo"
     reward_model: str = "exact"  # PaintGym's f_rew: "exact" (the task's reward of the predicted canvas) or "learned" (D.3)
@@ -113,7 +113,7 @@ class AlgoConfig:
     # stay float32. "autocast-bf16" (CPU only, the same instructions): torch.autocast, whose matmul
     # and convolution outputs and the activations between them are bfloat16 (learners.optim).
     # MBPO's ensemble fits and rollouts and the DQN family compute in ieee.
-    fp32_precision: str = "ieee"
+    fp32_precision: str = "ieee"  # the learners' float32 matmuls: ieee (exact), bf16 or autocast-bf16 (CPUs with AMX / AVX512-BF16)
     # Keys the algorithm's spec declares as its own (AlgorithmSpec.options), as (name, value) pairs.
     options: tuple[tuple[str, bool | int | float | str], ...] = ()
 

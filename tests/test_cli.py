@@ -16,6 +16,8 @@ from afterstate_rl.learners.config import cpu_has_bf16
 # tests/test_mbpo.py trains mbpo and mbpo-as end to end on a cut of them.
 ACTOR_CRITICS = [a for a in ALGOS if not AlgoConfig(algo=a).discrete and not AlgoConfig(algo=a).mbpo]
 
+ROOT = Path(__file__).resolve().parents[1]
+
 
 @pytest.mark.parametrize("env", ["Pendulum-v1", "HalfCheetah-v5"])
 @pytest.mark.parametrize("algo", ACTOR_CRITICS)
@@ -192,14 +194,30 @@ def test_config_lists_every_key_and_what_reads_it(capsys):
     from afterstate_rl.run.config import KEY_SECTION
 
     assert main(["config"]) == 0
-    rows = [line.split() for line in capsys.readouterr().out.splitlines()]
+    lines = capsys.readouterr().out.splitlines()
+    rows = [line.split() for line in lines]
     assert sorted(r[1] for r in rows) == sorted(KEY_SECTION)
-    by_key = {r[1]: r for r in rows}
-    assert by_key["batch_size"][2:4] == ["int", "256"] and by_key["init_alpha"][-4:] == ["sac,", "as-sac,", "mbpo,", "mbpo-as"]
-    assert by_key["max_model_lag"][-2:] == ["runtime:", "ray"] and by_key["canvas_size"][-1] == "afterstate_rl/PaintGym-v0"
+    by_key = {r[1]: line for r, line in zip(rows, lines)}
+    assert by_key["batch_size"].split()[:4] == ["algo", "batch_size", "int", "256"]
+    assert by_key["init_alpha"].endswith("sac, as-sac, mbpo, mbpo-as: SAC: the temperature α at the start")
+    assert by_key["max_model_lag"].split()[0] == "ray" and " runtime: ray: the policy learner's model has" in by_key["max_model_lag"]
+    assert by_key["canvas_size"].split()[0] == "paint" and "env afterstate_rl/PaintGym-v0: canvas side in pixels" in by_key["canvas_size"]
+    assert "rate_limiter" in by_key and "samples_per_insert" not in by_key  # the replay ratio has one name: updates_per_step
     assert main(["config", "--algo", "td3"]) == 0
     keys = {line.split()[1] for line in capsys.readouterr().out.splitlines()}
     assert "target_noise" in keys and "init_alpha" not in keys and "critic_input" not in keys
+
+
+def test_readme_key_reference_is_what_afterstate_config_prints(capsys):
+    """README's key reference is `afterstate config --markdown`, whose meanings are the comments
+    beside the section dataclasses' fields: every key has one."""
+    from afterstate_rl.run.config import describe_keys
+
+    assert main(["config", "--markdown"]) == 0
+    table = capsys.readouterr().out
+    assert table in (ROOT / "README.md").read_text()
+    assert all(r["meaning"] for r in describe_keys()), [r["key"] for r in describe_keys() if not r["meaning"]]
+    assert "| ray | `rate_limiter` | bool | `true` | runtime: ray |" in table
 
 
 def test_the_edges_of_the_machine_are_one_line_errors_not_tracebacks(tiny, tmp_path, capsys):
@@ -256,3 +274,12 @@ def test_every_other_library_name_points_at_keys_that_exist():
 
     assert OTHER_LIBRARIES_NAMES and all(k not in KEY_SECTION for k in OTHER_LIBRARIES_NAMES)
     assert all(v in KEY_SECTION for names in OTHER_LIBRARIES_NAMES.values() for v in names)
+
+
+def test_output_cut_short_by_its_reader_is_not_an_error():
+    import subprocess
+    import sys
+
+    listing = subprocess.Popen([sys.executable, "-m", "afterstate_rl", "config"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    listing.stdout.close()  # before it writes (it is still importing): as `afterstate config | head -0` does
+    assert listing.wait(timeout=60) == 0 and b"Broken pipe" not in listing.stderr.read()

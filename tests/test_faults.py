@@ -133,7 +133,7 @@ def test_learner_killed_right_after_a_resume_restarts_from_the_stored_state(role
     assert "error" not in outcome, outcome.get("error")
     (restarted,) = [e for e in events(resumed.run_dir) if e["event"] == f"{role} learner restarted"]
     assert restarted["restored_updates"] >= 1  # from the resumed checkpoint's state, at least
-    assert 0 <= restarted["lost_updates_min"] <= restarted["lost_updates_max"] <= first.runtime.publish_every + first.runtime.sample_batches
+    assert 0 <= restarted["lost_updates_min"] <= restarted["lost_updates_max"] <= first.ray.publish_every + first.ray.sample_batches
     check_run(resumed.run_dir, 1600)
 
 

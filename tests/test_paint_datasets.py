@@ -389,15 +389,19 @@ def test_empty_folder_is_refused_before_any_work(tmp_path, image_cache, monkeypa
 def test_task_config_refuses_a_missing_data_path(tmp_path):
     from afterstate_rl.envs import TaskConfig
 
-    paint = dict(env="afterstate_rl/PaintGym-v0", canvas_size=32)
+    from afterstate_rl.envs import PaintConfig
+
+    def paint(**keys):
+        return TaskConfig(env="afterstate_rl/PaintGym-v0", paint=PaintConfig(canvas_size=32, **keys))
+
     for dataset in ("mnist", "cub", "folder"):
         with pytest.raises(ValueError, match="does not exist") as err:
-            TaskConfig(**paint, dataset=dataset, data_path=str(tmp_path / "nowhere"))
+            paint(dataset=dataset, data_path=str(tmp_path / "nowhere"))
         assert str(tmp_path / "nowhere") in str(err.value)
     (tmp_path / "file").write_text("x")
     with pytest.raises(ValueError, match="not a directory"):
-        TaskConfig(**paint, dataset="folder", data_path=str(tmp_path / "file"))
-    assert TaskConfig(**paint, dataset="folder", data_path=str(tmp_path)).data_path == str(tmp_path)
+        paint(dataset="folder", data_path=str(tmp_path / "file"))
+    assert paint(dataset="folder", data_path=str(tmp_path)).paint.data_path == str(tmp_path)
 
 
 # --- the image cache --------------------------------------------------------------------------
@@ -528,12 +532,19 @@ def test_default_cache_dir(monkeypatch, tmp_path):
 PAINT_TASK = dict(env="afterstate_rl/PaintGym-v0", canvas_size=32, num_envs=4, max_episode_steps=10, dataset_limit=20)
 
 
+def paint_task(**flat):
+    """The task section of flat keys (PaintGym's own keys sit in its sub-section)."""
+    from afterstate_rl.run.config import RunConfig
+
+    return RunConfig.from_flat(flat).task
+
+
 @pytest.mark.parametrize("strokes,buffer_size,lanes", [(1, 1_000, 4), (2, 5_000, 16), (1, 30_000, 64)])
 def test_memory_estimate_matches_the_replays_allocation(strokes, buffer_size, lanes):
     from afterstate_rl.replay.buffer import make_replay
-    from afterstate_rl.envs import TaskConfig, task_kind
+    from afterstate_rl.envs import task_kind
 
-    kind = task_kind(TaskConfig(**PAINT_TASK, strokes_per_step=strokes))
+    kind = task_kind(paint_task(**PAINT_TASK, strokes_per_step=strokes))
     estimate = kind.memory_estimate(buffer_size, lanes)
     replay = make_replay(kind.storage(lanes), buffer_size)
     allocated = replay.bytes_per_transition * replay.capacity  # its frame ring and transition ring
@@ -544,24 +555,24 @@ def test_memory_estimate_matches_the_replays_allocation(strokes, buffer_size, la
 
 def test_memory_check_prints_one_line_and_counts_a_mapped_data_set_at_zero(tmp_path, capsys):
     from afterstate_rl.run.memory import check_memory
-    from afterstate_rl.envs import TaskConfig, task_kind
+    from afterstate_rl.envs import task_kind
 
     _folder(tmp_path, n=8)
-    kind = task_kind(TaskConfig(**{**PAINT_TASK, "dataset": "folder", "data_path": str(tmp_path)}))
+    kind = task_kind(paint_task(**{**PAINT_TASK, "dataset": "folder", "data_path": str(tmp_path)}))
     estimate = check_memory(kind, 2_000, 4)
     line = capsys.readouterr().out
     assert line.count("\n") == 1 and line.startswith("afterstate: memory: replay")
     assert "memory-mapped" in line and "counted as 0 B" in line and "buffer_size=2000" in line
     assert estimate["dataset_mapped"] and estimate["dataset_ram_bytes"] == 0
     assert estimate["dataset_bytes"] == 8 * 32 * 32 * 3 and estimate["ram_bytes"] == estimate["replay_bytes"]
-    synthetic = check_memory(task_kind(TaskConfig(**PAINT_TASK)), 2_000, 4, dataset_copies=2)
+    synthetic = check_memory(task_kind(paint_task(**PAINT_TASK)), 2_000, 4, dataset_copies=2)
     assert "in RAM" in capsys.readouterr().out and synthetic["dataset_ram_bytes"] == 2 * 40 * 32 * 32 * 3
 
 
 def test_a_run_that_does_not_fit_in_memory_is_refused_before_any_work(tmp_path, monkeypatch):
     from afterstate_rl.run import ConfigError, LocalRuntime, RunConfig
     from afterstate_rl.run import memory
-    from afterstate_rl.envs import TaskConfig, task_kind
+    from afterstate_rl.envs import task_kind
 
     flat = {**PAINT_TASK, "batch_size": 16, "hidden_sizes": [32], "progress": False}
     with pytest.raises(ConfigError, match="lower buffer_size") as err:  # petabytes: no machine has them
@@ -569,23 +580,23 @@ def test_a_run_that_does_not_fit_in_memory_is_refused_before_any_work(tmp_path, 
     assert "dataset_limit" in str(err.value) and not (tmp_path / "huge").exists()
 
     monkeypatch.setattr(memory, "available_memory", lambda: 50 * 2**20)
-    estimate = task_kind(TaskConfig(**PAINT_TASK)).memory_estimate(100_000, 4)
+    estimate = task_kind(paint_task(**PAINT_TASK)).memory_estimate(100_000, 4)
     with pytest.raises(ConfigError) as err:
         LocalRuntime(RunConfig.from_flat({**flat, "buffer_size": 100_000}), tmp_path / "big")
     message = str(err.value)
     assert f"({estimate['ram_bytes']} B)" in message and f"({50 * 2**20} B)" in message
     assert "50.00 MiB" in message and "buffer_size=100000" in message
     fits = int(message.split("at most ")[1].split()[0])
-    assert 0 < fits < 100_000 and task_kind(TaskConfig(**PAINT_TASK)).memory_estimate(fits, 4)["ram_bytes"] <= 50 * 2**20
+    assert 0 < fits < 100_000 and task_kind(paint_task(**PAINT_TASK)).memory_estimate(fits, 4)["ram_bytes"] <= 50 * 2**20
     assert not (tmp_path / "big").exists()
 
 
 def test_a_memory_mapped_data_set_feeds_the_env_the_replay_and_evaluation(tmp_path):
     from afterstate_rl.replay.buffer import make_replay
-    from afterstate_rl.envs import TaskConfig, task_kind
+    from afterstate_rl.envs import task_kind
 
     _folder(tmp_path, n=10)
-    kind = task_kind(TaskConfig(**{**PAINT_TASK, "dataset": "folder", "data_path": str(tmp_path)}))
+    kind = task_kind(paint_task(**{**PAINT_TASK, "dataset": "folder", "data_path": str(tmp_path)}))
     assert kind.images.mapped
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # torch's "not writable" warning for the read-only memmap included

@@ -82,11 +82,11 @@ def test_every_algorithm_updates_on_paint_planes(algo, encoder):
     """One model and one policy update of each agent on a batch of 32×32 PaintGym planes; the
     actor's weights move and every loss is finite (SAC/TD3 and ResNet-18 are not in the runs above)."""
     import torch
-    from afterstate_rl.envs import TaskConfig
+    from afterstate_rl.envs import PaintConfig, TaskConfig
     from afterstate_rl.learners import AlgoConfig, Batch, build
 
     torch.manual_seed(0)
-    task = TaskConfig(env="afterstate_rl/PaintGym-v0", canvas_size=32, max_episode_steps=10)
+    task = TaskConfig(env="afterstate_rl/PaintGym-v0", paint=PaintConfig(canvas_size=32), max_episode_steps=10)
     agent = build(AlgoConfig(algo=algo, encoder=encoder, hidden_sizes=(32,), batch_size=4, policy_delay=1), (7, 32, 32), 13, task.spec())
     planes = torch.rand(4, 7, 32, 32)
     batch = Batch(obs=planes, next_obs=torch.cat([torch.rand(4, 3, 32, 32), planes[:, 3:6], planes[:, 6:7] + 0.1], 1),

@@ -53,7 +53,7 @@ def test_run_config_refuses_a_deadlocking_ray_run_before_any_work():
         RunConfig.from_flat({"runtime": "ray", "limiter_tolerance": 100})
     with pytest.raises(ConfigError, match="above the replay capacity"):
         RunConfig.from_flat({"runtime": "ray", "warmup_steps": 5000, "buffer_size": 4000})
-    RunConfig.from_flat({"runtime": "ray", "limiter_tolerance": 100, "samples_per_insert": 0})  # limiter off
+    RunConfig.from_flat({"runtime": "ray", "limiter_tolerance": 100, "rate_limiter": False})  # limiter off
 
 
 def rows(n: int) -> dict:
@@ -65,7 +65,7 @@ def rows(n: int) -> dict:
 def test_replay_actor_holds_the_ratio_when_one_side_is_slow(ray_local, tmp_path, slow_side):
     from afterstate_rl.distributed.ray_actors import ReplayActor
 
-    config = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "buffer_size": 100_000, "samples_per_insert": SPI,
+    config = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "buffer_size": 100_000, "updates_per_step": SPI / SAMPLE,
                                   "limiter_tolerance": TOLERANCE, "warmup_steps": MIN_SIZE, "batch_size": SAMPLE,
                                   "chunk_size": CHUNK, "num_envs": 2, "sample_batches": 1})
     assert config.ray_plan.limiter == (SPI, TOLERANCE) and config.ray_plan.min_replay_size == MIN_SIZE

@@ -123,7 +123,7 @@ def test_the_policy_learner_waits_for_the_model_warmup_and_never_outruns_the_lag
     from afterstate_rl.envs import Chunk, task_kind
     from afterstate_rl.learners import make_model_learner
 
-    config = RunConfig.from_flat({"runtime": "ray", "algo": "as-sac", "env": "Pendulum-v1", "samples_per_insert": 0,
+    config = RunConfig.from_flat({"runtime": "ray", "algo": "as-sac", "env": "Pendulum-v1", "rate_limiter": False,
                                   "warmup_steps": 16, "batch_size": 16, "hidden_sizes": [16], "model_hidden": 16,
                                   "sample_batches": 1, "max_model_lag": 8, "model_warmup_updates": 20, "publish_every": 1000})
     replay = ReplayActor.remote(config, ("policy",), str(tmp_path))
@@ -179,7 +179,7 @@ def test_a_replay_actor_restarted_on_its_folder_holds_every_insert_once(ray_loca
 
     from afterstate_rl.distributed.ray_actors import ReplayActor
 
-    config = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "samples_per_insert": 0, "buffer_size": 12, "num_envs": 4,
+    config = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "rate_limiter": False, "buffer_size": 12, "num_envs": 4,
                                   "batch_size": 4, "warmup_steps": 4})
     first = ReplayActor.remote(config, ("policy",), str(tmp_path))
     epoch = ray.get(first.register.remote(0))["epoch"]

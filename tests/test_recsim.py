@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import check_env
 from afterstate_rl.cli import main
 from afterstate_rl.run import RunConfig
 from afterstate_rl.run.config import ConfigError
-from afterstate_rl.envs import TaskConfig, recsim, task_kind
+from afterstate_rl.envs import RecSimParams, TaskConfig, recsim, task_kind
 from afterstate_rl.envs.kinds import greedy_affinity
 from afterstate_rl.learners import AlgoConfig, Batch, build, make_policy
 from afterstate_rl.learners.candidate_learner import pairs, split
@@ -174,7 +174,7 @@ def test_the_batched_users_follow_the_same_model_as_one_user_envs():
 
 # ----- the task kind -------------------------------------------------------------------------
 def test_collector_stores_the_chosen_items_representation_and_the_last_observation_at_episode_ends():
-    kind = task_kind(TaskConfig(env=ENV, catalogue_size=100), seed=0)
+    kind = task_kind(TaskConfig(env=ENV, recsim=RecSimParams(catalogue_size=100)), seed=0)
     assert kind.obs_shape == (110,) and kind.act_dim == 10 and kind.spec.candidates == (10, 10)
     collector = kind.collector(kind.make_vector(4, 0), 0)
     chunk = collector.collect(None, recsim.EPISODE_STEPS)
@@ -200,7 +200,7 @@ def test_evaluation_reports_the_oracle_and_random_references_on_the_same_users()
 
 # ----- the DQN family ----------------------------------------------------------------------
 def _agent(algo: str, **changes):
-    kind = task_kind(TaskConfig(env=ENV, catalogue_size=100), seed=0)
+    kind = task_kind(TaskConfig(env=ENV, recsim=RecSimParams(catalogue_size=100)), seed=0)
     config = AlgoConfig(algo=algo, hidden_sizes=(32, 16), model_hidden=32, **changes)
     agent = build(config, kind.obs_shape, kind.act_dim, kind.spec)
     batch = Batch.from_mapping(kind.collector(kind.make_vector(64, 0), 0).collect(None, 1).rows).to("cpu")

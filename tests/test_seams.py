@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from afterstate_rl.cli import main
 from afterstate_rl.replay import load_replay, make_replay
@@ -19,6 +20,7 @@ from afterstate_rl.envs import (
     TASKS,
     Chunk,
     NonFiniteTransitionError,
+    PaintConfig,
     TaskConfig,
     TaskSpec,
     UnknownTaskKindError,
@@ -65,7 +67,7 @@ def test_vector_collector_chunks_are_time_major_and_count_returns():
 
 
 def test_canvas_collector_keeps_the_last_canvas_of_an_episode():
-    kind = task_kind(TaskConfig(env="afterstate_rl/PaintGym-v0", canvas_size=16, dataset_limit=8, max_episode_steps=3))
+    kind = task_kind(TaskConfig(env="afterstate_rl/PaintGym-v0", paint=PaintConfig(canvas_size=16, dataset_limit=8), max_episode_steps=3))
     collector = kind.collector(kind.make_vector(2, 0), seed=0)
     rows = collector.collect(None, steps=6).rows
     last = rows["step"] == 2
@@ -160,3 +162,27 @@ def test_a_run_folder_written_before_the_task_seam_evaluates_and_resumes(tmp_pat
     assert again["returns"] == pytest.approx(before["returns"], abs=1e-3)  # the same policy, the same episodes
     assert main(["train", "--resume", str(run), "--steps", "300"]) == 0
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["step_000000000300"]
+
+
+def test_config_yaml_holds_the_sections_a_run_reads_and_old_keys_read_as_they_ran(tmp_path):
+    from afterstate_rl.run.config import RunConfig
+    from afterstate_rl.run.folder import read_run_config, write_run_config
+
+    local = RunConfig.from_flat({"env": "Pendulum-v1", "batch_size": 64})
+    write_run_config(tmp_path, local)
+    assert list(yaml.safe_load((tmp_path / "config.yaml").read_text())) == ["task", "algo", "runtime"]
+    assert read_run_config(tmp_path) == local
+    paint = RunConfig.from_flat({"env": "afterstate_rl/PaintGym-v0", "algo": "as-ddpg", "canvas_size": 32, "runtime": "ray", "num_workers": 3})
+    write_run_config(tmp_path, paint)
+    doc = yaml.safe_load((tmp_path / "config.yaml").read_text())
+    assert list(doc) == ["task", "paint", "algo", "runtime", "ray"] and doc["paint"]["canvas_size"] == 32
+    assert read_run_config(tmp_path) == paint
+    # a Ray run folder written while the limiter's ratio was a key of its own: 0 was the limiter off,
+    # a number that many sampled transitions per inserted one (updates_per_step × batch_size now)
+    for stored, expected in ((0, {"rate_limiter": False}), (128, {"updates_per_step": 2.0}), (None, {})):
+        doc = {"task": {"env": "Pendulum-v1"}, "algo": {"batch_size": 64},
+               "runtime": {"runtime": "ray", "samples_per_insert": stored, "limiter_tolerance": 10_000}}
+        (tmp_path / "config.yaml").write_text(yaml.safe_dump(doc))
+        config = read_run_config(tmp_path)
+        assert config == RunConfig.from_flat({"env": "Pendulum-v1", "batch_size": 64, "runtime": "ray", "limiter_tolerance": 10_000,
+                                              **expected})

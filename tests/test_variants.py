@@ -6,7 +6,7 @@ import dataclasses
 import pytest
 
 from afterstate_rl.cli import _parser, _train_config
-from afterstate_rl.run.config import RAY_ONLY_KEYS, ConfigError, RunConfig, RuntimeConfig
+from afterstate_rl.run.config import RAY_ONLY_KEYS, ConfigError, RayConfig, RunConfig
 from afterstate_rl.report import variant_label
 from afterstate_rl.sweep import Grid, plan_sweep
 from afterstate_rl.learners.algorithms import UnknownVariantError, algorithms, variant_keys, variant_table
@@ -51,10 +51,26 @@ def test_ray_only_keys_under_the_local_runtime_are_refused_by_name():
         RunConfig.from_flat({"runtime": "local", "max_model_lag": 16})
     with pytest.raises(ConfigError, match=r"num_workers=4, chunk_size=32 would be ignored: they apply to runtime: ray only"):
         RunConfig.from_flat({"num_workers": 4, "chunk_size": 32})
-    assert RunConfig.from_flat({"runtime": "ray", "max_model_lag": 8, "num_workers": 4}).runtime.num_workers == 4
-    # every key declared after `address` in RuntimeConfig is the Ray runtime's, and listed
-    names = [f.name for f in dataclasses.fields(RuntimeConfig)]
-    assert tuple(names[names.index("address"):]) == RAY_ONLY_KEYS
+    assert RunConfig.from_flat({"runtime": "ray", "max_model_lag": 8, "num_workers": 4}).ray.num_workers == 4
+    # every key of the Ray section is refused under runtime: local, each by name
+    for key in RAY_ONLY_KEYS:
+        value = RayConfig.__dataclass_fields__[key].default
+        changed = {bool: lambda v: not v, int: lambda v: v + 8, float: lambda v: v + 1.0}.get(type(value), lambda v: "auto")(value)
+        if key in ("envs_per_worker", "limiter_tolerance", "model_warmup_updates", "model_publish_every"):
+            changed = 4 if key != "model_publish_every" else 8
+        with pytest.raises(ConfigError, match=rf"{key}=.* would be ignored: it applies to runtime: ray only"):
+            RunConfig.from_flat({key: changed})
+    assert set(RAY_ONLY_KEYS) == {f.name for f in dataclasses.fields(RayConfig)} and "updates_per_step" not in RAY_ONLY_KEYS
+
+
+def test_the_replay_ratio_has_one_name_in_both_runtimes():
+    """updates_per_step is the replay ratio locally and, times batch_size, the Ray limiter's
+    sampled transitions per inserted one; the retired key is refused with what replaced it."""
+    config = RunConfig.from_flat({"runtime": "ray", "updates_per_step": 0.5, "batch_size": 64})
+    assert config.ray_plan.limiter[0] == 32
+    assert RunConfig.from_flat({"runtime": "ray", "rate_limiter": False}).ray_plan.limiter is None
+    with pytest.raises(ConfigError, match="samples_per_insert is no longer a config key: .* set updates_per_step"):
+        RunConfig.from_flat({"runtime": "ray", "samples_per_insert": 64})
 
 
 def test_an_unknown_key_or_task_suggests_the_close_ones():

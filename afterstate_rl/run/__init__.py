@@ -3,12 +3,12 @@ runtimes share, the run folder (checkpoints, metrics, TensorBoard, storage) and 
 read back from it."""
 
 from afterstate_rl.run.checkpoint import CheckpointError
-from afterstate_rl.run.config import ConfigError, RunConfig, RuntimeConfig
+from afterstate_rl.run.config import ConfigError, RayConfig, RunConfig, RuntimeConfig
 from afterstate_rl.run.folder import evaluate_run, read_run_config
 from afterstate_rl.run.interrupts import NonFiniteEnvError
 from afterstate_rl.run.local import LocalRuntime
 from afterstate_rl.run.schedule import Schedule
 from afterstate_rl.run.trained import TrainedAgent, load
 
-__all__ = ["CheckpointError", "ConfigError", "LocalRuntime", "NonFiniteEnvError", "RunConfig", "RuntimeConfig", "Schedule",
+__all__ = ["CheckpointError", "ConfigError", "LocalRuntime", "NonFiniteEnvError", "RayConfig", "RunConfig", "RuntimeConfig", "Schedule",
            "TrainedAgent", "evaluate_run", "load", "read_run_config"]

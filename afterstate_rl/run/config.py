@@ -7,9 +7,14 @@ here, naming the bad value and what is allowed, before any env or network is bui
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import difflib
 import functools
+import inspect
+import io
+import textwrap
+import tokenize
 import types
 import typing
 from dataclasses import dataclass, field
@@ -18,7 +23,7 @@ from typing import Any
 
 import yaml
 
-from afterstate_rl.envs import TASKS, TaskConfig, task_spec
+from afterstate_rl.envs import TASK_SECTIONS, TASKS, PaintConfig, RecSimParams, TaskConfig, task_spec
 from afterstate_rl.learners import AlgoConfig
 from afterstate_rl.learners.algorithms import (
     UnknownVariantError,
@@ -33,17 +38,13 @@ from afterstate_rl.replay.rate_limiter import (
 )
 
 RUNTIMES = ("local", "ray")
-# Task keys that only some tasks read: set to anything but their default elsewhere, they would be
-# silently ignored, so RunConfig refuses them. The algorithm keys' readers come from the
-# algorithm registry (each spec's `keys`).
-_PAINT_KEYS = ("canvas_size", "strokes_per_step", "dataset", "data_path", "dataset_limit", "reward", "wgan_target_tau")
-_RECSIM_KEYS = ("categories", "candidates", "catalogue_size", "score_skip", "interest_step", "item_spread", "interest_update")
 DEFAULT_MODEL_WARMUP = 50
-# RuntimeConfig's keys that only the Ray runtime reads (refused under runtime: local when changed).
-RAY_ONLY_KEYS = ("address", "num_workers", "envs_per_worker", "samples_per_insert", "limiter_tolerance", "chunk_size",
-                 "sample_batches", "publish_every", "model_publish_every", "model_warmup_updates", "max_model_lag",
-                 "worker_resource", "policy_learner_gpus", "policy_learner_cpus", "model_learner_gpus", "model_learner_cpus",
-                 "resource_wait_s", "replay_log")
+# Keys an earlier version of the config had, and what replaced them (a run folder's config.yaml
+# may still hold them: afterstate_rl.run.folder translates those).
+RETIRED_KEYS: dict[str, str] = {
+    "samples_per_insert": "the Ray runtime's rate limiter holds each learner at updates_per_step × batch_size sampled transitions "
+                          "per inserted one: set updates_per_step (the replay ratio of both runtimes), or rate_limiter=false to turn it off",
+}
 
 
 # What other libraries (Stable-Baselines3, CleanRL, RLlib) call a setting, for the "did you mean" of
@@ -63,50 +64,29 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class RuntimeConfig:
-    """How a run is driven. Step counts are env steps summed over all parallel envs.
+    """How a run is driven (each key's meaning beside it). Step counts are env steps summed over
+    all parallel envs.
 
-    updates_per_step: gradient updates (model + critic (+ actor)) per env step, the ratio C/T of
-        Algorithm 1; train_every: vector-env steps T between two update phases.
-    warmup_steps: uniform random actions for this many env steps; updates start after them.
+    updates_per_step is the replay ratio of both runtimes: C/T of Algorithm 1 locally, and on Ray
+    the rate limiter holds each learner at updates_per_step × batch_size sampled transitions per
+    inserted one (RunConfig.ray_plan).
     """
 
-    runtime: str = "local"
-    total_steps: int = 10_000
-    seed: int = 0
-    warmup_steps: int = 1_000
-    updates_per_step: float = 1.0
-    train_every: int = 1
-    buffer_size: int = 500_000
-    eval_interval: int = 1_000
-    eval_episodes: int = 10
-    log_interval: int = 1_000
-    checkpoint_interval: int = 10_000
-    keep_checkpoints: int = 2
-    torch_threads: int = 1
+    runtime: str = "local"  # local (one process) or ray (Ray actors: the ray section's keys)
+    total_steps: int = 10_000  # env steps to train for
+    seed: int = 0  # the run seed (envs, networks, replay sampling)
+    warmup_steps: int = 1_000  # uniform random actions for this many env steps; updates start after them
+    updates_per_step: float = 1.0  # gradient updates (model + critic (+ actor)) per env step: the replay ratio
+    train_every: int = 1  # the local runtime: vector-env steps between two update phases
+    buffer_size: int = 500_000  # replay capacity in transitions
+    eval_interval: int = 1_000  # env steps between two evaluations
+    eval_episodes: int = 10  # deterministic episodes per evaluation
+    log_interval: int = 1_000  # env steps between two metrics rows
+    checkpoint_interval: int = 10_000  # env steps between two checkpoints
+    keep_checkpoints: int = 2  # checkpoints kept in the run folder (the newest)
+    torch_threads: int = 1  # torch threads of each process
     device: str = "cpu"  # the local runtime's learner (and PaintGym renderer): "cpu", "cuda", "cuda:N" or "auto"
-    progress: bool = True
-    # --- the Ray runtime only ---
-    address: str | None = None  # None: start a local Ray instance; "auto", "ray://host:port" or "host:port"
-    num_workers: int = 2  # EnvWorker actors
-    envs_per_worker: int | None = None  # None: num_envs split over the workers (rounded up)
-    samples_per_insert: float | None = None  # per learner, in transitions; None: updates_per_step × batch_size; 0: off
-    limiter_tolerance: float | None = None  # in sampled transitions; None: twice the smallest deadlock-free band
-    # Transitions per insert call of an EnvWorker. The limiter's slack is about chunk_size ×
-    # updates_per_step updates (one insert owes that many), so small chunks keep the learners on
-    # Algorithm 1's schedule: at 256 the Pendulum policy learner ran ~250 updates behind local.
-    chunk_size: int = 64
-    sample_batches: int = 4  # batches per sample call of a learner
-    publish_every: int = 50  # policy learner updates between actor weight publications (to the env workers)
-    model_publish_every: int = 4  # model learner updates between model weight publications (to the policy learner)
-    model_warmup_updates: int | None = None  # the policy learner starts once a model this trained is published; None: 50, or fewer if the limiter allows fewer
-    max_model_lag: int = 8  # the policy learner's model has at least (its own updates − this) model updates
-    worker_resource: str | None = None  # a custom Ray resource each EnvWorker needs one unit of
-    policy_learner_gpus: float = 0.0  # GPUs (fractional allowed) Ray reserves for the policy learner
-    policy_learner_cpus: float = 0.5
-    model_learner_gpus: float = 0.0
-    model_learner_cpus: float = 0.5
-    resource_wait_s: float = 10.0  # how long to wait for the cluster to offer what the actors need
-    replay_log: bool = True  # the replay actor's write-ahead log: a restarted replay loses nothing (off: back to the last snapshot)
+    progress: bool = True  # a progress bar
 
     def __post_init__(self) -> None:
         if self.runtime not in RUNTIMES:
@@ -126,6 +106,37 @@ class RuntimeConfig:
             raise ConfigError(f"seed must be an integer in [0, 2**32), got {self.seed}")
         if self.updates_per_step <= 0:
             raise ConfigError(f"updates_per_step must be > 0, got {self.updates_per_step}")
+
+
+@dataclass(frozen=True)
+class RayConfig:
+    """The Ray runtime's own keys (runtime: ray; refused under runtime: local when changed)."""
+
+    address: str | None = None  # None: start a local Ray instance; "auto", "ray://host:port" or "host:port"
+    num_workers: int = 2  # EnvWorker actors
+    envs_per_worker: int | None = None  # None: num_envs split over the workers (rounded up)
+    # The replay's rate limiter holds each learner at updates_per_step × batch_size sampled transitions
+    # per inserted one (the local runtime's updates per env step); off: learners sample as fast as they can.
+    rate_limiter: bool = True  # hold each learner at updates_per_step × batch_size sampled transitions per inserted one
+    limiter_tolerance: float | None = None  # in sampled transitions; None: twice the smallest deadlock-free band
+    # Transitions per insert call of an EnvWorker. The limiter's slack is about chunk_size ×
+    # updates_per_step updates (one insert owes that many), so small chunks keep the learners on
+    # Algorithm 1's schedule: at 256 the Pendulum policy learner ran ~250 updates behind local.
+    chunk_size: int = 64  # transitions per insert call of an env worker
+    sample_batches: int = 4  # batches per sample call of a learner
+    publish_every: int = 50  # policy learner updates between actor weight publications (to the env workers)
+    model_publish_every: int = 4  # model learner updates between model weight publications (to the policy learner)
+    model_warmup_updates: int | None = None  # the policy learner starts once a model this trained is published; None: 50, or fewer if the limiter allows fewer
+    max_model_lag: int = 8  # the policy learner's model has at least (its own updates − this) model updates
+    worker_resource: str | None = None  # a custom Ray resource each EnvWorker needs one unit of
+    policy_learner_gpus: float = 0.0  # GPUs (fractional allowed) Ray reserves for the policy learner
+    policy_learner_cpus: float = 0.5  # CPUs Ray reserves for the policy learner
+    model_learner_gpus: float = 0.0  # GPUs (fractional allowed) Ray reserves for the model learner
+    model_learner_cpus: float = 0.5  # CPUs Ray reserves for the model learner
+    resource_wait_s: float = 10.0  # how long to wait for the cluster to offer what the actors need
+    replay_log: bool = True  # the replay actor's write-ahead log: a restarted replay loses nothing (off: back to the last snapshot)
+
+    def __post_init__(self) -> None:
         if self.model_warmup_updates is not None and self.model_warmup_updates < 0:
             raise ConfigError(f"model_warmup_updates must be >= 0 or null, got {self.model_warmup_updates}")
         for name in ("num_workers", "chunk_size", "sample_batches", "publish_every", "model_publish_every"):
@@ -139,20 +150,48 @@ class RuntimeConfig:
         for name in ("policy_learner_gpus", "policy_learner_cpus", "model_learner_gpus", "model_learner_cpus", "resource_wait_s"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.samples_per_insert is not None and self.samples_per_insert < 0:
-            raise ConfigError(f"samples_per_insert must be >= 0 (0 turns the rate limiter off) or null, got {self.samples_per_insert}")
 
 
-
-SECTIONS: dict[str, type] = {"task": TaskConfig, "algo": AlgoConfig, "runtime": RuntimeConfig}
-# Flat key -> section. Keys are unique across sections, so `--set batch_size=64` is unambiguous.
+# The config's sections, each owned by what reads it: the task (with PaintGym's and RecSim's own
+# sections inside it), the algorithm, the run, the Ray runtime. Keys are unique across sections,
+# so flat keys (`--set batch_size=64`, flat presets) are unambiguous.
+SECTIONS: dict[str, type] = {"task": TaskConfig, **{name: cls for name, (cls, _) in TASK_SECTIONS.items()}, "algo": AlgoConfig,
+                             "runtime": RuntimeConfig, "ray": RayConfig}
+# Where a section's object sits in a RunConfig (the task's sub-sections inside the task's).
+SECTION_PATH: dict[str, tuple[str, ...]] = {name: ("task", name) if name in TASK_SECTIONS else (name,) for name in SECTIONS}
+_NESTED_FIELDS = ("options", *TASK_SECTIONS)  # fields that are not keys: AlgoConfig's own-key pairs, the task's sub-sections
+# Flat key -> section.
 KEY_SECTION: dict[str, str] = {}
 for _section, _cls in SECTIONS.items():
     for _f in dataclasses.fields(_cls):
-        if _f.name == "options":  # AlgoConfig's pairs of the algorithm's own keys, flat keys of their own
+        if _f.name in _NESTED_FIELDS:
             continue
         assert _f.name not in KEY_SECTION, f"config key {_f.name} is defined twice"
         KEY_SECTION[_f.name] = _section
+RAY_ONLY_KEYS = tuple(k for k, s in KEY_SECTION.items() if s == "ray")
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """What each field of a section's dataclass means: the comment beside it in the class's source,
+    or the comment lines just above it. The one place a key is explained: `afterstate config`
+    and README's key reference read it from there."""
+    source = textwrap.dedent(inspect.getsource(cls))
+    lines = source.splitlines()
+    comments = {tok.start[0]: tok.string.lstrip("#").strip()
+                for tok in tokenize.generate_tokens(io.StringIO(source).readline) if tok.type == tokenize.COMMENT}
+    docs = {}
+    for node in ast.parse(source).body[0].body:
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            line, above = node.lineno, []
+            while line - 1 - len(above) in comments and lines[line - 2 - len(above)].lstrip().startswith("#"):
+                above.insert(0, comments[line - 1 - len(above)])
+            docs[node.target.id] = comments.get(line) or " ".join(above)
+    return docs
+
+
+def section_keys(section: str) -> list[str]:
+    """The flat keys of one section, in declaration order."""
+    return [k for k, s in KEY_SECTION.items() if s == section]
 
 
 def _coerce(key: str, value: Any, annotation: Any) -> Any:
@@ -225,8 +264,8 @@ class RayPlan:
     envs_per_worker: envs in each EnvWorker's vector env (envs_per_worker, or num_envs split over
         the workers, rounded up); insert_chunk: transitions per insert call (chunk_size rounded up
         to whole vector steps); min_replay_size: transitions before any sample (warm-up or one
-        batch); limiter: (samples_per_insert, tolerance) in transitions, None when the limiter is
-        off; model_lead: model updates the limiter surely allows before the policy learner's
+        batch); limiter: (sampled transitions per inserted one, tolerance in sampled transitions),
+        the first updates_per_step × batch_size, None when the limiter is off; model_lead: model updates the limiter surely allows before the policy learner's
         first; model_warmup: model updates the policy learner waits for.
     """
 
@@ -239,17 +278,17 @@ class RayPlan:
 
     @classmethod
     def of(cls, config: RunConfig) -> RayPlan:
-        rt, batch = config.runtime, config.algo.batch_size
-        envs_per_worker = rt.envs_per_worker or -(-config.task.num_envs // rt.num_workers)
-        insert_chunk = -(-rt.chunk_size // envs_per_worker) * envs_per_worker
-        spi = rt.updates_per_step * batch if rt.samples_per_insert is None else rt.samples_per_insert
+        rt, ray, batch = config.runtime, config.ray, config.algo.batch_size
+        envs_per_worker = ray.envs_per_worker or -(-config.task.num_envs // ray.num_workers)
+        insert_chunk = -(-ray.chunk_size // envs_per_worker) * envs_per_worker
         limiter = None
-        if spi != 0:
-            smallest = (insert_chunk * spi + batch * rt.sample_batches) / 2
-            limiter = (spi, 2 * smallest if rt.limiter_tolerance is None else rt.limiter_tolerance)
-        k = rt.sample_batches
+        if ray.rate_limiter:
+            spi = rt.updates_per_step * batch  # the replay ratio in the limiter's unit: sampled transitions per inserted one
+            smallest = (insert_chunk * spi + batch * ray.sample_batches) / 2
+            limiter = (spi, 2 * smallest if ray.limiter_tolerance is None else ray.limiter_tolerance)
+        k = ray.sample_batches
         model_lead = 2**62 if limiter is None else int(limiter[1] // (batch * k)) * k
-        wanted = rt.model_warmup_updates
+        wanted = ray.model_warmup_updates
         return cls(envs_per_worker, insert_chunk, max(rt.warmup_steps, batch), limiter, model_lead,
                    min(DEFAULT_MODEL_WARMUP, model_lead) if wanted is None else wanted)
 
@@ -259,6 +298,7 @@ class RunConfig:
     task: TaskConfig = field(default_factory=TaskConfig)
     algo: AlgoConfig = field(default_factory=AlgoConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    ray: RayConfig = field(default_factory=RayConfig)
 
     def __post_init__(self) -> None:
         self._refuse_keys_that_do_not_apply()
@@ -290,18 +330,18 @@ class RunConfig:
             spi, tolerance = self.ray_plan.limiter
             try:
                 SampleToInsertRatio.check(spi, tolerance, self.ray_plan.min_replay_size, self.runtime.buffer_size,
-                                          self.ray_plan.insert_chunk, self.algo.batch_size * self.runtime.sample_batches)
+                                          self.ray_plan.insert_chunk, self.algo.batch_size * self.ray.sample_batches)
             except RateLimiterConfigError as exc:
                 raise ConfigError(str(exc)) from exc
-        gpu_learners = self.runtime.device.startswith("cuda") or self.runtime.policy_learner_gpus > 0 or self.runtime.model_learner_gpus > 0
+        gpu_learners = self.runtime.device.startswith("cuda") or self.ray.policy_learner_gpus > 0 or self.ray.model_learner_gpus > 0
         if self.algo.fp32_precision != "ieee" and gpu_learners:
             raise ConfigError(f"fp32_precision={self.algo.fp32_precision!r} is oneDNN's CPU path and does not reach learners on a GPU "
-                              f"(device={self.runtime.device!r}, policy_learner_gpus={self.runtime.policy_learner_gpus:g}, "
-                              f"model_learner_gpus={self.runtime.model_learner_gpus:g}); use 'ieee' there")
+                              f"(device={self.runtime.device!r}, policy_learner_gpus={self.ray.policy_learner_gpus:g}, "
+                              f"model_learner_gpus={self.ray.model_learner_gpus:g}); use 'ieee' there")
         if self.runtime.runtime == "ray" and self.runtime.device != "cpu":
             raise ConfigError(f"device={self.runtime.device!r} is the local runtime's; on the Ray runtime each learner runs on "
                               "the device Ray assigns it: set policy_learner_gpus / model_learner_gpus (fractions allowed)")
-        wanted = self.runtime.model_warmup_updates
+        wanted = self.ray.model_warmup_updates
         if self.runtime.runtime == "ray" and wanted is not None and wanted > self.ray_plan.model_lead:
             raise ConfigError(f"model_warmup_updates={wanted}: the rate limiter lets the model learner run at most "
                               f"{self.ray_plan.model_lead} updates ahead of the policy learner (limiter_tolerance="
@@ -320,10 +360,8 @@ class RunConfig:
                 raise ConfigError(f"models='ground-truth' needs exact models, which env={self.task.env!r} lacks; tasks with them: {', '.join(with_gt)}")
 
     def _refuse_keys_that_do_not_apply(self) -> None:
-        algo = self.algo.algo
         if self.runtime.runtime == "local":
-            defaults = RuntimeConfig()
-            changed = {k: getattr(self.runtime, k) for k in RAY_ONLY_KEYS if getattr(self.runtime, k) != getattr(defaults, k)}
+            changed = _changed(self.ray, RayConfig())
             if changed:
                 what = ", ".join(f"{k}={v!r}" for k, v in changed.items())
                 raise ConfigError(f"{what} would be ignored: {'it applies' if len(changed) == 1 else 'they apply'} to runtime: ray "
@@ -332,7 +370,14 @@ class RunConfig:
             what = ", ".join(f"{k}={v!r}" for k, v in changed.items())
             one = len(changed) == 1
             raise ConfigError(f"{what} would be ignored: {'it applies' if one else 'they apply'} to {who} only, "
-                              f"and this run is algo={algo!r} on env={self.task.env!r}; remove {'it' if one else 'them'}")
+                              f"and this run is algo={self.algo.algo!r} on env={self.task.env!r}; remove {'it' if one else 'them'}")
+
+    def section(self, name: str) -> Any:
+        """One section's object (`SECTIONS`): self.task.paint for "paint"."""
+        obj: Any = self
+        for attr in SECTION_PATH[name]:
+            obj = getattr(obj, attr)
+        return obj
 
     @functools.cached_property
     def ray_plan(self) -> RayPlan:
@@ -342,7 +387,7 @@ class RunConfig:
 
     @classmethod
     def from_flat(cls, values: dict[str, Any]) -> "RunConfig":
-        """Build from flat `key: value` pairs (any subset of the keys of the three sections)."""
+        """Build from flat `key: value` pairs (any subset of the keys of the sections)."""
         per_section: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
         values = {**_filled_termination(values), **values}
         own = _algorithm_options(values)
@@ -352,6 +397,8 @@ class RunConfig:
             if section is None and key in own:  # a key of the algorithm's own (AlgorithmSpec.options)
                 options[key] = _coerce(key, value, type(own[key]))
                 continue
+            if section is None and key in RETIRED_KEYS:
+                raise ConfigError(f"{key} is no longer a config key: {RETIRED_KEYS[key]}")
             if section is None:
                 close = OTHER_LIBRARIES_NAMES.get(str(key)) or difflib.get_close_matches(str(key), list(KEY_SECTION), n=3, cutoff=0.6)
                 hint = f" (did you mean {' or '.join(close)}?)" if close else ""
@@ -361,7 +408,9 @@ class RunConfig:
         if options:
             per_section["algo"]["options"] = tuple(options.items())
         try:
-            return cls(**{s: SECTIONS[s](**kw) for s, kw in per_section.items()})
+            built = {s: SECTIONS[s](**per_section[s]) for s in SECTIONS if s != "task"}
+            task = TaskConfig(**per_section["task"], **{name: built.pop(name) for name in TASK_SECTIONS})
+            return cls(task=task, **built)
         except ConfigError:
             raise
         except ValueError as exc:  # the sections' own validation
@@ -369,16 +418,26 @@ class RunConfig:
 
     def to_flat(self) -> dict[str, Any]:
         flat: dict[str, Any] = {}
-        for section in SECTIONS:
-            for key, value in dataclasses.asdict(getattr(self, section)).items():
-                if key != "options":
-                    flat[key] = list(value) if isinstance(value, tuple) else value
-        flat.update(self.algo.options)
+        for name in SECTIONS:
+            flat.update(self.section_flat(name))
+        return flat
+
+    def section_flat(self, name: str) -> dict[str, Any]:
+        """One section's keys and values (the algorithm's own keys with algo's)."""
+        obj = self.section(name)
+        flat = {k: getattr(obj, k) for k in section_keys(name)}
+        flat = {k: list(v) if isinstance(v, tuple) else v for k, v in flat.items()}
+        if name == "algo":
+            flat.update(self.algo.options)
         return flat
 
     def replace(self, **changes: Any) -> "RunConfig":
         return RunConfig.from_flat({**self.to_flat(), **changes})
 
+    def sections_read(self) -> list[str]:
+        """The sections this run reads: the task's own sub-section, and Ray's on the Ray runtime."""
+        unread = set(self.task.unread_sections()) | ({"ray"} if self.runtime.runtime != "ray" else set())
+        return [name for name in SECTIONS if name not in unread]
 
 def _filled_termination(values: dict[str, Any]) -> dict[str, Any]:
     """imagined_termination=learned where it is not given, the algorithm reads it with a learned
@@ -404,6 +463,12 @@ def _algorithm_options(values: dict[str, Any]) -> dict[str, Any]:
         return {}
 
 
+def _changed(section: Any, defaults: Any) -> dict[str, Any]:
+    """The keys of a section object set away from its defaults, key -> value."""
+    return {f.name: getattr(section, f.name) for f in dataclasses.fields(section)
+            if f.name not in _NESTED_FIELDS and getattr(section, f.name) != getattr(defaults, f.name)}
+
+
 def _listed(names: list[str]) -> str:
     return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
 
@@ -421,12 +486,10 @@ def _unused_settings(task: TaskConfig, algo: AlgoConfig) -> list[tuple[dict[str,
     paint_model = {k: getattr(algo, k) for k in PAINT_MODEL_KEYS if spec.reads(k) and getattr(algo, k) != getattr(defaults, k)}
     if paint_model and not (task.is_paint and algo.learned_models):
         unused.append((paint_model, f"the learned PaintGym world model ({algo.algo} with models=learned on afterstate_rl/PaintGym-v0)"))
-    task_defaults = TaskConfig()
-    for keys, applies, who in ((_PAINT_KEYS, task.is_paint, "env afterstate_rl/PaintGym-v0"),
-                               (_RECSIM_KEYS, task.is_recsim, "env afterstate_rl/RecSim-v0")):
-        changed = {k: getattr(task, k) for k in keys if getattr(task, k) != getattr(task_defaults, k)}
-        if changed and not applies:
-            unused.append((changed, who))
+    for name, settings in task.unread_sections().items():
+        changed = _changed(settings, SECTIONS[name]())
+        if changed:
+            unused.append((changed, f"env {TASK_SECTIONS[name][1]}"))
     return unused
 
 
@@ -434,13 +497,14 @@ def keys_that_do_not_apply(values: dict[str, Any]) -> list[str]:
     """The keys of flat `values` (task and algorithm keys, as `RunConfig.from_flat` takes them) that
     the run they describe would not read, which `RunConfig` refuses: e.g. `reward_in_actor=False`
     with `algo=sac`. Raises ConfigError for a value the task or algorithm section itself refuses."""
-    sections: dict[str, dict[str, Any]] = {"task": {}, "algo": {}}
+    sections: dict[str, dict[str, Any]] = {"task": {}, **{name: {} for name in TASK_SECTIONS}, "algo": {}}
     for key, value in values.items():
         section = KEY_SECTION.get(key)
         if section in sections:
             sections[section][key] = _coerce(key, value, typing.get_type_hints(SECTIONS[section])[key])
     try:
-        task, algo = TaskConfig(**sections["task"]), AlgoConfig(**sections["algo"])
+        task = TaskConfig(**sections["task"], **{name: SECTIONS[name](**sections[name]) for name in TASK_SECTIONS})
+        algo = AlgoConfig(**sections["algo"])
     except ConfigError:
         raise
     except ValueError as exc:
@@ -484,7 +548,8 @@ def read_yaml_config(path: Path) -> dict[str, Any]:
 
 
 def flatten_yaml(document: Any, source: str) -> dict[str, Any]:
-    """A YAML preset as flat keys: either flat, or nested under task/algo/runtime sections."""
+    """A YAML preset as flat keys: either flat, or nested under section names (SECTIONS: task,
+    paint, recsim, algo, runtime, ray; a task's sub-section may also sit inside `task`)."""
     if document is None:
         return {}
     if not isinstance(document, dict):
@@ -492,7 +557,7 @@ def flatten_yaml(document: Any, source: str) -> dict[str, Any]:
     flat: dict[str, Any] = {}
     for key, value in document.items():
         if key in SECTIONS and isinstance(value, dict):
-            flat.update(value)
+            flat.update(flatten_yaml(value, source))
         else:
             flat[key] = value
     return flat
@@ -504,34 +569,40 @@ def key_readers(key: str) -> str:
     if section == "algo":
         names = readers(key)
         return "every algorithm" if names == list(algorithms()) else ", ".join(names)
-    if key in _PAINT_KEYS:
-        return "env afterstate_rl/PaintGym-v0"
-    if key in _RECSIM_KEYS:
-        return "env afterstate_rl/RecSim-v0"
-    if key in RAY_ONLY_KEYS:
-        return "runtime: ray"
-    return "every run"
+    if section in TASK_SECTIONS:
+        return f"env {TASK_SECTIONS[section][1]}"
+    return "runtime: ray" if section == "ray" else "every run"
 
 
 def describe_keys(config: "RunConfig | None" = None, source: dict[str, str] | None = None) -> list[dict[str, str]]:
-    """Every config key as rows of section, key, type, default and who reads it; with `config`,
-    also its value there and (`source`: key -> where it was set) where it came from."""
+    """Every config key as rows of section, key, type, default, who reads it and what it means;
+    with `config`, also its value there and (`source`: key -> where it was set) where it came from."""
     rows = []
     own = dict(config.algo.spec.options) if config is not None else {}
+    flat = config.to_flat() if config is not None else {}
     for section, cls in SECTIONS.items():
-        hints, defaults = typing.get_type_hints(cls), cls()
-        names = [f.name for f in dataclasses.fields(cls) if f.name != "options"]
-        for key in names + (list(own) if section == "algo" else []):
+        hints, defaults, docs = typing.get_type_hints(cls), cls(), field_docs(cls)
+        for key in section_keys(section) + (list(own) if section == "algo" else []):
             default = getattr(defaults, key) if key in hints else own[key]
             kind = hints[key] if key in hints else type(own[key])
             row = {"section": section, "key": key, "type": _type_name(kind), "default": _show(default),
-                   "read by": key_readers(key) if key in hints else f"{config.algo.algo} (its own key)"}
+                   "read by": key_readers(key) if key in hints else f"{config.algo.algo} (its own key)",
+                   "meaning": docs.get(key, "")}
             if config is not None:
-                value = config.to_flat()[key]
+                value = flat[key]
                 row["value"] = _show(value)
                 row["from"] = (source or {}).get(key, "default")
             rows.append(row)
     return rows
+
+
+def key_reference_markdown() -> str:
+    """README's key reference: every key of every section, as `describe_keys` gives it."""
+    lines = ["| section | key | type | default | read by | meaning |", "|---|---|---|---|---|---|"]
+    for r in describe_keys():
+        cells = [r["section"], f"`{r['key']}`", r["type"].replace("|", "or"), f"`{r['default']}`", r["read by"], r["meaning"]]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _type_name(annotation: Any) -> str:

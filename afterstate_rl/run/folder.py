@@ -15,12 +15,10 @@ import numpy as np
 import yaml
 
 from afterstate_rl.envs import Evaluation, TaskKind, recsim, task_kind
-from afterstate_rl.learners import build
+from afterstate_rl.learners import AlgoConfig, build
 from afterstate_rl.run.checkpoint import latest_checkpoint, load_agent_state
 from afterstate_rl.run.config import (
-    KEY_SECTION,
     RAY_ONLY_KEYS,
-    SECTIONS,
     ConfigError,
     RunConfig,
     read_yaml_config,
@@ -32,10 +30,18 @@ EVAL_SEED_OFFSET = 1_000_000  # eval episodes never share seeds with training en
 
 def read_stored_flat(run_dir: Path) -> dict[str, Any]:
     """The flat keys of a run folder's config.yaml, with the keys it was written before filled in
-    as that run ran: a RecSim run from before `interest_update` had the masked update."""
+    as that run ran (a RecSim run from before `interest_update` had the masked update) and the
+    retired ones translated (`samples_per_insert`: null was updates_per_step × batch_size, 0 the
+    limiter off, a number that many sampled transitions per inserted one)."""
     flat = read_yaml_config(run_dir / "config.yaml")
     if flat.get("env") == recsim.ENV_ID and "interest_update" not in flat:
         flat["interest_update"] = "category"
+    if "samples_per_insert" in flat:
+        spi = flat.pop("samples_per_insert")
+        if spi is not None and float(spi) == 0:
+            flat["rate_limiter"] = False
+        elif spi is not None:
+            flat["updates_per_step"] = float(spi) / int(flat.get("batch_size", AlgoConfig.batch_size))
     return flat
 
 
@@ -153,8 +159,9 @@ def read_run_config(run_dir: Path) -> RunConfig:
 
 
 def write_run_config(run_dir: Path, config: RunConfig) -> None:
-    flat = config.to_flat()
-    doc = {s: {k: v for k, v in flat.items() if KEY_SECTION.get(k, "algo") == s} for s in SECTIONS}  # an algorithm's own keys: algo
+    """config.yaml: the sections the run reads (a section it does not read holds its defaults,
+    which is all it may hold), each key with its value."""
+    doc = {name: config.section_flat(name) for name in config.sections_read()}
     (run_dir / "config.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
 
 

@@ -61,7 +61,7 @@ def measure(args, flat: dict, run_dir: Path) -> dict:
     policy_rate = (runtime.env_step - steps_before) / (time.perf_counter() - start)
     result = {"tiny": args.tiny, "device": torch.cuda.get_device_name() if args.device.startswith("cuda") else "cpu",
               "algo": args.algo, "canvas": args.canvas, "num_envs": runtime.env.num_envs, "batch_size": runtime.config.algo.batch_size,
-              "strokes_per_step": runtime.config.task.strokes_per_step, "encoder": runtime.config.algo.encoder,
+              "strokes_per_step": runtime.config.task.paint.strokes_per_step, "encoder": runtime.config.algo.encoder,
               "random_env_steps_per_s": random_rate, "policy_env_steps_per_s": policy_rate, "updates_per_s": update_rate,
               "peak_gpu_memory_gib": torch.cuda.max_memory_allocated() / 2**30 if args.device.startswith("cuda") else None}
     print(json.dumps(result, indent=1))

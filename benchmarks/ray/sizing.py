@@ -102,7 +102,7 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
                                        "logged": rate_of(lambda: insert("logged", logged), len(chunk))}, n, rounds)
         logged.log.close()
         rng = np.random.default_rng(0)
-        k = rt.sample_batches
+        k = config.ray.sample_batches
         sample = interleaved_medians({"sample": rate_of(lambda: plain.buffer.sample(algo.batch_size, rng, k), k)}, n, rounds)
         results["replay"] = {"insert_s_per_transition": 1 / inserts["plain"]["median"],
                              "insert_s_per_transition_logged": 1 / inserts["logged"]["median"],
@@ -117,7 +117,7 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
         contenders = {"policy": rate_of(step)}
         if model_learner is not None:
             contenders["model"] = rate_of(lambda: model_learner.update(batch))
-        heavy = base.task.canvas_size >= 128  # ResNet-18 at 128² on one CPU thread: seconds per update
+        heavy = base.task.paint.canvas_size >= 128  # ResNet-18 at 128² on one CPU thread: seconds per update
         updates = interleaved_medians(contenders, 1 if heavy else max(1, n // 2), 2 if heavy else rounds, warmup=1)
         results["learners"] = {f"{role}_update_s": 1 / r["median"] for role, r in updates.items()}
 
@@ -135,12 +135,12 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
     finally:
         if started:
             ray.shutdown()
-    results["broadcast"] = {"actor_bytes": nbytes, "publish_s": 1 / publish["publish"]["median"], "publish_every": rt.publish_every}
+    results["broadcast"] = {"actor_bytes": nbytes, "publish_s": 1 / publish["publish"]["median"], "publish_every": config.ray.publish_every}
     results["driver"] = {"poll_s_per_actor": 1 / poll["poll"]["median"], "poll_period_s": POLL_S}
     results["env_worker"] = {"env_steps_per_s": env_rates, "lanes": lanes_of}
-    results["run"] = {"preset": PRESETS[preset], "canvas_size": config.task.canvas_size, "strokes_per_step": config.task.strokes_per_step,
+    results["run"] = {"preset": PRESETS[preset], "canvas_size": config.task.paint.canvas_size, "strokes_per_step": config.task.paint.strokes_per_step,
                       "updates_per_step": rt.updates_per_step, "batch_size": algo.batch_size, "encoder": algo.encoder,
-                      "learners_sampling": 2 if model_learner is not None else 1, "reward": config.task.reward}
+                      "learners_sampling": 2 if model_learner is not None else 1, "reward": config.task.paint.reward}
     return results
 
 

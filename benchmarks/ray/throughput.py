@@ -73,7 +73,7 @@ def pipelined(submit, per_call: int) -> Contender:
 
 def replay_rates(flat: dict, chunk_steps: int, batch: int = 256, batches: int = 8, calls: int = 200, rounds: int = 3) -> dict:
     """In-process and Ray insert/sample rates of the task's replay, chunks of real collected rows."""
-    config = RunConfig.from_flat({**flat, "runtime": "ray", "samples_per_insert": 0, "num_workers": 1, "warmup_steps": 0,
+    config = RunConfig.from_flat({**flat, "runtime": "ray", "rate_limiter": False, "num_workers": 1, "warmup_steps": 0,
                                   "batch_size": batch})
     kind = task_kind(config.task)
     collector = kind.collector(kind.make_vector(config.ray_plan.envs_per_worker, 0), 0)
@@ -116,7 +116,7 @@ def collection_rates(vector_steps: int = 300) -> dict[str, float]:
 
 def env_workers_rate(seconds: float = 8.0) -> dict:
     """2 EnvWorkers × 8 envs acting with a published actor into the replay actor, no learners."""
-    config = RunConfig.from_flat({**HALFCHEETAH, "runtime": "ray", "num_workers": 2, "samples_per_insert": 0, "warmup_steps": 0,
+    config = RunConfig.from_flat({**HALFCHEETAH, "runtime": "ray", "num_workers": 2, "rate_limiter": False, "warmup_steps": 0,
                                   "total_steps": 10**9, "buffer_size": 200_000})
     kind = task_kind(config.task)
     with tempfile.TemporaryDirectory() as tmp:
