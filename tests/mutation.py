@@ -57,21 +57,21 @@ class Target:
 
 
 TARGETS = {
-    "losses": Target("learners/losses.py", ("tests/test_losses.py", "tests/test_mbpo.py", "tests/test_learner_rules.py")),
-    "rules": Target("learners/policy_learner.py", ("tests/test_losses.py", "tests/test_learner_rules.py"),
+    "losses": Target("learners/losses.py", ("tests/learners/test_losses.py", "tests/learners/test_mbpo.py", "tests/learners/test_learner_rules.py")),
+    "rules": Target("learners/policy_learner.py", ("tests/learners/test_losses.py", "tests/learners/test_learner_rules.py"),
                     ("*SACRule*", "*DeterministicRule*", "*QValue*", "*AfterstateValue*", "*PolicyLearner*td_target*",
                      "*PolicyLearner*actor_loss*", "*PolicyLearner*_update*", "*make_rule*")),
     # Each algorithm's rule factory (its spec's `rule`): which rule, with which noise, delay and heads.
-    **{f"{a}_rule": Target(f"learners/algorithms/{a}.py", ("tests/test_losses.py", "tests/test_learner_rules.py"), (f"x_{a}_rule*",))
+    **{f"{a}_rule": Target(f"learners/algorithms/{a}.py", ("tests/learners/test_losses.py", "tests/learners/test_learner_rules.py"), (f"x_{a}_rule*",))
        for a in ("sac", "td3", "ddpg")},
-    "dqn": Target("learners/candidate_learner.py", ("tests/test_recsim.py", "tests/test_learner_rules.py"),
+    "dqn": Target("learners/candidate_learner.py", ("tests/envs/test_recsim.py", "tests/learners/test_learner_rules.py"),
                   ("*CandidateLearner*td_target*", "*CandidateLearner*predicted*", "*CandidateLearner*epsilon*",
                    "*AfterstateScorer*", "*DQNScorer*", "x_split*", "x_pairs*")),
-    "replay": Target("afterstate_rl/replay/buffer.py", ("tests/test_replay.py",),
+    "replay": Target("afterstate_rl/replay/buffer.py", ("tests/replay/test_replay.py",),
                      ("*ReplayBuffer*add*", "*ReplayBuffer*sample_rows*", "*ReplayBuffer*contents*", "*ReplayBuffer*_write*",
                       "*ReplayBuffer*load*", "*ReplayBuffer*same_contents*")),
-    "rate_limiter": Target("afterstate_rl/replay/rate_limiter.py", ("tests/test_rate_limiter.py",)),
-    "replay_log": Target("afterstate_rl/replay/log.py", ("tests/test_replay_log.py",)),
+    "rate_limiter": Target("afterstate_rl/replay/rate_limiter.py", ("tests/replay/test_rate_limiter.py",)),
+    "replay_log": Target("afterstate_rl/replay/log.py", ("tests/replay/test_replay_log.py",)),
     "report": Target("afterstate_rl/report.py", ("tests/test_report.py",),
                      ("x_read_evaluations*", "x_load_run*", "x_collect_runs*", "x__keep_one_task_per_row*",
                       "x__drop_duplicate_seeds*", "x_build_table*", "*Cell*", "*Run*final*", "x_mean_band*",

@@ -237,6 +237,15 @@ def test_roots_match_pyproject():
         assert Path(folder) == Path(ROOTS[top], *name[len(top):].split(".")[1:]), (name, folder)
 
 
+def test_tests_mirror_the_packages():
+    """tests/<name>/ holds the tests of the package afterstate_rl.<name>; the front door's (CLI,
+    sweep, report, departures) and the repository's (architecture, deploy, benchmarks) sit in tests/."""
+    packages = {name.split(".")[1] for name in LAYERS}
+    folders = {p.name for p in (ROOT / "tests").iterdir() if p.is_dir() and p.name not in ("data", "__pycache__")}
+    assert folders == packages, f"tests/ folders {sorted(folders)}; packages {sorted(packages)}"
+    assert all(list((ROOT / "tests" / f).glob("test_*.py")) for f in folders)
+
+
 def test_the_graph_is_read(repo_graph):
     """Guards the tests below against passing vacuously (a moved folder, a mapping gone wrong)."""
     modules, graph = repo_graph

@@ -13,7 +13,7 @@ from afterstate_rl.learners import ALGOS, AlgoConfig
 from afterstate_rl.learners.config import cpu_has_bf16
 
 # The DQN family runs on RecSim: test_recsim.py. MBPO's defaults are not tiny (a 7x200 ensemble, rollouts of 100K rows):
-# tests/test_mbpo.py trains mbpo and mbpo-as end to end on a cut of them.
+# tests/learners/test_mbpo.py trains mbpo and mbpo-as end to end on a cut of them.
 ACTOR_CRITICS = [a for a in ALGOS if not AlgoConfig(algo=a).discrete and not AlgoConfig(algo=a).mbpo]
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -208,13 +208,17 @@ def test_config_lists_every_key_and_what_reads_it(capsys):
     assert "target_noise" in keys and "init_alpha" not in keys and "critic_input" not in keys
 
 
-def test_readme_key_reference_is_what_afterstate_config_prints(capsys):
+def test_readme_key_reference_is_what_afterstate_config_prints():
     """README's key reference is `afterstate config --markdown`, whose meanings are the comments
     beside the section dataclasses' fields: every key has one."""
+    import subprocess
+    import sys
+
     from afterstate_rl.run.config import describe_keys
 
-    assert main(["config", "--markdown"]) == 0
-    table = capsys.readouterr().out
+    # a process of its own: an algorithm a test file registers (test_algorithm_plugin.py) is in this one's registry
+    table = subprocess.run([sys.executable, "-m", "afterstate_rl", "config", "--markdown"], capture_output=True, text=True,
+                           check=True).stdout
     assert table in (ROOT / "README.md").read_text()
     assert all(r["meaning"] for r in describe_keys()), [r["key"] for r in describe_keys() if not r["meaning"]]
     assert "| ray | `rate_limiter` | bool | `true` | runtime: ray |" in table

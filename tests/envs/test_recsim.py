@@ -314,7 +314,7 @@ def test_the_paper_preset_keeps_table_4():
     from afterstate_rl.run.config import read_yaml_config
     from pathlib import Path
 
-    config = RunConfig.from_flat(read_yaml_config(Path(__file__).parents[1] / "configs" / "recsim.yaml"))
+    config = RunConfig.from_flat(read_yaml_config(Path(__file__).parents[2] / "configs" / "recsim.yaml"))
     assert (config.runtime.total_steps, config.task.num_envs, config.algo.batch_size, config.algo.critic_lr, config.algo.gamma,
             config.runtime.buffer_size, config.algo.hidden_sizes) == (1_000_000, 16, 256, 1e-3, 0.99, 500_000, (128, 64))
 

@@ -31,8 +31,8 @@ from afterstate_rl.envs.termination import never_terminates
 from afterstate_rl.learners import AlgoConfig, Batch, build, make_model_learner, make_policy_learner
 from afterstate_rl.learners.agent_state import merge_states, split_state
 
-ROOT = Path(__file__).resolve().parents[1]
-LEGACY = Path(__file__).parent / "data" / "legacy-as-sac-pendulum"
+ROOT = Path(__file__).resolve().parents[2]
+LEGACY = Path(__file__).resolve().parents[1] / "data" / "legacy-as-sac-pendulum"
 
 
 def test_schedule_ticks_at_intervals_and_at_the_end():

@@ -254,7 +254,7 @@ def test_presets_hold_the_original_settings_or_say_they_cut_them(preset, updates
 
     from afterstate_rl.run.config import read_yaml_config
 
-    path = Path(__file__).resolve().parents[1] / preset
+    path = Path(__file__).resolve().parents[2] / preset
     config = RunConfig.from_flat(read_yaml_config(path))
     algo = config.algo
     assert (algo.algo, algo.ensemble_size, algo.elites, algo.ensemble_hidden, algo.real_ratio) == ("mbpo", 7, 5, 200, 0.05)
