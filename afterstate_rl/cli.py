@@ -232,7 +232,7 @@ def _print_plan(config: RunConfig, run_dir: Path, resume: bool, sources: dict[st
     print(f"plan: {'resume' if resume else 'train'} {label} ({algo.spec.summary}) on {config.task.env} to {rt.total_steps} env steps "
           f"in {run_dir}; runtime {rt.runtime}")
     if rt.runtime == "ray":
-        from afterstate_rl.distributed.ray_actors import actor_requests
+        from afterstate_rl.distributed.actor_table import actor_requests
 
         for name, request in actor_requests(config).items():
             print(f"  actor {name}: " + ", ".join(f"{k} {v:g}" for k, v in request.items() if v))

@@ -20,7 +20,7 @@ its `torch_threads`. With `--address` (or when a trial uses the Ray runtime, for
 instance with `jobs` CPUs is started), every trial is a plain Ray task in a placement group of its
 own: one bundle of `torch_threads` CPUs (and a GPU for device=cuda) for a local-runtime trial; for
 a Ray-runtime trial, bundle 0 for its driver and replay and one bundle per env worker and
-learner (`resources.placement_bundles` of `ray_actors.actor_requests`, the requests the Ray runtime
+learner (`resources.placement_bundles` of `actor_table.actor_requests`, the requests the Ray runtime
 makes), so a trial gets all of its actors at once or waits. Ray Tune is not used: its trial
 folders, its own checkpoint/restore and its experiment-state resume would sit beside the run
 folders and the runtimes' exact checkpoint resume, which already make a trial resumable.
@@ -44,7 +44,7 @@ from typing import Any, Callable, Sequence
 
 from afterstate_rl.run.checkpoint import CheckpointError, list_checkpoints
 from afterstate_rl.run.config import ConfigError, RunConfig, compose_preset, read_yaml_config
-from afterstate_rl.distributed.ray_actors import actor_requests, driver_node_actors
+from afterstate_rl.distributed.actor_table import actor_requests, driver_node_actors
 from afterstate_rl.distributed.resources import check_address, check_resources, placement_bundles
 from afterstate_rl.run.folder import RunLock, read_run_config
 from afterstate_rl.learners.algorithms import UnknownVariantError, variant_keys

@@ -24,8 +24,8 @@ import torch
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm  # the type of the run loop's bar
 
-from afterstate_rl.distributed.ray_actors import (ActorEntry, actor_name, actor_requests, actor_table, driver_node_actors,
-                                                  learner_state_path)
+from afterstate_rl.distributed.actor_common import learner_state_path
+from afterstate_rl.distributed.actor_table import ActorEntry, actor_name, actor_requests, actor_table, driver_node_actors
 from afterstate_rl.distributed.resources import ResourceError, check_address, check_resources, placement_bundles
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import build, configure_torch, make_policy
@@ -131,7 +131,7 @@ class RayRuntime:
 
     # ----- actors --------------------------------------------------------------------------
     def resource_requests(self) -> dict[str, dict[str, float]]:
-        """Every actor's Ray resource request, by the name errors and events use (ray_actors.actor_table)."""
+        """Every actor's Ray resource request, by the name errors and events use (actor_table.actor_table)."""
         return actor_requests(self.config)
 
     def _options(self, entry: ActorEntry, placed: Any, driver_node: str) -> dict[str, Any]:
@@ -163,7 +163,7 @@ class RayRuntime:
 
     def _start_actors(self) -> None:
         check_resources(self.resource_requests(), self.config.ray.resource_wait_s)
-        # Actors find each other by name (ray_actors.actor_name), unique to this run: a sweep runs several on one cluster.
+        # Actors find each other by name (actor_table.actor_name), unique to this run: a sweep runs several on one cluster.
         self.run_id = uuid.uuid4().hex[:12]
         self.table = actor_table(self.config, str(self.run_dir), self.run_id)
         placed = self._placement()

@@ -87,7 +87,7 @@ def placement_bundles(requests: Mapping[str, Mapping[str, float]], driver: Mappi
                       on_driver_node: Collection[str]) -> tuple[list[dict[str, float]], dict[str, int]]:
     """A placement group's bundles for one Ray-runtime run, and each actor's bundle index.
 
-    requests: actor name -> its request (ray_actors.actor_requests). Bundle 0 holds the driver's
+    requests: actor name -> its request (actor_table.actor_requests). Bundle 0 holds the driver's
     own request (`driver`) and the actors named in `on_driver_node`, which must share its node;
     every other actor with a nonzero request gets a bundle of its own; actors asking for nothing
     are placed in bundle 0. A run placed in the group this describes either gets every actor's

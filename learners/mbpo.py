@@ -19,7 +19,7 @@ model buffer) and a `PolicyLearner` (SAC or AS-SAC). `MBPOAgent` composes them i
 sharing the ensemble and the actor: the local runtime calls `after_collect(replay, env_step)`
 after each collect past the warm-up (the only place the agent sees the real replay and the env
 step) and `update(batch)` per update with a real replay batch. The Ray runtime runs each in its
-own actor (distributed.ray_actors): the model learner fits and rolls out while the policy
+own actor (distributed.learner_actors): the model learner fits and rolls out while the policy
 learner trains, which samples its imagined rows from the model learner's buffer.
 """
 

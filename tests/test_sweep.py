@@ -12,7 +12,7 @@ import pytest
 import yaml
 from afterstate_rl.run import RunConfig
 from afterstate_rl.run.config import compose_preset, read_yaml_config
-from afterstate_rl.distributed.ray_actors import actor_requests, driver_node_actors
+from afterstate_rl.distributed.actor_table import actor_requests, driver_node_actors
 from afterstate_rl.distributed.resources import placement_bundles
 from conftest import TINY
 

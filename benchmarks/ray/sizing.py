@@ -60,7 +60,8 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
     `workers` (num_envs split over them: fewer lanes each, a smaller batch per actor pass)."""
     import ray
 
-    from afterstate_rl.distributed.ray_actors import WeightStore, to_cpu
+    from afterstate_rl.distributed.actor_common import to_cpu
+    from afterstate_rl.distributed.weight_store import WeightStore
     from afterstate_rl.replay.buffer import make_replay
     from afterstate_rl.replay.log import ChunkId, LoggedReplay, ReplayLog
     from afterstate_rl.envs import task_kind

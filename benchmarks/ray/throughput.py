@@ -42,7 +42,9 @@ import ray
 import torch
 from afterstate_rl.replay import make_replay
 from afterstate_rl.run import LocalRuntime, RunConfig
-from afterstate_rl.distributed.ray_actors import EnvWorker, ReplayActor, WeightStore
+from afterstate_rl.distributed.env_worker import EnvWorker
+from afterstate_rl.distributed.replay_actor import ReplayActor
+from afterstate_rl.distributed.weight_store import WeightStore
 from afterstate_rl.distributed.ray_runtime import RayRuntime
 from afterstate_rl.envs import make_vector, task_kind
 from afterstate_rl.learners import Policy

@@ -248,7 +248,7 @@ def test_wgan_policy_learner_killed_restarts_with_its_discriminator(cluster, tmp
 
 
 def test_a_learner_state_that_cannot_be_written_stops_the_ray_run_with_a_final_checkpoint(cluster, tiny, tmp_path):
-    from afterstate_rl.distributed.ray_actors import LEARNER_STATE_DIR
+    from afterstate_rl.distributed.actor_common import LEARNER_STATE_DIR
     from afterstate_rl.distributed.ray_runtime import RayRuntime
     from afterstate_rl.run.loop import RunStoppedError
 

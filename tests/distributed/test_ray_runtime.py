@@ -119,7 +119,9 @@ def test_the_policy_learner_waits_for_the_model_warmup_and_never_outruns_the_lag
     import numpy as np
     import ray
 
-    from afterstate_rl.distributed.ray_actors import LearnerActor, ReplayActor, WeightStore
+    from afterstate_rl.distributed.learner_actors import LearnerActor
+    from afterstate_rl.distributed.replay_actor import ReplayActor
+    from afterstate_rl.distributed.weight_store import WeightStore
     from afterstate_rl.envs import Chunk, task_kind
     from afterstate_rl.learners import make_model_learner
 
@@ -177,7 +179,7 @@ def test_a_replay_actor_restarted_on_its_folder_holds_every_insert_once(ray_loca
     import numpy as np
     import ray
 
-    from afterstate_rl.distributed.ray_actors import ReplayActor
+    from afterstate_rl.distributed.replay_actor import ReplayActor
 
     config = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "rate_limiter": False, "buffer_size": 12, "num_envs": 4,
                                   "batch_size": 4, "warmup_steps": 4})

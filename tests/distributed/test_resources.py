@@ -174,8 +174,9 @@ def test_a_gpu_actor_lands_on_the_gpu_node_and_explains_missing_cuda(tmp_path):
 
 
 def test_the_actor_table_names_every_actor_its_request_and_its_node():
-    from afterstate_rl.distributed.ray_actors import (WORKER_CPUS, LearnerActor, DataModelActor, actor_name, actor_requests,
-                                                      actor_table, driver_node_actors)
+    from afterstate_rl.distributed.actor_table import actor_name, actor_requests, actor_table, driver_node_actors
+    from afterstate_rl.distributed.learner_actors import DataModelActor, LearnerActor
+    from afterstate_rl.distributed.resources import WORKER_CPUS
     from afterstate_rl.run import RunConfig
 
     config = RunConfig.from_flat({"runtime": "ray", "algo": "as-sac", "num_workers": 3, "worker_resource": "env_slot",

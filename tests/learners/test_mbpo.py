@@ -305,7 +305,7 @@ RAY_TINY = {"runtime": "ray", "num_workers": 2, "chunk_size": 32, "sample_batche
 
 @pytest.mark.parametrize("algo", ["mbpo-as", pytest.param("mbpo", marks=pytest.mark.slow)])
 def test_mbpo_through_the_ray_runtime_fits_beside_the_policy_learner_and_resumes(algo, tiny, ray_local, tmp_path, capfd):
-    from afterstate_rl.distributed.ray_actors import actor_requests
+    from afterstate_rl.distributed.actor_table import actor_requests
 
     flat = applicable({**tiny, **TINY_MBPO, **RAY_TINY, "algo": algo})
     assert "model learner" in actor_requests(RunConfig.from_flat(flat))  # MBPO's fits and rollouts: an actor of their own

@@ -63,7 +63,7 @@ def rows(n: int) -> dict:
 
 @pytest.mark.parametrize("slow_side", ["sampler", "inserter"])
 def test_replay_actor_holds_the_ratio_when_one_side_is_slow(ray_local, tmp_path, slow_side):
-    from afterstate_rl.distributed.ray_actors import ReplayActor
+    from afterstate_rl.distributed.replay_actor import ReplayActor
 
     config = RunConfig.from_flat({"runtime": "ray", "env": "Pendulum-v1", "buffer_size": 100_000, "updates_per_step": SPI / SAMPLE,
                                   "limiter_tolerance": TOLERANCE, "warmup_steps": MIN_SIZE, "batch_size": SAMPLE,

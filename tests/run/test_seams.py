@@ -145,8 +145,9 @@ def test_learners_split_and_merge_into_the_checkpoint_layout():
 
 
 def test_runtime_code_never_asks_which_task_it_runs():
-    for name in ("afterstate_rl/run/local.py", "distributed/ray_runtime.py", "distributed/ray_actors.py",
-                 "afterstate_rl/run/schedule.py", "afterstate_rl/run/folder.py", "afterstate_rl/run/loop.py"):
+    for name in ("afterstate_rl/run/local.py", "distributed/ray_runtime.py", "distributed/actor_common.py", "distributed/actor_table.py",
+                 "distributed/env_worker.py", "distributed/learner_actors.py", "distributed/replay_actor.py",
+                 "distributed/weight_store.py", "afterstate_rl/run/schedule.py", "afterstate_rl/run/folder.py", "afterstate_rl/run/loop.py"):
         text = (ROOT / name).read_text()
         found = re.findall(r"paint(?!gym-v0)|canvas|is_paint|Pendulum", text, flags=re.IGNORECASE)
         assert not found, f"{name} mentions {sorted(set(found))}"

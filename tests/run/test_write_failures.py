@@ -119,7 +119,8 @@ def test_torch_reporting_a_full_disk_becomes_an_os_error_naming_the_file(tmp_pat
 
 def test_the_weight_store_reports_a_learner_state_it_could_not_write(ray_local, tmp_path):
     import ray
-    from afterstate_rl.distributed.ray_actors import LEARNER_STATE_DIR, WeightStore
+    from afterstate_rl.distributed.actor_common import LEARNER_STATE_DIR
+    from afterstate_rl.distributed.weight_store import WeightStore
 
     (tmp_path / LEARNER_STATE_DIR).write_text("")  # a file where the folder goes
     store = WeightStore.remote(str(tmp_path))
