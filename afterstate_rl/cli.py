@@ -99,8 +99,9 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="a config key for every trial; repeatable")
     sw.add_argument("--vary", action="append", default=[], metavar="KEY=[V1,V2]",
                     help="one trial per value of KEY (a YAML list); repeatable: the product of all")
-    sw.add_argument("--out", type=Path, default=Path("runs/sweep"), help="folder of the run folders (default runs/sweep); on a cluster, "
-                                                                         "an absolute path every node shares")
+    sw.add_argument("--out", default="runs/sweep", help="folder of the run folders, or a store URI (s3://bucket/prefix, gs://...) "
+                                                       "each trial's run folder is mirrored to (default runs/sweep); on a cluster, "
+                                                       "a store URI or an absolute path every node shares")
     sw.add_argument("--jobs", type=int, help="this machine: CPUs to fill (default: all); with --address: trials at once (default: as the cluster holds)")
     sw.add_argument("--address", help="run the trials as Ray tasks on this cluster (auto, ray://host:port or host:port)")
     sw.add_argument("--dry-run", action="store_true", help="list the trials and their state, run nothing")
@@ -315,7 +316,7 @@ def _sweep(args: argparse.Namespace) -> int:
         return 0
     result = run_sweep(trials, args.out, args.jobs, args.address)
     for name, why in result.failed.items():
-        print(f"afterstate: error: run {args.out / name} failed: {why}", file=sys.stderr)
+        print(f"afterstate: error: run {str(args.out).rstrip('/')}/{name} failed: {why}", file=sys.stderr)
     if result.interrupted:
         print(f"afterstate: sweep interrupted; continue it with the same command (finished runs are skipped)", file=sys.stderr)
         return 130

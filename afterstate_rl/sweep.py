@@ -14,6 +14,12 @@ holds another config is refused) before anything starts. A trial's folder is
   removed and it starts again;
 - new: no config.yaml yet.
 
+`out` may be a store URI (s3://bucket/prefix, gs://...): each trial is then the run store
+`<out>/<name>` (`afterstate train --run-dir` of a URI: trained in a local copy under the staging
+folder, pushed at every checkpoint), its state read from the store, so a sweep continues on
+another machine or cluster, and on a cluster its trials need no shared file system. The journal
+(sweep.jsonl) and the trials' logs stay in the local copy of `out` on the machine that ran them.
+
 Executors. Without `--address`, trials of the local runtime run as child processes
 (`python -m afterstate_rl.sweep`), as many at once as `jobs` CPUs hold, each taking
 its `torch_threads`. With `--address` (or when a trial uses the Ray runtime, for which a local Ray
@@ -42,16 +48,14 @@ from itertools import product
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from afterstate_rl.run.checkpoint import CheckpointError, list_checkpoints
-from afterstate_rl.run.config import ConfigError, RunConfig, compose_preset, read_yaml_config
 from afterstate_rl.distributed.actor_table import actor_requests, driver_node_actors
 from afterstate_rl.distributed.resources import check_address, check_resources, placement_bundles
-from afterstate_rl.run.folder import RunLock, read_run_config
 from afterstate_rl.learners.algorithms import UnknownVariantError, variant_keys
+from afterstate_rl.run.checkpoint import CheckpointError, list_checkpoints
+from afterstate_rl.run.config import ConfigError, RunConfig, compose_preset, read_yaml_config
+from afterstate_rl.run.folder import RunLock, read_run_config
+from afterstate_rl.run.storage import RunStore, StorageError, is_store_uri, local_path
 
-# Named variants: the paper's names (Table 2, Table 3, appendix C.2), lower case, as `afterstate
-# report` labels them. "as-sac" is the paper's "Ours": state + afterstate input, learned models,
-# no reward in the actor (reward_in_actor defaults to true in AlgoConfig: the AR form).
 GRID_KEYS = ("algos", "envs", "seeds", "steps", "config", "set", "vary", "variants")
 # Keys a trial may change in a run folder's config without it being another run.
 _RUN_ONLY_KEYS = ("total_steps", "progress", "address")
@@ -83,7 +87,8 @@ class Trial:
     """One run of a sweep: its name (the folder's), its flat config and its state (see the module docstring)."""
 
     name: str
-    run_dir: Path
+    run_dir: Path  # the folder it trains in: its location, or a store's local copy
+    location: str  # where its run folder is: a path, or a store URI (`<out>/<name>`)
     flat: dict[str, Any]
     config: RunConfig
     state: str  # "new", "restart", "resume" or "done"
@@ -220,6 +225,27 @@ def run_state(run_dir: Path, total_steps: int) -> tuple[str, int]:
     return ("done" if step >= total_steps else "resume"), step
 
 
+def local_folder(location: str | Path) -> Path:
+    """The folder a run or a sweep at `location` is written in here: the path, or a store's local copy."""
+    return RunStore(str(location)).local if is_store_uri(location) else local_path(location)
+
+
+def trial_state(location: str | Path, total_steps: int) -> tuple[str, int]:
+    """`run_state` of a run folder at a path or in a store; a store's run has its config.yaml
+    brought into the local copy (what a resume and the same-run check read)."""
+    if not is_store_uri(location):
+        return run_state(local_path(location), total_steps)
+    store = RunStore(str(location))
+    files = store.remote_files()
+    if "config.yaml" not in files:
+        return "new", 0
+    store.fetch(["config.yaml"])
+    step = store.newest_step(files)
+    if step < 0:
+        return "restart", 0
+    return ("done" if step >= total_steps else "resume"), step
+
+
 def _variant_keys(name: str, grid: Grid) -> dict[str, Any]:
     if name in grid.variants:
         keys = grid.variants[name]
@@ -242,9 +268,9 @@ def _preset(path: Path | None, cache: dict[Path, dict[str, Any]]) -> dict[str, A
     return cache[path]
 
 
-def plan_sweep(grid: Grid, out: Path) -> list[Trial]:
-    """Every trial of `grid` under `out`, validated, with its state; ConfigError (naming the trial)
-    on the first that is wrong, before anything is written."""
+def plan_sweep(grid: Grid, out: str | Path) -> list[Trial]:
+    """Every trial of `grid` under `out` (a folder or a store URI), validated, with its state;
+    ConfigError (naming the trial) on the first that is wrong, before anything is written."""
     presets: dict[Path, dict[str, Any]] = {}
     base = _preset(grid.config, presets)
     envs = grid.envs or {str(base.get("env", RunConfig().task.env)): None}
@@ -265,11 +291,12 @@ def plan_sweep(grid: Grid, out: Path) -> list[Trial]:
         if name in seen:
             raise ConfigError(f"trial {name} appears twice in the grid (list each algorithm, env and seed once)")
         seen[name] = name
-        run_dir = out / name
-        state, step = run_state(run_dir, config.runtime.total_steps)
+        location = f"{str(out).rstrip('/')}/{name}" if is_store_uri(out) else str(local_path(out) / name)
+        run_dir = local_folder(location)
+        state, step = trial_state(location, config.runtime.total_steps)
         if state in ("resume", "done", "restart"):
             _check_same_run(run_dir, config, name)
-        trials.append(Trial(name, run_dir, config.to_flat(), config, state, step))
+        trials.append(Trial(name, run_dir, location, config.to_flat(), config, state, step))
     return trials
 
 
@@ -288,28 +315,30 @@ def _check_same_run(run_dir: Path, config: RunConfig, name: str) -> None:
 
 
 # ----- running one trial ----------------------------------------------------------------------
-def run_trial(flat: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
+def run_trial(flat: dict[str, Any], location: str | Path) -> dict[str, Any]:
     """Run (or continue) one trial in this process: skip it when done, resume it from its newest
-    checkpoint as `afterstate train --resume DIR --steps N` does, or start it (again). Returns the
-    last metrics row ({} when it was done already)."""
-    run_dir = Path(run_dir)
+    checkpoint as `afterstate train --resume DIR --steps N` does, or start it (again). `location`:
+    its run folder, or a store URI. Returns the last metrics row ({} when it was done already)."""
+    run_dir = local_folder(location)
     config = RunConfig.from_flat(flat)
-    state, _ = run_state(run_dir, config.runtime.total_steps)
+    state, _ = trial_state(location, config.runtime.total_steps)
     if state == "done":
         return {}
-    if state == "restart":
+    if state == "restart" or (state == "new" and is_store_uri(location) and (run_dir / "config.yaml").exists()):
         RunLock.acquire(run_dir)  # held by this process until its runtime takes it over and releases it
         clear_partial_run(run_dir)
+        if is_store_uri(location):
+            RunStore(str(location)).clear()
     if state == "resume":
         config = read_run_config(run_dir).replace(total_steps=config.runtime.total_steps, progress=False)
     if config.runtime.runtime == "ray":
         from afterstate_rl.distributed.ray_runtime import RayRuntime
 
-        runtime: Any = RayRuntime(config, run_dir, resume=state == "resume")
+        runtime: Any = RayRuntime(config, location, resume=state == "resume")
     else:
         from afterstate_rl.run.local import LocalRuntime
 
-        runtime = LocalRuntime(config, run_dir, resume=state == "resume")
+        runtime = LocalRuntime(config, location, resume=state == "resume")
     return runtime.run()
 
 
@@ -322,10 +351,10 @@ def clear_partial_run(run_dir: Path) -> None:
 
 
 def _trial_main(argv: Sequence[str]) -> int:
-    """`python -m afterstate_rl.sweep RUN_DIR FLAT_JSON`: one trial, as the local executor starts it."""
+    """`python -m afterstate_rl.sweep LOCATION FLAT_JSON`: one trial, as the local executor starts it."""
     from afterstate_rl.run.interrupts import RunInterrupted
 
-    run_dir, flat = Path(argv[0]), json.loads(argv[1])
+    run_dir, flat = argv[0], json.loads(argv[1])
     try:
         last = run_trial(flat, run_dir)
     except RunInterrupted as exc:
@@ -336,6 +365,9 @@ def _trial_main(argv: Sequence[str]) -> int:
     except (ConfigError, CheckpointError) as exc:
         print(f"afterstate: error: {exc}", file=sys.stderr)
         return 2
+    except StorageError as exc:
+        print(f"afterstate: error: {exc}", file=sys.stderr)
+        return 1
     print(f"run folder: {run_dir}  last eval return: {last.get('eval_return')}")
     return 0
 
@@ -410,9 +442,10 @@ def _journal(out: Path, **record: Any) -> None:
         f.write(json.dumps({"time": time.time(), **record}) + "\n")
 
 
-def run_sweep(trials: Sequence[Trial], out: Path, jobs: int | None = None, address: str | None = None,
+def run_sweep(trials: Sequence[Trial], out: str | Path, jobs: int | None = None, address: str | None = None,
               write: Callable[[str], None] = print) -> SweepResult:
     """Run every trial that is not done (see the module docstring for where and how)."""
+    out = local_folder(out)  # the journal and the logs: here
     todo = [t for t in trials if t.state != "done"]
     skipped = [t.name for t in trials if t.state == "done"]
     if address is None and all(t.config.runtime.runtime == "local" for t in todo):
@@ -450,7 +483,7 @@ def _run_local(trials: Sequence[Trial], todo: list[Trial], skipped: list[str], o
                 t = pending.pop(0)
                 log = open(logs / f"{t.name}.log", "a")
                 env = {**os.environ, "OMP_NUM_THREADS": str(t.config.runtime.torch_threads)}
-                proc = subprocess.Popen([sys.executable, "-m", "afterstate_rl.sweep", str(t.run_dir), json.dumps(t.flat)],
+                proc = subprocess.Popen([sys.executable, "-m", "afterstate_rl.sweep", t.location, json.dumps(t.flat)],
                                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
                 running[t.name] = (proc, t, log)
                 running_names.add(t.name)
@@ -518,7 +551,8 @@ def _run_ray(trials: Sequence[Trial], todo: list[Trial], skipped: list[str], out
                 cpus = DRIVER_CPUS if t.config.runtime.runtime == "ray" else bundles[0].get("CPU", 0.0)
                 gpus = 0.0 if t.config.runtime.runtime == "ray" else bundles[0].get("GPU", 0.0)
                 ref = remote_trial.options(scheduling_strategy=strategy, num_cpus=cpus, num_gpus=gpus,
-                                           name=f"afterstate-sweep-{t.name}").remote(t.flat, str(t.run_dir.resolve()))
+                                           name=f"afterstate-sweep-{t.name}").remote(
+                                               t.flat, t.location if is_store_uri(t.location) else str(t.run_dir.resolve()))
                 inflight[ref] = (t, group)
             for ref, (t, group) in inflight.items():
                 if t.name not in running_names:

@@ -147,8 +147,16 @@ class RunStore:
         if must_hold_run and "config.yaml" not in files and not (self.local / "config.yaml").is_file():
             raise StorageError(f"run store {self.uri} holds no run (no config.yaml there)")
 
+    def clear(self) -> None:
+        """Remove every file of the run from the store (a run killed before its first checkpoint:
+        nothing there can be resumed, and it starts again)."""
+        for name in self.remote_files():
+            self._retry(f"removing {name}", lambda name=name: self.fs.delete_file(f"{self.root}/{name}"))
+        self.pushed.clear()
+
     @staticmethod
-    def _newest_step(names: Any) -> int:
+    def newest_step(names: Any) -> int:
+        """The newest whole checkpoint's env step among run-relative file names (-1: none)."""
         steps = [int(p.split("/")[1].removeprefix("step_")) for p in names
                  if p.startswith("checkpoints/step_") and p.endswith("/state.pt")]
         return max(steps, default=-1)
@@ -159,7 +167,7 @@ class RunStore:
         remote = self.remote_files()
         local_files = {str(p.relative_to(self.local)): p.stat().st_size for p in self.local.rglob("*") if p.is_file()} \
             if self.local.is_dir() else {}
-        if local_files and self._newest_step(local_files) > self._newest_step(remote):
+        if local_files and self.newest_step(local_files) > self.newest_step(remote):
             print(f"afterstate: note: the local copy {self.local} is at a newer checkpoint than {self.uri}; continuing from it "
                   "(it is pushed to the store from now on)")
             return self.local

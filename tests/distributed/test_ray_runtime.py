@@ -225,5 +225,5 @@ def test_without_an_address_both_commands_start_a_local_instance_of_their_own(ti
     with pytest.raises(_Started):
         RayRuntime(config, tmp_path / "run").run()
     with pytest.raises(_Started):
-        run_sweep([Trial("t", tmp_path / "trial", config.to_flat(), config, "new", 0)], tmp_path, jobs=1)
+        run_sweep([Trial("t", tmp_path / "trial", str(tmp_path / "trial"), config.to_flat(), config, "new", 0)], tmp_path, jobs=1)
     assert [c["address"] for c in calls] == ["local", "local"] and calls[1]["num_cpus"] == 1

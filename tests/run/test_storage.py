@@ -204,3 +204,35 @@ def test_a_report_reads_the_runs_a_store_holds(s3, tiny, tmp_path, monkeypatch):
     assert "sac-s1/config.yaml" in names and "sac-s1/metrics.parquet" in names and not any("checkpoints" in n for n in names)
     assert main(["report", "s3://runs-report/nothing-here", "--out", str(tmp_path / "none")]) == 2  # no run there: one line
 
+
+
+def test_a_sweep_to_s3_continues_from_the_store_on_another_machine(s3, tiny, tmp_path, monkeypatch, capsys):
+    _use(monkeypatch, s3, tmp_path / "machine-a")
+    fs = _bucket(s3, "sweeps")
+    out = "s3://sweeps/pendulum"
+    keys = {k: v for k, v in _config(tiny).items() if k not in ("algo", "env", "total_steps")}
+    sweep = ["sweep", "--algo", "sac", "--env", "Pendulum-v1", "--seeds", "2", "--out", out, "--jobs", "2", *as_sets(keys)]
+    assert main([*sweep, "--steps", "120"]) == 0
+    for seed in (0, 1):
+        assert {"config.yaml", "metrics.parquet", "checkpoints/step_000000000120/state.pt"} <= _files(fs, f"sweeps/pendulum/sac-Pendulum-v1-s{seed}")
+    assert (tmp_path / "machine-a" / "s3" / "sweeps" / "pendulum" / "sweep.jsonl").is_file()  # the journal: where the sweep ran
+
+    # Machine B has none of A's files: the states come from the store, and the runs continue from it.
+    _use(monkeypatch, s3, tmp_path / "machine-b")
+    capsys.readouterr()
+    assert main([*sweep, "--steps", "120", "--dry-run"]) == 0
+    assert "2 runs: 2 done (skipped), 0 to resume, 0 to start" in capsys.readouterr().out
+    fs.delete_dir_contents("sweeps/pendulum/sac-Pendulum-v1-s1/checkpoints")  # as a run killed before its first checkpoint
+    assert main([*sweep, "--steps", "240", "--dry-run"]) == 0
+    listing = capsys.readouterr().out
+    assert "sac-Pendulum-v1-s0: resume at step 120 of 240" in listing and "sac-Pendulum-v1-s1: restart of 240" in listing
+    assert main([*sweep, "--steps", "240"]) == 0
+    stored = {seed: _files(fs, f"sweeps/pendulum/sac-Pendulum-v1-s{seed}") for seed in (0, 1)}
+    assert "checkpoints/step_000000000240/state.pt" in stored[0] and "checkpoints/step_000000000240/state.pt" in stored[1]
+    assert "checkpoints/step_000000000120/state.pt" in stored[0]  # resumed: its first half is still there
+    assert "checkpoints/step_000000000120/state.pt" in stored[1]  # started again: it has both checkpoints of its own
+    with fs.open_input_file("sweeps/pendulum/sac-Pendulum-v1-s0/metrics.parquet") as f:
+        import pyarrow.parquet as pq
+
+        steps = pq.read_table(f).column("env_step").to_pylist()
+    assert steps[0] <= 120 < steps[-1] == 240  # one run's metrics, continued
