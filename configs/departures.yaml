@@ -51,7 +51,7 @@ departures:
 
   - id: delta-state-dynamics
     paper: "D.2: the dynamics model is an autoencoder that reconstructs the next state s₁ (decoder output = state size), MSE"
-    here: "the same encoder-decoder predicts the normalised change Δs = s₁ − s from normalised inputs (running statistics); dynamics_target selects s₁ for the actor-critics, AS-DQN's candidate model predicts Δs only"
+    here: "the same encoder-decoder predicts the normalised change Δs = s₁ − s from normalised inputs (running statistics); dynamics_target selects s₁ for the actor-critics and for AS-DQN's candidate model (its user part)"
     why: "a residual target is the usual choice for MLP dynamics models (PETS, MBPO) and keeps small steps learnable"
     key: dynamics_target
     value: delta

@@ -64,10 +64,11 @@ class CandidateWorldModel(nn.Module):
     rows as the ModelLearner gives them and keeps only the user part of s and s₁ (the next
     candidates are drawn independently of the action: nothing to predict)."""
 
-    def __init__(self, user_dim: int, item_dim: int, candidates: tuple[int, int], hidden: int, latent: int) -> None:
+    def __init__(self, user_dim: int, item_dim: int, candidates: tuple[int, int], hidden: int, latent: int,
+                 target: str = "delta") -> None:
         super().__init__()
         self.candidates = candidates
-        self.core = WorldModel(user_dim, item_dim, hidden, latent)
+        self.core = WorldModel(user_dim, item_dim, hidden, latent, target=target)  # target: Δu or u₁ itself (D.2's form)
 
     def step(self, user: torch.Tensor, item: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.core.step(user, item)
@@ -175,7 +176,7 @@ def make_candidate_policy(config: AlgoConfig, obs_shape: tuple[int, ...], task: 
 
 def make_candidate_model(config: AlgoConfig, obs_shape: tuple[int, ...], task: TaskSpec) -> CandidateWorldModel:
     user_dim, k, d = candidate_layout(obs_shape, task)
-    return CandidateWorldModel(user_dim, d, (k, d), config.model_hidden, config.model_latent)
+    return CandidateWorldModel(user_dim, d, (k, d), config.model_hidden, config.model_latent, config.dynamics_target)
 
 
 class CandidateLearner:

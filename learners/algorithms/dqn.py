@@ -4,15 +4,18 @@ tasks (RecSim): no actor, ε-greedy over the candidates' scores. The learner is
 
 from __future__ import annotations
 
-from afterstate_rl.learners.algorithms.spec import AFTERSTATE_KEYS, DQN_KEYS, WORLD_MODEL_KEYS, AlgorithmSpec, Settings
+from afterstate_rl.learners.algorithms.spec import (AFTERSTATE_KEYS, DQN_KEYS, MLP_WORLD_MODEL_KEYS, WORLD_MODEL_KEYS, AlgorithmSpec,
+                                                    Settings)
 
 
 def dqn_label(spec: AlgorithmSpec, settings: Settings, env: str) -> str:
-    """DQN, AS-DQN (V(f_trans(s, a))), AS-DQN-Latent (V(z)), ..., then -Double for Double DQN's bootstrap."""
+    """DQN, AS-DQN (V(f_trans(s, a))), AS-DQN-Latent (V(z)), ..., -NextState for a model that
+    predicts u₁ itself (D.2's form), then -Double for Double DQN's bootstrap."""
     parts = [spec.name.upper()]
     if spec.afterstate:
         suffix = {"afterstate": None, "latent": "Latent", "state-afterstate": "StateInput", "state-latent": "StateLatent"}[settings("critic_input")]
         parts += [suffix] if suffix else []
+        parts += ["NextState"] if settings("dynamics_target") == "next_state" else []
     if settings("double_q"):
         parts.append("Double")
     return "-".join(parts)
@@ -20,6 +23,6 @@ def dqn_label(spec: AlgorithmSpec, settings: Settings, env: str) -> str:
 
 DQN = AlgorithmSpec("dqn", "dqn", "DQN over (state, candidate) pairs", DQN_KEYS, dqn_label, discrete=True)
 AS_DQN = AlgorithmSpec("as-dqn", "dqn", "AS-DQN: f_rew(s, a) + γ·V(f_trans(s, a)) over the candidates (appendix C.2)",
-                       (*DQN_KEYS, *AFTERSTATE_KEYS, *WORLD_MODEL_KEYS), dqn_label, afterstate=True, discrete=True,
+                       (*DQN_KEYS, *AFTERSTATE_KEYS, *WORLD_MODEL_KEYS, *MLP_WORLD_MODEL_KEYS), dqn_label, afterstate=True, discrete=True,
                        variants={"as-dqn": {"critic_input": "afterstate"}, "as-dqn-latent": {"critic_input": "latent"}})
 SPECS = (DQN, AS_DQN)

@@ -32,7 +32,7 @@ TD3_KEYS = ("target_noise", "target_noise_clip", "policy_delay")
 AFTERSTATE_KEYS = ("critic_input",)  # what V sees
 AFTERSTATE_ACTOR_KEYS = ("reward_in_actor", "imagined_termination")  # an afterstate actor's objective
 WORLD_MODEL_KEYS = ("models", "model_hidden", "model_latent", "model_lr")  # f_trans and f_rew, learned or ground truth
-MLP_WORLD_MODEL_KEYS = ("dynamics_target",)  # the state-vector actor-critics' WorldModel (AS-DQN's candidate model has its own)
+MLP_WORLD_MODEL_KEYS = ("dynamics_target",)  # the MLP WorldModel's target: the state-vector actor-critics' and AS-DQN's (its user part)
 # PaintGym's cVAE: read only on PaintGym with learned models (afterstate_rl.run.config checks the task).
 PAINT_MODEL_KEYS = ("model_maps", "model_objective", "reward_model")
 DQN_KEYS = ("epsilon_start", "epsilon_final", "epsilon_decay_updates", "double_q")

@@ -258,6 +258,33 @@ def test_as_dqn_target_is_eq2_with_the_greedy_afterstate_action(critic_input):
     assert {"critic_loss", "q_std", "reward_loss", "dynamics_loss", "epsilon"} <= set(metrics)
 
 
+@pytest.mark.parametrize("target", ["delta", "next_state"])
+def test_as_dqn_model_predicts_the_next_user_in_the_form_dynamics_target_names(target):
+    """next_state (D.2's form): the decoder's output is the normalised u₁ itself, not Δu; the
+    model step still returns u₁, and the report labels the run AS-DQN-NextState."""
+    from afterstate_rl.learners.algorithms import algorithm_spec
+
+    torch.manual_seed(0)
+    _, config, agent, batch = _agent("as-dqn", critic_input="afterstate", dynamics_target=target)
+    core = agent.model_learner.model.core
+    assert core.target == target
+    for _ in range(300):
+        agent.model_learner.update(batch)
+    user, next_user = split(batch.obs, (10, 10))[0], split(batch.next_obs, (10, 10))[0]
+    with torch.no_grad():
+        predicted, _ = core.step(user, batch.action)
+        raw = core.dynamics(core._inputs(user, batch.action))
+    error = (predicted - next_user).abs().mean()
+    assert error < 0.25 * (next_user - next_user.mean(0)).abs().mean()  # either form predicts u₁ once fitted
+    as_next = core.obs_norm.normalize(next_user)
+    as_delta = core.delta_norm.normalize(next_user - user)
+    fitted, other = (as_next, as_delta) if target == "next_state" else (as_delta, as_next)
+    assert (raw - fitted).abs().mean() < 0.5 * (raw - other).abs().mean()  # the decoder's output is the named form
+    spec = algorithm_spec("as-dqn")
+    settings = {"critic_input": "afterstate", "dynamics_target": target, "double_q": False}.__getitem__
+    assert spec.label(spec, settings, ENV) == ("AS-DQN-NextState" if target == "next_state" else "AS-DQN")
+
+
 def test_epsilon_greedy_acting_and_its_schedule_travel_with_the_weights():
     torch.manual_seed(0)
     kind, config, agent, batch = _agent("as-dqn", critic_input="afterstate", epsilon_start=1.0, epsilon_final=0.1,
@@ -320,7 +347,8 @@ def test_the_paper_preset_keeps_table_4():
 
 
 # ----- runs --------------------------------------------------------------------------------
-@pytest.mark.parametrize("algo, extra", [("dqn", {}), ("as-dqn", {"critic_input": "latent", "model_hidden": 32})])
+@pytest.mark.parametrize("algo, extra", [("dqn", {}), ("as-dqn", {"critic_input": "latent", "model_hidden": 32}),
+                                         ("as-dqn", {"dynamics_target": "next_state", "model_hidden": 32})])
 def test_a_recsim_run_trains_logs_fig7_metrics_and_resumes_exactly(algo, extra, tmp_path):
     flat = {**RECSIM_TINY, **extra}
     whole, split_run = tmp_path / "whole", tmp_path / "split"
