@@ -117,11 +117,12 @@ departures:
 
   - id: recsim-time-limit-bootstrap
     paper: "C.1: 20-step episodes (Table 4); how their end is treated is not said"
-    here: "the 20-step end is a time-limit truncation and is bootstrapped through (the state holds no clock)"
+    here: "the 20-step end is a time-limit truncation and is bootstrapped through (the state holds no clock); episode_end terminate makes it a terminal step"
     why: "the usual treatment of a time limit that the state does not show"
-    key: null
-    value: null
+    key: episode_end
+    value: truncate
     paper_value: null
+    fills_in: true
     applies: {env: [afterstate_rl/RecSim-v0]}
     measured: "not measured"
 

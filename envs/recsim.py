@@ -18,7 +18,9 @@ Model (n item categories; defaults in `RecSimParams`):
       clipped to [−1, 1]. `interest_update`: "whole" moves all of e_u, as C.1 writes it;
       "category" only the clicked item's category c (e_u,c), as RecSim's interest evolution
       masks the update by the document's topic;
-  - 20 steps per episode (Table 4), ended by a time limit (truncation: the state holds no clock).
+  - 20 steps per episode (Table 4), ended by a time limit (`episode_end`: "truncate", the default,
+      as the state holds no clock, so learners bootstrap through it; "terminate", a terminal
+      step, nothing after it valued, a reading of C.1 that the paper does not rule out).
 
 Observation (flat float32, `observation_size(n, K)` = n + K·n): [e_u (n), e_1 … e_K (K·n)], the
 user then the K candidates' representations row by row; `split_observation` undoes it.
@@ -39,6 +41,7 @@ import numpy as np
 ENV_ID = "afterstate_rl/RecSim-v0"
 EPISODE_STEPS = 20
 INTEREST_UPDATES = ("whole", "category")
+EPISODE_ENDS = ("truncate", "terminate")
 
 
 @dataclass(frozen=True)
@@ -52,6 +55,7 @@ class RecSimParams:
     interest_step: float = 0.1  # y ∈ [0, 1], how far one click moves the interest
     item_spread: float = 0.1  # standard deviation of the items around their category's centre
     interest_update: str = "whole"  # whole (C.1: a click moves every category of e_u) or category (the clicked one's, RecSim's mask)
+    episode_end: str = "truncate"  # the 20th step: truncate (a time limit, bootstrapped through) or terminate (nothing after it valued)
 
     def __post_init__(self) -> None:
         if self.categories < 1:
@@ -67,6 +71,8 @@ class RecSimParams:
             raise ValueError(f"item_spread must be >= 0, got {self.item_spread}")
         if self.interest_update not in INTEREST_UPDATES:
             raise ValueError(f"interest_update={self.interest_update!r} is not one of {', '.join(INTEREST_UPDATES)}")
+        if self.episode_end not in EPISODE_ENDS:
+            raise ValueError(f"episode_end={self.episode_end!r} is not one of {', '.join(EPISODE_ENDS)}")
 
     @property
     def observation_size(self) -> int:
@@ -193,14 +199,14 @@ class RecSimVectorEnv(gym.vector.VectorEnv):
             raise InvalidRecommendationError(f"action {int(index[lane])} of env {lane} is outside the candidate set: allowed are 0..{k - 1}")
         reward = self._respond(self.offered[np.arange(self.num_envs), index])
         self.elapsed += 1
-        truncated = self.elapsed >= EPISODE_STEPS
-        terminated = np.zeros(self.num_envs, bool)
+        ended = self.elapsed >= EPISODE_STEPS
+        terminated, truncated = (ended, np.zeros_like(ended)) if self.params.episode_end == "terminate" else (np.zeros_like(ended), ended)
         self._offer(np.arange(self.num_envs))
         obs = self.observation()
         info: dict[str, Any] = {}
-        if truncated.any():
-            info["final_obs"], info["_final_obs"] = obs.copy(), truncated.copy()
-            lanes = np.flatnonzero(truncated)
+        if ended.any():
+            info["final_obs"], info["_final_obs"] = obs.copy(), ended.copy()
+            lanes = np.flatnonzero(ended)
             self._new_users(lanes)
             self._offer(lanes)
             obs = self.observation()
@@ -236,7 +242,7 @@ class RecSimEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
         obs, reward, terminated, truncated, info = self._users.step(np.asarray([action]))
-        if truncated[0]:  # the episode ends here: return its last observation, not the next user's
+        if terminated[0] or truncated[0]:  # the episode ends here: return its last observation, not the next user's
             obs = info["final_obs"]
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), {}
 

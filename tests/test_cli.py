@@ -51,7 +51,7 @@ def test_preset_and_overrides(tmp_path, tiny):
         (["--env", "HalfCheetah-v9"], "unknown task 'HalfCheetah-v9' (did you mean HalfCheetah-v5"),
         (["--env", "afterstate_rl/PaintGym-v0", "--algo", "as-ddpg", "--set", "dynamics_target=next_state"],
          "dynamics_target='next_state' is the state-vector world model's"),
-        (["--algo", "sac", "--set", "dynamics_target=next_state"], "dynamics_target='next_state' would be ignored: it applies to as-sac, as-td3 and as-ddpg only"),
+        (["--algo", "sac", "--set", "dynamics_target=next_state"], "dynamics_target='next_state' would be ignored: it applies to as-sac, as-td3, as-ddpg and as-dqn only"),
         (["--set", "batch_sz=64"], "unknown config key 'batch_sz' (did you mean batch_size"),
         (["--set", "learning_rate=3e-4"], "unknown config key 'learning_rate' (did you mean actor_lr or critic_lr or model_lr?)"),
         (["--set", "learning_starts=100"], "unknown config key 'learning_starts' (did you mean warmup_steps?)"),

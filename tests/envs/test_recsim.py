@@ -391,3 +391,21 @@ def test_dqn_and_as_dqn_through_the_ray_runtime(ray_local, tmp_path):
         assert rows[-1]["env_step"] >= 1600 and rows[-1]["eval_return"] is not None
         assert any(r.get("q_std") is not None for r in rows)
         assert main(["eval", str(run), "--episodes", "4"]) == 0
+
+
+@pytest.mark.parametrize("episode_end", ["truncate", "terminate"])
+def test_the_twentieth_step_ends_the_episode_as_episode_end_says(episode_end):
+    """truncate: a time limit (bootstrapped through); terminate: a terminal step. Either way the
+    last observation is in final_obs and a new user follows; the collector stores the flag."""
+    params = RecSimParams(catalogue_size=100, episode_end=episode_end)
+    env = recsim.RecSimVectorEnv(3, params)
+    env.reset(seed=0)
+    for step in range(1, recsim.EPISODE_STEPS + 1):
+        obs, _, terminated, truncated, info = env.step(np.zeros(3, np.int64))
+        ended = step == recsim.EPISODE_STEPS
+        assert terminated.tolist() == [ended and episode_end == "terminate"] * 3
+        assert truncated.tolist() == [ended and episode_end == "truncate"] * 3
+    assert not np.array_equal(info["final_obs"], obs)  # the next user, not the last observation
+    kind = task_kind(TaskConfig(env=ENV, recsim=params), seed=0)
+    rows = kind.collector(kind.make_vector(2, 0), 0).collect(None, recsim.EPISODE_STEPS).rows
+    assert rows["terminated"].reshape(-1, 2)[:, 0].tolist() == [0.0] * 19 + [float(episode_end == "terminate")]
