@@ -16,10 +16,11 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from afterstate_rl.learners.config import ENCODERS
 from afterstate_rl.learners.layers import mlp
 
 FEATURES = 256
+
+ENCODERS = ("small", "resnet18")  # conv encoders for image observations (the config's `encoder`)
 
 
 class _AddOverBatch(torch.autograd.Function):

@@ -34,7 +34,7 @@ import torch
 from afterstate_rl.envs import TaskSpec
 from afterstate_rl.learners.agent_state import MBPO_MODEL_PARTS, merge_states, split_state
 from afterstate_rl.learners.batch import FIELDS, Batch, mixed_batch
-from afterstate_rl.learners.config import AlgoConfig
+from afterstate_rl.learners.algorithms.spec import AlgoConfig  # the config's type; its module imports the algorithms, which import this
 from afterstate_rl.learners.mbpo_model import EnsembleLearner, GaussianEnsemble
 from afterstate_rl.learners.networks import GaussianActor
 from afterstate_rl.learners.policy_learner import Metrics, Policy, PolicyLearner

@@ -21,7 +21,7 @@ from torch import nn
 from afterstate_rl.envs import TaskSpec
 from afterstate_rl.learners import losses
 from afterstate_rl.learners.batch import Batch
-from afterstate_rl.learners.config import AlgoConfig
+from afterstate_rl.learners.algorithms.spec import AlgoConfig  # the config's type; its module imports the algorithms, which import this
 from afterstate_rl.learners.networks import DeterministicActor, GaussianActor, ObsShape, make_critic
 from afterstate_rl.learners.optim import adam, evaluating, fp32_precision, frozen, mode_matters, polyak
 

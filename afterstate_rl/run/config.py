@@ -23,7 +23,7 @@ from typing import Any
 
 import yaml
 
-from afterstate_rl.envs import TASK_SECTIONS, TASKS, PaintConfig, RecSimParams, TaskConfig, task_spec
+from afterstate_rl.envs import TASK_SECTIONS, TASKS, TaskConfig, task_spec
 from afterstate_rl.learners import AlgoConfig
 from afterstate_rl.learners.algorithms import (
     UnknownVariantError,
@@ -31,7 +31,7 @@ from afterstate_rl.learners.algorithms import (
     algorithms,
     readers,
 )
-from afterstate_rl.learners.algorithms.spec import PAINT_MODEL_KEYS
+from afterstate_rl.learners.algorithms.afterstate import PAINT_MODEL_KEYS
 from afterstate_rl.replay.rate_limiter import (
     RateLimiterConfigError,
     SampleToInsertRatio,
@@ -172,20 +172,22 @@ RAY_ONLY_KEYS = tuple(k for k, s in KEY_SECTION.items() if s == "ray")
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """What each field of a section's dataclass means: the comment beside it in the class's source,
-    or the comment lines just above it. The one place a key is explained: `afterstate config`
-    and README's key reference read it from there."""
-    source = textwrap.dedent(inspect.getsource(cls))
-    lines = source.splitlines()
-    comments = {tok.start[0]: tok.string.lstrip("#").strip()
-                for tok in tokenize.generate_tokens(io.StringIO(source).readline) if tok.type == tokenize.COMMENT}
-    docs = {}
-    for node in ast.parse(source).body[0].body:
-        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
-            line, above = node.lineno, []
-            while line - 1 - len(above) in comments and lines[line - 2 - len(above)].lstrip().startswith("#"):
-                above.insert(0, comments[line - 1 - len(above)])
-            docs[node.target.id] = comments.get(line) or " ".join(above)
+    """What each field of a section's dataclass means: the comment beside it in the source of the
+    class that declares it (the class or a base: AlgoConfig's key sections), or the comment lines
+    just above it. The one place a key is explained: `afterstate config` and README's key
+    reference read it from there."""
+    docs: dict[str, str] = {}
+    for declaring in reversed([c for c in cls.__mro__ if dataclasses.is_dataclass(c)]):
+        source = textwrap.dedent(inspect.getsource(declaring))
+        lines = source.splitlines()
+        comments = {tok.start[0]: tok.string.lstrip("#").strip()
+                    for tok in tokenize.generate_tokens(io.StringIO(source).readline) if tok.type == tokenize.COMMENT}
+        for node in ast.parse(source).body[0].body:
+            if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+                line, above = node.lineno, []
+                while line - 1 - len(above) in comments and lines[line - 2 - len(above)].lstrip().startswith("#"):
+                    above.insert(0, comments[line - 1 - len(above)])
+                docs[node.target.id] = comments.get(line) or " ".join(above)
     return docs
 
 

@@ -4,8 +4,31 @@ tasks (RecSim): no actor, ε-greedy over the candidates' scores. The learner is
 
 from __future__ import annotations
 
-from afterstate_rl.learners.algorithms.spec import (AFTERSTATE_KEYS, DQN_KEYS, MLP_WORLD_MODEL_KEYS, WORLD_MODEL_KEYS, AlgorithmSpec,
-                                                    Settings)
+from dataclasses import dataclass
+
+from afterstate_rl.learners.algorithms.afterstate import AFTERSTATE_KEYS, MLP_WORLD_MODEL_KEYS, WORLD_MODEL_KEYS
+from afterstate_rl.learners.algorithms.spec import AlgorithmSpec, Settings, key_names
+
+
+@dataclass(frozen=True)
+class DQNKeys:
+    """The DQN family's exploration and bootstrap (dqn, as-dqn): ε-greedy over the candidates, ε
+    decaying linearly with updates."""
+
+    epsilon_start: float = 1.0  # DQN family: ε at the first update
+    epsilon_final: float = 0.05  # DQN family: ε after the decay
+    epsilon_decay_updates: int = 5_000  # DQN family: updates over which ε decays linearly
+    double_q: bool = False  # DQN family: Double DQN's bootstrap (argmax by the online network, value by the target)
+
+    def check(self) -> None:
+        for name in ("epsilon_start", "epsilon_final"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.epsilon_decay_updates < 1:
+            raise ValueError(f"epsilon_decay_updates must be >= 1, got {self.epsilon_decay_updates}")
+
+
+DQN_KEYS = key_names(DQNKeys)
 
 
 def dqn_label(spec: AlgorithmSpec, settings: Settings, env: str) -> str:

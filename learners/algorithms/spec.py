@@ -11,7 +11,7 @@ the keys it does not read and labelled in reports without another file changing.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any, Callable, Mapping, Protocol, runtime_checkable
 
 from afterstate_rl.envs.paint import ENV_ID as PAINT_ENV_ID
@@ -22,22 +22,41 @@ if TYPE_CHECKING:
 
     from afterstate_rl.learners.batch import Batch
 
-# Algorithm keys every algorithm reads; never refused.
+# Algorithm keys every algorithm reads (declared in learners.config.AlgoConfig); never refused.
 COMMON_KEYS = ("algo", "gamma", "tau", "batch_size", "critic_lr", "hidden_sizes", "encoder")
-# Groups of the other keys, named for what reads them (a spec's `keys` is a sum of these).
-ACTOR_KEYS = ("actor_lr", "fp32_precision")  # an actor network and its learners' matmul precision
-SAC_KEYS = ("init_alpha", "alpha_lr", "target_entropy")  # the temperature
-DETERMINISTIC_KEYS = ("exploration_noise", "action_penalty")  # μ(s) + noise, the pre-tanh penalty
-TD3_KEYS = ("target_noise", "target_noise_clip", "policy_delay")
-AFTERSTATE_KEYS = ("critic_input",)  # what V sees
-AFTERSTATE_ACTOR_KEYS = ("reward_in_actor", "imagined_termination")  # an afterstate actor's objective
-WORLD_MODEL_KEYS = ("models", "model_hidden", "model_latent", "model_lr")  # f_trans and f_rew, learned or ground truth
-MLP_WORLD_MODEL_KEYS = ("dynamics_target",)  # the MLP WorldModel's target: the state-vector actor-critics' and AS-DQN's (its user part)
-# PaintGym's cVAE: read only on PaintGym with learned models (afterstate_rl.run.config checks the task).
-PAINT_MODEL_KEYS = ("model_maps", "model_objective", "reward_model")
-DQN_KEYS = ("epsilon_start", "epsilon_final", "epsilon_decay_updates", "double_q")
-MBPO_KEYS = ("model_lr", "ensemble_size", "elites", "ensemble_hidden", "model_train_every", "model_max_epochs",
-             "rollout_batch_size", "rollout_schedule", "epoch_length", "model_retain_epochs", "real_ratio")
+FP32_PRECISIONS = ("ieee", "bf16", "autocast-bf16")  # torch's names (torch.backends.mkldnn.matmul.fp32_precision), and autocast
+
+
+def key_names(*sections: type) -> tuple[str, ...]:
+    """The keys a key section (a dataclass of an algorithm family's keys) declares, in order."""
+    return tuple(f.name for section in sections for f in fields(section))
+
+
+def check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name}={value!r} is not one of {', '.join(allowed)}")
+
+
+@dataclass(frozen=True)
+class ActorKeys:
+    """The keys of an actor network and its learners (the actor-critics: SAC, TD3, DDPG, MBPO)."""
+
+    actor_lr: float = 1e-3  # Adam learning rate of the actor
+    # How the policy and model learners' float32 matmuls and convolutions compute: "ieee" exactly,
+    # or "bf16" (CPU only: oneDNN rounds their inputs to bfloat16 and accumulates in float32, on AMX /
+    # AVX512-BF16; the CPU counterpart of a GPU's TF32). Weights, optimizer state and every other op
+    # stay float32. "autocast-bf16" (CPU only, the same instructions): torch.autocast, whose matmul
+    # and convolution outputs and the activations between them are bfloat16 (learners.optim).
+    # MBPO's ensemble fits and rollouts and the DQN family compute in ieee.
+    fp32_precision: str = "ieee"  # the learners' float32 matmuls: ieee (exact), bf16 or autocast-bf16 (CPUs with AMX / AVX512-BF16)
+
+    def check(self) -> None:
+        check_choice("fp32_precision", self.fp32_precision, FP32_PRECISIONS)
+        if self.actor_lr <= 0:
+            raise ValueError(f"actor_lr must be > 0, got {self.actor_lr}")
+
+
+ACTOR_KEYS = key_names(ActorKeys)
 
 AlgoConfig = Any  # learners.config.AlgoConfig, which reads this registry (an import here would be a circle)
 Settings = Callable[[str], Any]  # key -> the run's value (its default where not set)

@@ -4,9 +4,28 @@ twin critics, clipped target-policy smoothing, a delayed actor and targets. The 
 
 from __future__ import annotations
 
-from afterstate_rl.learners.algorithms.sac import afterstate_spec
-from afterstate_rl.learners.algorithms.spec import ACTOR_KEYS, DETERMINISTIC_KEYS, TD3_KEYS, AlgorithmSpec, plain_label
+from dataclasses import dataclass
+
+from afterstate_rl.learners.algorithms.afterstate import afterstate_spec
+from afterstate_rl.learners.algorithms.ddpg import DETERMINISTIC_KEYS
+from afterstate_rl.learners.algorithms.spec import ACTOR_KEYS, AlgorithmSpec, key_names, plain_label
 from afterstate_rl.learners.policy_learner import DeterministicRule
+
+
+@dataclass(frozen=True)
+class TD3Keys:
+    """TD3's target policy smoothing and delayed actor (read by td3 and as-td3)."""
+
+    target_noise: float = 0.2  # TD3: std of the target policy smoothing noise
+    target_noise_clip: float = 0.5  # TD3: the smoothing noise is clipped to ± this
+    policy_delay: int = 2  # TD3: critic updates per actor update (SAC and DDPG update the actor every step)
+
+    def check(self) -> None:
+        if self.policy_delay < 1:
+            raise ValueError(f"policy_delay must be >= 1, got {self.policy_delay}")
+
+
+TD3_KEYS = key_names(TD3Keys)
 
 
 def td3_rule(config, actor, log_alpha, act_dim: int) -> DeterministicRule:
