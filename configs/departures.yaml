@@ -128,13 +128,23 @@ departures:
 
   - id: paint-compositing-decoder
     paper: "D.3: the cVAE decodes every pixel of the next canvas with an MLP from (z, stroke); the renderer is not assumed (§2, §6)"
-    here: "both decoders (model_maps stroke and full) predict a stroke's opacity and colour and composite onto the canvas with the renderer's own rule Ĉ₁ = C(1 − A) + A·k"
+    here: "the default decoders (model_maps stroke and full) predict a stroke's opacity and colour and composite onto the canvas with the renderer's own rule Ĉ₁ = C(1 − A) + A·k; model_maps mlp is D.3's cVAE as listed (PaperPaintWorldModel)"
     why: "the stroke does not depend on the canvas it lands on; the decoder learns far faster"
     key: model_maps
     value: stroke
-    paper_value: null
+    paper_value: mlp
     applies: {env: [afterstate_rl/PaintGym-v0], algo: [as-sac, as-td3, as-ddpg], models: [learned]}
-    measured: "not measured against D.3's decoder, which is not built (BENCHMARKS.md, PaintGym: the two compositing decoders)"
+    measured: "not measured"
+
+  - id: paint-d3-stroke-image-encoder
+    paper: "D.3's listing also has an a2img_encoder: 1×1 convolutions over 67 planes at half resolution, then Linear layers to 32 features"
+    here: "not built: the cVAE of model_maps mlp conditions on the stroke through its Linear stroke embedding (65 → 32) alone"
+    why: "the listing names neither that encoder's input nor where its output goes, and the decoder's 64 inputs hold z (32) and one 32-wide condition"
+    key: null
+    value: null
+    paper_value: null
+    applies: {env: [afterstate_rl/PaintGym-v0], model_maps: [mlp], models: [learned]}
+    measured: "not measured"
 
   - id: paint-exact-reward
     paper: "D.3: f_rew is a learned network (Learning to Paint's critic architecture)"

@@ -38,7 +38,7 @@ def make_model(config: AlgoConfig, shape: ObsShape, act_dim: int, task: TaskSpec
             raise ValueError(f"models='ground-truth' needs exact models; task {task.task_id} has none (only Pendulum-v1 and PaintGym do)")
         return GroundTruthModel(task.gt_dynamics, task.gt_reward, task.gt_transition_reward)
     if len(shape) == 3:
-        from afterstate_rl.learners.paint_model import PaintWorldModel
+        from afterstate_rl.learners.paint_model import PaintWorldModel, PaperPaintWorldModel
 
         if config.critic_input in ("state-latent", "latent"):
             raise ValueError(f"critic_input={config.critic_input!r} is not available for image observations: "
@@ -48,6 +48,9 @@ def make_model(config: AlgoConfig, shape: ObsShape, act_dim: int, task: TaskSpec
             from afterstate_rl.learners.conv_networks import ConvEnsembleCritic
 
             reward_net = ConvEnsembleCritic(1, shape[0], shape[1], act_dim, config.hidden_sizes, config.encoder)
+        if config.model_maps == "mlp":
+            return PaperPaintWorldModel(shape, act_dim, task.episode_steps, config.model_latent, transition_reward=task.gt_transition_reward,
+                                        reward_net=reward_net, objective=config.model_objective)
         return PaintWorldModel(shape, act_dim, task.episode_steps, config.model_latent, transition_reward=task.gt_transition_reward,
                                maps_at=config.model_maps, reward_net=reward_net, objective=config.model_objective)
     return WorldModel(shape[0], act_dim, config.model_hidden, config.model_latent, termination=config.imagined_termination == "learned",

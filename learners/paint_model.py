@@ -16,6 +16,8 @@ State planes (B, 7, H, W): canvas C, target I, step plane (envs.paint.observatio
     from (z, a) to the 8×-downsampled map, a convolution and three nearest-upsampling
     convolutions (64, 32, 16, 8 channels), then a 3×3 convolution that also sees C, to an
     opacity map A and a per-pixel colour map k.
+  "mlp": the paper's own cVAE (D.3), a model of its own (`PaperPaintWorldModel`, below): an MLP
+    decodes every pixel of C₁, the renderer's rule is not assumed.
 - Prediction (imagination) decodes the prior mean z = 0, so f_trans is deterministic and
   differentiable in a. The target plane is copied, the step plane advances one step.
 - Loss (`objective`), each term summed over pixels and averaged over the batch:
@@ -46,9 +48,10 @@ from torch import nn
 from torch.nn import functional as F
 
 from afterstate_rl.envs.paint import STROKE_DIM, next_planes, planes_transition_reward
+from afterstate_rl.learners.optim import evaluating
 
 
-MAPS = ("stroke", "full")  # the decoders (module docstring)
+MAPS = ("stroke", "full")  # the compositing decoders (module docstring); "mlp" is PaperPaintWorldModel
 OBJECTIVES = ("hybrid", "elbo")  # the losses (module docstring)
 
 
@@ -176,3 +179,106 @@ class PaintWorldModel(nn.Module):
     def _bce(predicted: torch.Tensor, canvas: torch.Tensor) -> torch.Tensor:
         """BCE(Ĉ₁, C₁) summed over pixels, averaged over the batch."""
         return F.binary_cross_entropy(predicted.clamp(1e-6, 1 - 1e-6), canvas, reduction="sum") / canvas.shape[0]
+
+
+def _mlp(*sizes: int) -> nn.Sequential:
+    """Linear layers, each but the last followed by BatchNorm1d and ReLU (D.3's `MLP` blocks)."""
+    layers: list[nn.Module] = []
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(fan_in, fan_out))
+        if i < len(sizes) - 2:
+            layers += [nn.BatchNorm1d(fan_out), nn.ReLU()]
+    return nn.Sequential(*layers)
+
+
+class PaperPaintWorldModel(PaintWorldModel):
+    """The cVAE of the paper's appendix D.3, layer for layer (`model_maps: mlp`).
+
+    The paper's text (D, PaintGym): the model takes the canvas C and the stroke a and
+    reconstructs the next canvas C₁; generation loss plus KL. Its listing, for a canvas of S×S:
+    - encoder over C (3 channels): Conv 5×5 16, Conv 5×5 32, max-pool 2, Conv 3×3 64, Conv 3×3 64,
+      max-pool 2 (each convolution followed by BatchNorm and ReLU), then an MLP to 256 and 128
+      (BatchNorm, ReLU): 128 features of the canvas;
+    - the stroke embedding: one Linear from a (5 strokes × 13 = 65 values) to 32;
+    - q(z | C, a): two MLPs from the 160 joined features through 64 (BatchNorm, ReLU) to the mean
+      and the log-variance of z (32);
+    - decoder: an MLP from (z, stroke embedding), 64 → 64 → 128 → 256 (BatchNorm, ReLU each) →
+      3·S·S, and a sigmoid: every pixel of C₁. The canvas reaches C₁ only through z; nothing of
+      the renderer is assumed.
+    - loss: BCE(Ĉ₁(z ~ q), C₁) + KL(q ‖ N(0, I)) ("elbo"); "hybrid" adds the BCE of the prediction.
+    Prediction decodes the posterior mean, q's inputs (C, a) being known when imagining; so f_trans
+    is deterministic and differentiable in a. BatchNorm uses batch statistics in the loss and its
+    running statistics when predicting (the policy learner imagines under `optim.evaluating`).
+    Not built: the listing's `a2img_encoder` (1×1 convolutions over 67 planes at half resolution
+    to 32 features), whose input the listing does not name and whose output the decoder's 64
+    inputs (z and one 32-wide condition) leave no room for.
+    """
+
+    def __init__(self, obs_shape: tuple[int, ...], act_dim: int, episode_steps: int | None, latent: int = 32,
+                 kl_weight: float = 1.0, transition_reward=None, reward_net: nn.Module | None = None,
+                 objective: str = "elbo") -> None:
+        nn.Module.__init__(self)
+        channels, size, _ = obs_shape
+        if channels != 7 or size < 20:
+            raise ValueError(f"PaperPaintWorldModel needs PaintGym planes (7, S, S) with S >= 20, got {obs_shape}")
+        if episode_steps is None:
+            raise ValueError("PaperPaintWorldModel needs the task's episode length (TaskSpec.episode_steps)")
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+        self.episode_steps, self.objective, self.maps_at = episode_steps, objective, "mlp"
+        self.transition_reward = transition_reward or planes_transition_reward
+        self.reward_net, self.latent_dim, self.kl_weight, self.size = reward_net, latent, kl_weight, size
+
+        def conv(fan_in: int, fan_out: int, kernel: int) -> list[nn.Module]:
+            return [nn.Conv2d(fan_in, fan_out, kernel), nn.BatchNorm2d(fan_out), nn.ReLU()]
+
+        self.encoder = nn.Sequential(*conv(3, 16, 5), *conv(16, 32, 5), nn.MaxPool2d(2), *conv(32, 64, 3), *conv(64, 64, 3),
+                                     nn.MaxPool2d(2), nn.Flatten())
+        cells = ((size - 8) // 2 - 4) // 2
+        self.encoder_mlp = nn.Sequential(_mlp(64 * cells * cells, 256, 128), nn.BatchNorm1d(128), nn.ReLU())
+        self.stroke_embedding = nn.Linear(act_dim, 32)
+        self.posterior_mean, self.posterior_log_var = _mlp(128 + 32, 64, latent), _mlp(128 + 32, 64, latent)
+        self.decoder = nn.Sequential(_mlp(latent + 32, 64, 128, 256, 3 * size * size), nn.Sigmoid())
+
+    def posterior_params(self, canvas: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """q(z | C, a): its mean and log-variance (B, latent), the log-variance clamped to [−10, 10]."""
+        joined = torch.cat([self.encoder_mlp(self.encoder(canvas)), self.stroke_embedding(action)], -1)
+        return self.posterior_mean(joined), self.posterior_log_var(joined).clamp(-10.0, 10.0)
+
+    def _decode(self, z: torch.Tensor, canvas: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Ĉ₁ (B, 3, S, S) from z (B, latent) and a (B, act_dim); the canvas is not read (it is in z)."""
+        pixels = self.decoder(torch.cat([z, self.stroke_embedding(action)], -1))
+        return pixels.view(-1, 3, self.size, self.size).to(canvas.dtype).contiguous(memory_format=torch.channels_last)
+
+    def next_obs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        with evaluating(self):
+            mean, _ = self.posterior_params(obs[:, :3], action)
+            return self._next_planes(obs, self._decode(mean, obs[:, :3], action))
+
+    def loss(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor,
+             terminated: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        canvas, next_canvas = obs[:, :3], next_obs[:, :3]
+        mean, log_var = self.posterior_params(canvas, action)
+        z = mean + torch.randn_like(mean) * (0.5 * log_var).exp()
+        batch, kl = obs.shape[0], self.kl_to_prior(mean, log_var)
+        if self.objective == "hybrid":  # the posterior sample and the prediction (its mean) in one pass
+            decoded = self._decode(torch.cat([z, mean]), canvas, action.repeat(2, 1))
+            reconstructed, predicted = decoded[:batch], decoded[batch:]
+        else:
+            reconstructed, predicted = self._decode(z, canvas, action), None
+        reconstruction = self._bce(reconstructed, next_canvas)
+        loss = reconstruction + self.kl_weight * kl
+        metrics = {"dynamics_loss": reconstruction.detach(), "kl": kl.detach()}
+        if predicted is not None:
+            prediction_loss = self._bce(predicted, next_canvas)
+            loss = loss + prediction_loss
+            metrics["prediction_loss"] = prediction_loss.detach()
+        else:
+            with torch.no_grad():
+                predicted = self.next_obs(obs, action)[:, :3]
+        metrics["canvas_mse"] = (predicted.detach() - next_canvas).pow(2).mean()
+        if self.reward_net is not None:
+            reward_loss = F.mse_loss(self.reward_net(obs, action)[0], reward)
+            metrics["reward_loss"] = reward_loss.detach()
+            loss = loss + reward_loss
+        return loss, metrics

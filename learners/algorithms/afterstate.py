@@ -16,7 +16,7 @@ from afterstate_rl.learners.world_model import DYNAMICS_TARGETS
 CRITIC_INPUTS = ("state-afterstate", "afterstate", "state-latent", "latent")
 MODELS = ("learned", "ground-truth")
 IMAGINED_TERMINATIONS = ("known", "learned", "value")
-MODEL_MAPS = ("stroke", "full")  # PaintWorldModel decoders (learners/paint_model.py)
+MODEL_MAPS = ("stroke", "full", "mlp")  # PaintGym's cVAE decoders (learners/paint_model.py); mlp: the paper's D.3
 MODEL_OBJECTIVES = ("hybrid", "elbo")  # PaintWorldModel losses: Sohn et al.'s hybrid, or the ELBO alone
 REWARD_MODELS = ("exact", "learned")  # PaintWorldModel f_rew: the task's reward of the predicted canvas, or a learned net
 
@@ -50,7 +50,7 @@ class AfterstateKeys:
 class PaintModelKeys:
     """PaintGym's learned world model (read only on PaintGym with learned models: afterstate_rl.run.config checks the task)."""
 
-    model_maps: str = "stroke"  # PaintGym's cVAE decoder: "stroke" (opacity by pixel shuffle, one colour) or the first, "full"
+    model_maps: str = "stroke"  # PaintGym's cVAE decoder: "stroke" (opacity by pixel shuffle, one colour), the first, "full", or "mlp" (the paper's D.3: every pixel from an MLP)
     model_objective: str = "hybrid"  # PaintGym's cVAE loss: "hybrid" (ELBO + the z = 0 prediction's BCE) or "elbo"
     reward_model: str = "exact"  # PaintGym's f_rew: "exact" (the task's reward of the predicted canvas) or "learned" (D.3)
 

@@ -190,6 +190,8 @@ def afterstate_label(spec: AlgorithmSpec, settings: Settings, env: str) -> str:
             suffixes.append("RewardNet")
         if env == PAINT_ENV_ID and settings("model_objective") == "elbo":  # PaintGym's cVAE trained on the ELBO alone
             suffixes.append("ELBO")
+        if settings("model_maps") == "mlp":  # PaintGym's cVAE as the paper's D.3 lists it, an MLP decoder to every pixel
+            suffixes.append("D3Decoder")
     if settings("dynamics_target") == "next_state":  # the paper's D.2 form of the MLP world model
         suffixes.append("NextState")
     if settings("imagined_termination") in ("value", "learned"):  # V alone, or the world model's classifier, at imagined ends

@@ -434,3 +434,86 @@ def test_learned_reward_model_regresses_the_replayed_reward_and_is_what_imaginat
     assert variant_label({"algo": "as-ddpg", "reward_model": "learned", "reward_in_actor": True}) == "AS-DDPG-AR-RewardNet"
     with pytest.raises(Exception, match="reward_model='learned' would be ignored"):
         RunConfig.from_flat({**PAINT, "algo": "ddpg", "reward_model": "learned"})
+
+
+def test_the_papers_cvae_has_the_layers_of_its_listing_at_128():
+    """Appendix D.3's listing at 128×128 with 5 strokes: the encoder's flattened features, the
+    stroke embedding, q's heads and the decoder to every pixel."""
+    from afterstate_rl.learners.paint_model import PaperPaintWorldModel
+
+    model = PaperPaintWorldModel((7, 128, 128), 65, episode_steps=50)
+    convs = [m for m in model.encoder if isinstance(m, torch.nn.Conv2d)]
+    assert [(c.in_channels, c.out_channels, c.kernel_size) for c in convs] == [(3, 16, (5, 5)), (16, 32, (5, 5)), (32, 64, (3, 3)), (64, 64, (3, 3))]
+    linears = lambda m: [(l.in_features, l.out_features) for l in m.modules() if isinstance(l, torch.nn.Linear)]  # noqa: E731
+    assert linears(model.encoder_mlp) == [(50176, 256), (256, 128)]
+    assert linears(model.stroke_embedding) == [(65, 32)]
+    assert linears(model.posterior_mean) == linears(model.posterior_log_var) == [(160, 64), (64, 32)]
+    assert linears(model.decoder) == [(64, 64), (64, 128), (128, 256), (256, 49152)]
+    assert sum(isinstance(m, torch.nn.BatchNorm1d) for m in model.decoder.modules()) == 3
+
+
+def test_the_papers_cvae_predicts_from_the_posterior_mean_and_its_loss_is_bce_plus_kl():
+    from afterstate_rl.learners.paint_model import PaperPaintWorldModel
+    from torch.nn import functional as F
+
+    torch.manual_seed(0)
+    model = PaperPaintWorldModel((7, 32, 32), 13, episode_steps=10)
+    planes, action = torch.rand(4, 7, 32, 32), (torch.rand(4, 13) * 2 - 1).requires_grad_(True)
+    planes[:, 6] = 0.3
+    model.loss(planes, action.detach(), torch.zeros(4), planes)  # a training step's batch statistics reach the running ones
+    nxt = model.next_obs(planes, action)
+    assert model.training  # prediction uses the running statistics and leaves the mode as it was
+    assert torch.equal(nxt[:, 3:6], planes[:, 3:6]) and torch.allclose(nxt[:, 6], torch.full_like(nxt[:, 6], 0.4))
+    assert torch.allclose(nxt, model.next_obs(planes, action)), "f_trans is deterministic"
+    assert torch.allclose(model.next_obs(planes[:1], action[:1]), nxt[:1], atol=1e-6), "one sample does not depend on its batch"
+    (grad,) = torch.autograd.grad(nxt[:, :3].sum(), action)
+    assert grad.abs().sum() > 0, "f_trans is differentiable in the stroke"
+    # The canvas reaches the prediction only through q's mean.
+    model.eval()
+    mean, log_var = model.posterior_params(planes[:, :3], action)
+    assert torch.allclose(model.decode(mean, torch.zeros_like(planes[:, :3]), action), nxt[:, :3], atol=1e-6)
+    model.train()
+    after = planes.clone()
+    after[:, :3] = torch.rand(4, 3, 32, 32)
+    torch.manual_seed(1)
+    loss, metrics = model.loss(planes, action.detach(), torch.zeros(4), after)
+    torch.manual_seed(1)
+    mean, log_var = model.posterior_params(planes[:, :3], action.detach())
+    z = mean + torch.randn_like(mean) * (0.5 * log_var).exp()
+    bce = F.binary_cross_entropy(model.decode(z, planes[:, :3], action.detach()).clamp(1e-6, 1 - 1e-6), after[:, :3], reduction="sum") / 4
+    kl = 0.5 * (mean.pow(2) + log_var.exp() - 1 - log_var).sum() / 4
+    assert torch.allclose(loss, bce + kl, rtol=1e-4) and torch.allclose(metrics["kl"], kl, rtol=1e-4)
+    with pytest.raises(ValueError, match=r"needs PaintGym planes \(7, S, S\) with S >= 20, got \(7, 16, 16\)"):
+        PaperPaintWorldModel((7, 16, 16), 13, episode_steps=10)
+
+
+def test_model_maps_mlp_trains_the_papers_cvae_and_it_learns_the_next_canvas(tmp_path):
+    from afterstate_rl.report import variant_label
+    from afterstate_rl.envs import task_kind
+    from afterstate_rl.learners import build
+    from afterstate_rl.learners.paint_model import PaperPaintWorldModel
+    from afterstate_rl.replay import make_replay
+
+    config = _config(algo="as-ddpg", model_maps="mlp", model_objective="elbo")
+    kind = task_kind(config.task)
+    agent = build(config.algo, kind.obs_shape, kind.act_dim, kind.spec)
+    assert isinstance(agent.model_learner.model, PaperPaintWorldModel) and agent.model_learner.model.objective == "elbo"
+    chunk = kind.collector(kind.make_vector(8, 0), 0).collect(None, 40)
+    replay = make_replay(kind.storage(8), len(chunk))
+    replay.add(chunk)
+    held = replay.sample(128, np.random.default_rng(1)).to("cpu")
+    model, rng = agent.model_learner.model, np.random.default_rng(0)
+
+    def error() -> float:
+        with torch.no_grad():
+            return float((model.next_obs(held.obs, held.action)[:, :3] - held.next_obs[:, :3]).pow(2).mean())
+
+    before = error()
+    for _ in range(60):
+        agent.model_learner.update(replay.sample(32, rng).to("cpu"))
+    assert error() < 0.5 * before, (before, error())
+    runtime = LocalRuntime(config.replace(total_steps=80, eval_interval=80, checkpoint_interval=80), tmp_path)
+    runtime.run()
+    assert runtime.updates > 0
+    paper = {"algo": "as-ddpg", "env": "afterstate_rl/PaintGym-v0", "model_maps": "mlp", "model_objective": "elbo", "reward_model": "learned"}
+    assert variant_label(paper) == "AS-DDPG-RewardNet-ELBO-D3Decoder"
