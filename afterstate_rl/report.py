@@ -56,7 +56,7 @@ import numpy as np
 import torch
 
 from afterstate_rl.departures import departures_markdown, load_ledger
-from afterstate_rl.envs import TASKS, TaskConfig, paint, task_kind
+from afterstate_rl.envs import TASKS, TaskConfig, paint, recsim, task_kind
 from afterstate_rl.learners import AlgoConfig, algorithm_spec, build
 from afterstate_rl.run.checkpoint import CheckpointError, latest_checkpoint, load_agent_state
 from afterstate_rl.run.config import ConfigError
@@ -81,12 +81,16 @@ class ReportError(ValueError):
 # ----- labels ------------------------------------------------------------------------------
 def variant_label(flat: dict[str, Any]) -> str:
     """The column label of a run from its flat config keys: "SAC", "AS-SAC", "AS-SAC-AR",
-    "AS-SAC-GT", "AS-SAC-SingleInput", "AS-SAC-Latent-AR", ... (its algorithm spec's `label`)."""
+    "AS-SAC-GT", "AS-SAC-SingleInput", "AS-SAC-Latent-AR", ... (its algorithm spec's `label`), and
+    on RecSim the settings that change the problem ("DQN-Terminal", `envs.recsim.setting_labels`)."""
     env, spec = str(flat.get("env", "")), algorithm_spec(str(flat["algo"]))
     # A PaintGym run from before model_objective existed trained its cVAE on the ELBO alone.
     predated = {"model_objective": "elbo"} if env == paint.ENV_ID else {}
     settings = {**dataclasses.asdict(AlgoConfig()), **predated, **flat}
-    return spec.label(spec, settings.__getitem__, env)
+    label = spec.label(spec, settings.__getitem__, env)
+    if env == recsim.ENV_ID:  # a task setting that changes the problem is part of what the column ran
+        label = "-".join([label, *recsim.setting_labels(flat)])
+    return label
 
 
 def algo_family(algo: str) -> str:

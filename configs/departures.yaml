@@ -58,7 +58,7 @@ departures:
     paper_value: next_state
     applies: {algo: [as-sac, as-td3, as-ddpg, as-dqn], models: [learned]}
     unless: {env: [afterstate_rl/PaintGym-v0]}
-    measured: "Pendulum-v1, CPU budget, AS-SAC, 5 seeds each from one commit: Δs -175.6 ± 17.2 final, s₁ (the paper's) -176.0 ± 17.6; early area -718.7 ± 30.2 against -738.1 ± 77.6; -200 at 4602 ± 801 env steps in both (docs/benchmarks/pendulum.md); not measured on MuJoCo"
+    measured: "Pendulum-v1, CPU budget, AS-SAC, 5 seeds each from one commit: Δs -175.6 ± 17.2 final, s₁ (the paper's) -176.0 ± 17.6; early area -718.7 ± 30.2 against -738.1 ± 77.6; -200 at 4602 ± 801 env steps in both (docs/benchmarks/pendulum.md); RecSim, AS-DQN, 200K steps, 4 seeds: Δu 13.83 ± 0.06 clicks, u₁ 13.73 ± 0.15 (docs/benchmarks/recsim.md); not measured on MuJoCo"
 
   - id: update-ratio
     paper: "Table 4 gives no update ratio; D says a MuJoCo or Pendulum seed takes about 1 hour"
@@ -124,7 +124,7 @@ departures:
     paper_value: null
     fills_in: true
     applies: {env: [afterstate_rl/RecSim-v0]}
-    measured: "not measured"
+    measured: "RecSim, 200K steps, 4 seeds (docs/benchmarks/recsim.md, Fig. 7's ingredients): with a terminal 20th step DQN ends at 10.20 ± 0.17 and AS-DQN at 10.50 ± 0.38 clicks, against 13.41 ± 0.23 and 13.83 ± 0.06 with the time limit; both peak at about 13.6, then decay toward the random recommender (9.85)"
 
   - id: paint-compositing-decoder
     paper: "D.3: the cVAE decodes every pixel of the next canvas with an MLP from (z, stroke); the renderer is not assumed (§2, §6)"

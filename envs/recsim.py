@@ -79,6 +79,19 @@ class RecSimParams:
         return observation_size(self.categories, self.candidates)
 
 
+def setting_labels(values: dict[str, Any]) -> list[str]:
+    """The parts a report adds to a RecSim run's label for settings that change the problem from
+    the default one: CategoryMask (interest_update: category), Terminal (episode_end: terminate).
+    `values`: the run's flat config (absent keys at their defaults)."""
+    default = RecSimParams()
+    parts = []
+    if values.get("interest_update", default.interest_update) == "category":
+        parts.append("CategoryMask")
+    if values.get("episode_end", default.episode_end) == "terminate":
+        parts.append("Terminal")
+    return parts
+
+
 def observation_size(categories: int, candidates: int) -> int:
     return categories + candidates * categories
 

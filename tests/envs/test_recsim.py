@@ -409,3 +409,14 @@ def test_the_twentieth_step_ends_the_episode_as_episode_end_says(episode_end):
     kind = task_kind(TaskConfig(env=ENV, recsim=params), seed=0)
     rows = kind.collector(kind.make_vector(2, 0), 0).collect(None, recsim.EPISODE_STEPS).rows
     assert rows["terminated"].reshape(-1, 2)[:, 0].tolist() == [0.0] * 19 + [float(episode_end == "terminate")]
+
+
+def test_a_report_labels_the_recsim_settings_that_change_the_problem():
+    """Runs of one algorithm on RecSim with another episode end or interest update are other
+    columns, not more seeds of the default's."""
+    from afterstate_rl.report import variant_label
+
+    assert variant_label({"algo": "dqn", "env": ENV}) == "DQN"
+    assert variant_label({"algo": "dqn", "env": ENV, "episode_end": "terminate"}) == "DQN-Terminal"
+    assert variant_label({"algo": "as-dqn", "critic_input": "afterstate", "env": ENV, "interest_update": "category", "episode_end": "terminate"}) == "AS-DQN-CategoryMask-Terminal"
+    assert variant_label({"algo": "as-dqn", "critic_input": "afterstate", "env": ENV, "interest_update": "whole", "episode_end": "truncate"}) == "AS-DQN"
