@@ -79,9 +79,15 @@ class RecSimParams:
         return observation_size(self.categories, self.candidates)
 
 
+# A RecSim value's part of a report label where it is not the default: "y1" for interest_step 1.0.
+VALUE_LABELS = {"categories": "n", "candidates": "K", "catalogue_size": "M", "score_skip": "Skip", "interest_step": "y",
+                "item_spread": "Spread"}
+
+
 def setting_labels(values: dict[str, Any]) -> list[str]:
     """The parts a report adds to a RecSim run's label for settings that change the problem from
-    the default one: CategoryMask (interest_update: category), Terminal (episode_end: terminate).
+    the default one: CategoryMask (interest_update: category), Terminal (episode_end: terminate),
+    and a value away from its default by its symbol (`VALUE_LABELS`: y1 for interest_step 1).
     `values`: the run's flat config (absent keys at their defaults)."""
     default = RecSimParams()
     parts = []
@@ -89,6 +95,10 @@ def setting_labels(values: dict[str, Any]) -> list[str]:
         parts.append("CategoryMask")
     if values.get("episode_end", default.episode_end) == "terminate":
         parts.append("Terminal")
+    for key, symbol in VALUE_LABELS.items():
+        value = values.get(key, getattr(default, key))
+        if value != getattr(default, key):
+            parts.append(f"{symbol}{value:g}")
     return parts
 
 

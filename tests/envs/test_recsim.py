@@ -420,3 +420,10 @@ def test_a_report_labels_the_recsim_settings_that_change_the_problem():
     assert variant_label({"algo": "dqn", "env": ENV, "episode_end": "terminate"}) == "DQN-Terminal"
     assert variant_label({"algo": "as-dqn", "critic_input": "afterstate", "env": ENV, "interest_update": "category", "episode_end": "terminate"}) == "AS-DQN-CategoryMask-Terminal"
     assert variant_label({"algo": "as-dqn", "critic_input": "afterstate", "env": ENV, "interest_update": "whole", "episode_end": "truncate"}) == "AS-DQN"
+    assert variant_label({"algo": "dqn", "env": ENV, "interest_step": 1.0, "catalogue_size": 500}) == "DQN-M500-y1"
+    assert variant_label({"algo": "dqn", "env": ENV, "interest_step": 0.1}) == "DQN"
+    # Every recsim key is named in a label when it is away from its default.
+    import dataclasses
+
+    keys = {f.name for f in dataclasses.fields(RecSimParams)}
+    assert keys == set(recsim.VALUE_LABELS) | {"interest_update", "episode_end"}
