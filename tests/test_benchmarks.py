@@ -155,11 +155,13 @@ def test_paint_update(tmp_path):
 
 
 def test_paint_model(tmp_path):
-    r = run_script("benchmarks.paint.model", [], tmp_path / "r.json")
-    assert set(r["variants"]) == {"stroke/elbo", "stroke/hybrid"}
+    r = run_script("benchmarks.paint.model", ["--variants", "stroke", "mlp"], tmp_path / "r.json")
+    assert set(r["variants"]) == {"stroke/elbo", "stroke/hybrid", "mlp/elbo", "mlp/hybrid"}
     for row in r["variants"].values():
         assert positive(row["update_s"]) and positive(row["imagine_s"]) and row["held_out_canvas_mse"] >= 0
         assert [p["updates"] for p in row["curve"]] == [1, 2, 3, 4]
+    # D.3's cVAE imagines from its posterior mean: its two held-out errors are one.
+    assert all(abs(p["canvas_mse"] - p["posterior_mean_mse"]) < 1e-6 for p in r["variants"]["mlp/elbo"]["curve"])
 
 
 def test_paint_gradients_then_collapse(tmp_path):

@@ -5,13 +5,16 @@ keeps the last 512 as a held-out set, trains each decoder (`--variants`) with ea
 (`--objectives`: the hybrid objective or the ELBO alone) for the same number of updates at
 batch 32 on one thread, and reports seconds per update and per imagination (decoder forward,
 batch 32), and, at each quarter of the updates, on the held-out set:
-  - the next-canvas mean squared error of the deterministic prediction (z = 0), what
-    imagination uses: the model quality a faster decoder must not give up;
-  - the same error decoding the posterior mean (z from q, which sees the next canvas);
+  - the next-canvas mean squared error of the deterministic prediction (z = 0; D.3's cVAE, `mlp`,
+    decodes its posterior mean), what imagination uses: the model quality a faster decoder must
+    not give up;
+  - the same error decoding the posterior mean (z from q, which sees the next canvas; for `mlp`
+    the prediction itself);
   - the posterior's KL to the prior, in nats: how much of the stroke z carries.
 
     python -m benchmarks.paint.model --updates 2400 --json benchmarks/results/paint_model_objectives.json
     python -m benchmarks.paint.model --variants full stroke --objectives elbo --updates 600
+    python -m benchmarks.paint.model --variants mlp stroke --updates 1200   # D.3's cVAE beside the stroke decoder
 """
 
 from __future__ import annotations
@@ -23,28 +26,35 @@ from afterstate_rl.run import RunConfig
 from afterstate_rl.envs import task_kind
 from afterstate_rl.learners import configure_torch
 from afterstate_rl.learners.model_learner import ModelLearner
-from afterstate_rl.learners.paint_model import MAPS, OBJECTIVES, PaintWorldModel
+from afterstate_rl.learners.optim import evaluating
+from afterstate_rl.learners.paint_model import MAPS, OBJECTIVES, PaintWorldModel, PaperPaintWorldModel
 
 from benchmarks.harness import finish, parse, parser, rate_of
 
 
 @torch.no_grad()
 def held_out_errors(model: PaintWorldModel, held) -> dict[str, float]:
-    """Next-canvas MSE at z = 0 and at the posterior mean, and the posterior's KL (nats per transition)."""
+    """Next-canvas MSE of the prediction and at the posterior mean, and the posterior's KL (nats
+    per transition). D.3's cVAE predicts from its posterior mean (its q sees C and a only), so
+    its two errors are one; its BatchNorm uses the running statistics, as imagination does."""
     canvas, next_canvas = held.obs[:, :3], held.next_obs[:, :3]
-    mean, log_var = model.posterior_params(canvas, next_canvas, held.action)
-    return {
-        "canvas_mse": float((model.next_obs(held.obs, held.action)[:, :3] - next_canvas).pow(2).mean()),
-        "posterior_mean_mse": float((model.decode(mean, canvas, held.action) - next_canvas).pow(2).mean()),
-        "kl_nats": float(model.kl_to_prior(mean, log_var)),
-    }
+    with evaluating(model):
+        if isinstance(model, PaperPaintWorldModel):
+            mean, log_var = model.posterior_params(canvas, held.action)
+        else:
+            mean, log_var = model.posterior_params(canvas, next_canvas, held.action)
+        return {
+            "canvas_mse": float((model.next_obs(held.obs, held.action)[:, :3] - next_canvas).pow(2).mean()),
+            "posterior_mean_mse": float((model.decode(mean, canvas, held.action) - next_canvas).pow(2).mean()),
+            "kl_nats": float(model.kl_to_prior(mean, log_var)),
+        }
 
 
 def main(argv: list[str] | None = None) -> dict:
     p = parser(__doc__)
     p.add_argument("--updates", type=int, default=600)
     p.add_argument("--steps", type=int, default=250, help="vector steps of random strokes to collect (16 envs each)")
-    p.add_argument("--variants", nargs="+", default=["stroke"], choices=list(MAPS))
+    p.add_argument("--variants", nargs="+", default=["stroke"], choices=[*MAPS, "mlp"], help="decoders; mlp: D.3's cVAE (PaperPaintWorldModel)")
     p.add_argument("--objectives", nargs="+", default=["elbo", "hybrid"], choices=list(OBJECTIVES))
     args = parse(p, argv, __spec__.name)
     canvas, held = 64, 512
@@ -67,7 +77,10 @@ def main(argv: list[str] | None = None) -> dict:
     for maps_at in args.variants:
         for objective in args.objectives:
             torch.manual_seed(0)
-            model = PaintWorldModel(kind.obs_shape, kind.act_dim, config.task.max_episode_steps, maps_at=maps_at, objective=objective)
+            if maps_at == "mlp":
+                model = PaperPaintWorldModel(kind.obs_shape, kind.act_dim, config.task.max_episode_steps, objective=objective)
+            else:
+                model = PaintWorldModel(kind.obs_shape, kind.act_dim, config.task.max_episode_steps, maps_at=maps_at, objective=objective)
             learner = ModelLearner(model, config.algo.model_lr, "cpu")
             rng = np.random.default_rng(0)  # the same batches for every variant, sampled outside the timing
             curve, seconds = [], 0.0
