@@ -519,6 +519,14 @@ def _run_local(trials: Sequence[Trial], todo: list[Trial], skipped: list[str], o
     return SweepResult(sorted(done - set(skipped)), failed_names, skipped, interrupted)
 
 
+def local_instance_cpus(todo: Sequence[Trial], jobs: int | None) -> int:
+    """The CPUs of the Ray instance a sweep starts on this machine: --jobs (else every core), and
+    never fewer than one trial asks for, so `--jobs 1` runs a Ray-runtime trial (its driver and
+    actors together) one at a time rather than refusing it."""
+    one_trial = max((sum(b.get("CPU", 0.0) for b in t.bundles()) for t in todo), default=0.0)
+    return max(jobs or os.cpu_count() or 1, math.ceil(one_trial))
+
+
 def _run_ray(trials: Sequence[Trial], todo: list[Trial], skipped: list[str], out: Path, jobs: int | None, address: str | None,
              write: Callable[[str], None]) -> SweepResult:
     import ray
@@ -528,7 +536,7 @@ def _run_ray(trials: Sequence[Trial], todo: list[Trial], skipped: list[str], out
     started = not ray.is_initialized()
     if started:
         if address is None:  # a new local instance, even where a cluster runs on this machine (ray.init would join it)
-            ray.init(address="local", num_cpus=jobs or os.cpu_count() or 1, include_dashboard=False)
+            ray.init(address="local", num_cpus=local_instance_cpus(todo, jobs), include_dashboard=False)
         else:
             check_address(address, min((t.config.ray.resource_wait_s for t in trials), default=10.0))
             ray.init(address=address)

@@ -1,8 +1,10 @@
 """The Ray runtime end to end, and resume (killed actors and drivers: test_faults.py)."""
 
 import json
+import math
 
 import pyarrow.parquet as pq
+
 import pytest
 
 from afterstate_rl.cli import main
@@ -225,5 +227,8 @@ def test_without_an_address_both_commands_start_a_local_instance_of_their_own(ti
     with pytest.raises(_Started):
         RayRuntime(config, tmp_path / "run").run()
     with pytest.raises(_Started):
-        run_sweep([Trial("t", tmp_path / "trial", str(tmp_path / "trial"), config.to_flat(), config, "new", 0)], tmp_path, jobs=1)
-    assert [c["address"] for c in calls] == ["local", "local"] and calls[1]["num_cpus"] == 1
+        run_sweep([trial := Trial("t", tmp_path / "trial", str(tmp_path / "trial"), config.to_flat(), config, "new", 0)], tmp_path, jobs=1)
+    assert [c["address"] for c in calls] == ["local", "local"]
+    # --jobs 1: one trial at a time, and room for all that one Ray-runtime trial asks (driver and actors)
+    asked = sum(b.get("CPU", 0.0) for b in trial.bundles())
+    assert asked > 1 and calls[1]["num_cpus"] == math.ceil(asked)
