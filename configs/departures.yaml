@@ -113,7 +113,7 @@ departures:
     paper_value: null
     fills_in: true
     applies: {env: [afterstate_rl/RecSim-v0]}
-    measured: "not measured"
+    measured: "RecSim, 200K steps, 4 seeds (docs/benchmarks/recsim.md, Fig. 7's ingredients): at y = 1 (interest_step) DQN 14.63 ± 0.15, AS-DQN 14.82 ± 0.47 clicks, against 13.41 ± 0.23 and 13.83 ± 0.06 at y = 0.1; the other values not measured"
 
   - id: recsim-time-limit-bootstrap
     paper: "C.1: 20-step episodes (Table 4); how their end is treated is not said"
