@@ -134,7 +134,7 @@ departures:
     value: stroke
     paper_value: mlp
     applies: {env: [afterstate_rl/PaintGym-v0], algo: [as-sac, as-td3, as-ddpg], models: [learned]}
-    measured: "not measured"
+    measured: "PaintGym --small cut, 3 seeds, AR (docs/benchmarks/paint-learning.md, The paper's D.3 world model against this project's): D.3's cVAE with its learned reward 1.226 ± 0.314 final L_T/L_0 (best 0.939 ± 0.041), this project's model 0.568 ± 0.022; held out at 64×64, 1,200 updates, D.3's cVAE 0.0347 next-canvas MSE against 0.0024 (stroke decoder) and 0.0092 (no change)"
 
   - id: paint-d3-stroke-image-encoder
     paper: "D.3's listing also has an a2img_encoder: 1×1 convolutions over 67 planes at half resolution, then Linear layers to 32 features"
@@ -174,7 +174,7 @@ departures:
     value: false
     paper_value: false
     applies: {env: [afterstate_rl/PaintGym-v0], algo: [as-sac, as-td3, as-ddpg]}
-    measured: "not measured against the base form on PaintGym"
+    measured: "PaintGym --small cut, 3 seeds (docs/benchmarks/paint-learning.md, The paper's D.3 world model against this project's): AR 0.568 ± 0.022 final L_T/L_0, the base form 26.782 ± 1.410 (it paints the canvas over: the telescoping reward makes V(s, s₁) grow the worse C₁ is)"
 
   - id: paint-action-penalty
     paper: "its PaintGym agent (Learning to Paint's DDPG) has no penalty on the actor's output"
