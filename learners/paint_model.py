@@ -157,6 +157,11 @@ class PaintWorldModel(nn.Module):
         if prediction_loss is not None:
             loss = loss + prediction_loss
             metrics["prediction_loss"] = prediction_loss.detach()
+        return self._with_reward_loss(loss, metrics, predicted, next_canvas, obs, action, reward)
+
+    def _with_reward_loss(self, loss: torch.Tensor, metrics: dict[str, torch.Tensor], predicted: torch.Tensor, next_canvas: torch.Tensor,
+                          obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The loss's common end: the prediction's canvas MSE (a metric) and the learned f_rew's MSE, if any."""
         metrics["canvas_mse"] = (predicted.detach() - next_canvas).pow(2).mean()
         if self.reward_net is not None:
             reward_loss = F.mse_loss(self.reward_net(obs, action)[0], reward)
@@ -276,9 +281,4 @@ class PaperPaintWorldModel(PaintWorldModel):
         else:
             with torch.no_grad():
                 predicted = self.next_obs(obs, action)[:, :3]
-        metrics["canvas_mse"] = (predicted.detach() - next_canvas).pow(2).mean()
-        if self.reward_net is not None:
-            reward_loss = F.mse_loss(self.reward_net(obs, action)[0], reward)
-            metrics["reward_loss"] = reward_loss.detach()
-            loss = loss + reward_loss
-        return loss, metrics
+        return self._with_reward_loss(loss, metrics, predicted, next_canvas, obs, action, reward)
