@@ -246,7 +246,8 @@ def test_ray_sizing_measures_every_component_and_predicts_the_smallest_bound(tmp
     r = run_script("benchmarks.ray.sizing", ["--workers", "1", "2"], tmp_path / "r.json")
     costs = r["costs"]
     assert all(positive(v) for v in costs["env_worker"]["env_steps_per_s"].values()) and costs["env_worker"]["lanes"] == {"1": 4, "2": 2}
-    assert all(positive(costs["replay"][k]) for k in ("insert_s_per_transition", "insert_s_per_transition_logged", "sample_s_per_batch"))
+    assert all(positive(costs["replay"][k]) for k in ("insert_s_per_transition", "insert_s_per_transition_logged", "sample_s_per_batch",
+                                                      "transfer_s_per_batch", "bytes_per_batch"))
     assert positive(costs["learners"]["policy_update_s"]) and positive(costs["learners"]["model_update_s"])
     assert positive(costs["broadcast"]["actor_bytes"]) and positive(costs["driver"]["poll_s_per_actor"])
     for w, p in r["predicted"].items():
@@ -266,6 +267,26 @@ def test_ray_sizing_measures_every_component_and_predicts_the_smallest_bound(tmp
     assert predict(made, 4, cores=1)["bounds"]["cores"] == pytest.approx(1 / cpu)
     gpu = predict(made, 4, cores=1, gpu_update_s=0.01)  # a GPU learner's update costs the cores nothing
     assert gpu["bounds"]["cores"] == pytest.approx(1 / (1 / 8.0 + 2e-4 + 0.5 * 2 * 1e-3)) and gpu["bounds"]["learners"] == pytest.approx(200)
+    moved = {**made, "replay": {**made["replay"], "transfer_s_per_batch": 1e-3}}  # a sampled batch's trip through Ray is the replay's
+    assert predict(moved, 4, cores=64)["bounds"]["replay actor"] == pytest.approx(1 / (2e-4 + 0.5 * 2 * 2e-3))
+
+
+def test_ray_sizing_plans_the_env_workers_one_gpu_learner_needs():
+    from benchmarks.ray.sizing import gpu_learner_plan
+
+    made = {"run": {"updates_per_step": 0.5, "learners_sampling": 2},
+            "replay": {"insert_s_per_transition_logged": 2e-4, "sample_s_per_batch": 1e-3},
+            "env_worker": {"env_steps_per_s": {"1": 10.0, "4": 8.0}}, "driver": {"poll_s_per_actor": 1e-3, "poll_period_s": 0.5},
+            "broadcast": {"actor_bytes": 1000, "publish_every": 50}, "learners": {"policy_update_s": 1.0}}
+    slow = gpu_learner_plan(made, 0.1)  # takes 20 env steps/s: 4 workers of 8 supply 32, one of 10 is short
+    assert slow["env_steps_per_s"] == pytest.approx(20) and slow["env_workers"] == 4 and slow["measured_workers"]
+    fast = gpu_learner_plan(made, 0.01)  # takes 200: past the measured counts, at 8 per worker
+    assert fast["env_workers"] == 25 and not fast["measured_workers"]
+    assert fast["then"] == "replay actor" and fast["headroom"] == pytest.approx(1 / (2e-4 + 0.5 * 2 * 1e-3) / 200)
+    assert fast["replay_cpu"] == pytest.approx(200 * (2e-4 + 0.5 * 2 * 1e-3)) and fast["cores"] == pytest.approx(25 + fast["replay_cpu"])
+    assert fast["broadcast_bytes_per_s"] == pytest.approx(1000 * 25 * 100 / 50)  # every worker fetches each of 2 publications/s
+    crowded = gpu_learner_plan({**made, "driver": {"poll_s_per_actor": 0.02, "poll_period_s": 0.5}}, 0.01)
+    assert crowded["then"] == "driver"  # 21 actors polled in a period: 25 workers are too many
 
 
 @pytest.mark.slow

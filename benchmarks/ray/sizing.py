@@ -4,8 +4,8 @@ measured here, and what they predict for a cluster.
 Measured, one thread each, at a preset's canvas size (`--preset`, 64² CPU or the paper's 128²):
 - env worker: env steps/s of one EnvWorker's collector (its envs and its actor's forward pass),
   for each number of workers (num_envs split over them);
-- replay actor: CPU seconds per inserted transition (with and without the write-ahead log) and per
-  sampled batch;
+- replay actor: CPU seconds per inserted transition (with and without the write-ahead log), per
+  sampled batch, and per batch put into the object store (the sample's return through Ray);
 - weight broadcast: bytes of the actor's weights and seconds per publication (one `ray.put` and
   one fetch);
 - driver: seconds of one stats round trip to an actor (the driver polls every worker's, the
@@ -16,7 +16,8 @@ Measured, one thread each, at a preset's canvas size (`--preset`, 64² CPU or th
 The model (`predict`): with u = updates_per_step, W env workers, C cores in all,
     env workers supply        W · r_env                      env steps/s
     the learners take at most 1 / (u · max(t_policy, t_model))   (each learner its own core or GPU)
-    the replay absorbs        1 / (c_insert + u · k · c_sample)   (k learners that sample)
+    the replay absorbs        1 / (c_insert + u · k · c_sample)   (k learners that sample; c_sample
+                                                                 with the batch's transfer)
     the driver keeps up while W · t_poll < POLL_S
     the cores hold            C / (1 / r_env + u · (t_policy + t_model) + c_insert + u · k · c_sample)
                               (CPU learners only; a GPU learner's update costs its driver core ~0)
@@ -29,7 +30,9 @@ on a `ray.cluster_utils` cluster of several small nodes on this machine.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -105,6 +108,7 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
         rng = np.random.default_rng(0)
         k = config.ray.sample_batches
         sample = interleaved_medians({"sample": rate_of(lambda: plain.buffer.sample(algo.batch_size, rng, k), k)}, n, rounds)
+        stacked = plain.buffer.sample(algo.batch_size, rng, k)  # what one sample call returns through Ray
         results["replay"] = {"insert_s_per_transition": 1 / inserts["plain"]["median"],
                              "insert_s_per_transition_logged": 1 / inserts["logged"]["median"],
                              "sample_s_per_batch": 1 / sample["sample"]["median"], "batch_size": algo.batch_size}
@@ -130,6 +134,12 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
         weights = to_cpu(policy.actor.state_dict())
         nbytes = sum(t.numel() * t.element_size() for t in weights.values())
         publish = interleaved_medians({"publish": rate_of(lambda: ray.get(ray.put(weights)))}, n, rounds, warmup=1)
+        # A sampled stack leaves the replay actor as a Ray return value: its serialisation into the
+        # object store is the replay's CPU, the learner reads it without a copy.
+        transfer = interleaved_medians({"transfer": rate_of(lambda: ray.get(ray.put(stacked)), k)}, n, rounds, warmup=1)
+        results["replay"]["transfer_s_per_batch"] = 1 / transfer["transfer"]["median"]
+        arrays = [stacked.obs, stacked.action, stacked.reward, stacked.next_obs, stacked.terminated, *stacked.extras.values()]
+        results["replay"]["bytes_per_batch"] = sum(a.nbytes for a in arrays) // k
         store = WeightStore.remote()
         poll = interleaved_medians({"poll": rate_of(lambda: ray.get(store.stats.remote()))}, n * 5, rounds, warmup=2)
         ray.kill(store)
@@ -157,7 +167,7 @@ def predict(costs: dict[str, Any], workers: int, cores: float, gpu_update_s: flo
     t_model = gpu_update_s if gpu_update_s is not None else learners.get("model_update_s", 0.0)
     replay = costs["replay"]
     c_insert = replay["insert_s_per_transition_logged" if replay_log else "insert_s_per_transition"]
-    c_sample = replay["sample_s_per_batch"]
+    c_sample = replay["sample_s_per_batch"] + replay.get("transfer_s_per_batch", 0.0)
     rates = costs["env_worker"]["env_steps_per_s"]
     r_env = rates[str(workers)] if str(workers) in rates else min(rates.values())  # a number not measured: the fewest lanes
     per_step_cpu = 1 / r_env + c_insert + u * k * c_sample + (0.0 if gpu_update_s is not None else u * (t_policy + t_model))
@@ -174,6 +184,30 @@ def predict(costs: dict[str, Any], workers: int, cores: float, gpu_update_s: flo
     rate = bounds[first]
     return {"workers": workers, "cores": cores, "env_steps_per_s": rate, "updates_per_s": rate * u, "bottleneck": first,
             "bounds": bounds, "workers_to_feed_learners": math.ceil(bounds["learners"] / r_env)}
+
+
+def gpu_learner_plan(costs: dict[str, Any], gpu_update_s: float) -> dict[str, Any]:
+    """What one GPU learner whose update takes `gpu_update_s` seconds needs: the env steps/s it
+    takes, the fewest CPU env workers that supply them (the measured worker counts first; past
+    them, more workers at the rate of the fewest lanes measured), the cores those workers and the
+    replay use, and what limits the run once the learner is fed (the smallest other bound and its
+    headroom over the learner's rate), with the weight broadcast's bytes/s to every worker."""
+    u = costs["run"]["updates_per_step"]
+    takes = 1 / (u * gpu_update_s)
+    rates = {int(w): r for w, r in costs["env_worker"]["env_steps_per_s"].items()}
+    fed = [w for w in sorted(rates) if w * rates[w] >= takes]
+    workers = fed[0] if fed else max(max(rates), math.ceil(takes / rates[max(rates)]))
+    at = predict(costs, workers, cores=math.inf, gpu_update_s=gpu_update_s)
+    others = {k: v for k, v in at["bounds"].items() if k not in ("env workers", "learners", "cores")}
+    then = min(others, key=others.get)
+    replay = costs["replay"]
+    replay_cpu = takes * (replay["insert_s_per_transition_logged"] + u * costs["run"]["learners_sampling"]
+                          * (replay["sample_s_per_batch"] + replay.get("transfer_s_per_batch", 0.0)))
+    broadcast = costs["broadcast"]
+    return {"gpu_update_s": gpu_update_s, "env_steps_per_s": takes, "updates_per_s": takes * u, "env_workers": workers,
+            "measured_workers": bool(fed), "cores": workers + replay_cpu, "replay_cpu": replay_cpu,
+            "then": then, "then_env_steps_per_s": others[then], "headroom": others[then] / takes,
+            "broadcast_bytes_per_s": broadcast["actor_bytes"] * workers * takes * u / broadcast["publish_every"]}
 
 
 def _check_run(preset: str, tiny: bool, overrides: dict, steps: int) -> dict[str, Any]:
@@ -208,8 +242,6 @@ def measured_on_nodes(preset: str, workers: tuple[int, ...], steps: int, tiny: b
     the replay and the weight store, and the env workers spread over the nodes. The cores are this
     machine's as on one node; what the several nodes add is the placement and the transfers
     between the nodes' object stores, which the model does not count."""
-    import json
-
     import ray
     from ray.cluster_utils import Cluster
 
@@ -248,27 +280,39 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p = parser(__doc__, json_default="benchmarks/results/ray_sizing.json")
     p.add_argument("--preset", choices=sorted(PRESETS), default="64", help="canvas size: 64 (paint-synthetic) or 128 (paint-mnist)")
     p.add_argument("--reward", choices=["l2", "wgan"], default="l2")
+    p.add_argument("--num-envs", type=int, help="envs in all, split over the env workers (default: the preset's; Learning to Paint: 96)")
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4], help="env workers to predict (and measure) for")
     p.add_argument("--check", action="store_true", help="also run the Ray runtime with each --workers and compare")
     p.add_argument("--steps", type=int, default=2400, help="with --check: env steps of each run")
     p.add_argument("--cluster", type=float, nargs=3, metavar=("CPUS_PER_NODE", "NODES", "GPUS"),
                    help="predict for this cluster instead of this machine")
-    p.add_argument("--gpu-update-s", type=float, help="seconds per GPU learner update (default: not measured: CPU learners)")
+    p.add_argument("--gpu-update-s", type=float, nargs="+",
+                   help="seconds per GPU learner update, one or several (default: not measured: CPU learners); with several, the "
+                        "plan of one GPU learner for each")
+    p.add_argument("--costs", type=Path, help="predict from the costs of an earlier result file instead of measuring them")
     p.add_argument("--check-nodes", type=int, nargs=2, metavar=("NODES", "CPUS_PER_NODE"),
                    help="with --check: also run on a ray.cluster_utils cluster of NODES nodes of CPUS_PER_NODE logical CPUs")
     args = parse(p, argv, "benchmarks.ray.sizing")
     overrides = {"reward": args.reward} if args.reward != "l2" else {}
-    costs = measure(args.preset, args.tiny, tuple(args.workers), overrides)
-    import os
-
+    if args.num_envs is not None:
+        overrides["num_envs"] = args.num_envs
+    costs = json.loads(args.costs.read_text())["costs"] if args.costs else measure(args.preset, args.tiny, tuple(args.workers), overrides)
     cores = args.cluster[0] * args.cluster[1] if args.cluster else float(len(os.sched_getaffinity(0)))
-    gpu = args.gpu_update_s if (args.cluster is None or args.cluster[2] > 0) else None
+    gpus = args.gpu_update_s if (args.gpu_update_s and (args.cluster is None or args.cluster[2] > 0)) else []
+    gpu = gpus[0] if len(gpus) == 1 else None
     predictions = {str(w): predict(costs, w, cores, gpu) for w in args.workers}
-    results: dict[str, Any] = {"tiny": args.tiny, "costs": costs, "cores": cores, "gpu_update_s": gpu if gpu is not None else "not measured",
-                               "predicted": predictions}
+    results: dict[str, Any] = {"tiny": args.tiny, "costs": costs, "costs_from": str(args.costs) if args.costs else "measured",
+                               "cores": cores, "gpu_update_s": gpus or "not measured", "predicted": predictions}
     for w, pr in predictions.items():
         print(f"{w} env workers on {cores:g} cores: {pr['env_steps_per_s']:.1f} env steps/s, {pr['updates_per_s']:.2f} updates/s "
               f"predicted; first bottleneck: {pr['bottleneck']}")
+    if len(gpus) > 1:
+        results["gpu_learner_plans"] = [gpu_learner_plan(costs, t) for t in gpus]
+        print("| GPU update (s, assumed) | env steps/s it takes | CPU env workers | cores | then limits | its headroom | broadcast |")
+        print("|---|---|---|---|---|---|---|")
+        for plan in results["gpu_learner_plans"]:
+            print(f"| {plan['gpu_update_s']:g} | {plan['env_steps_per_s']:.0f} | {plan['env_workers']}{'' if plan['measured_workers'] else ' (extrapolated)'} "
+                  f"| {plan['cores']:.1f} | {plan['then']} | {plan['headroom']:.1f}× | {plan['broadcast_bytes_per_s'] / 1e6:.0f} MB/s |")
     if args.check:
         measured = measured_rates(args.preset, tuple(args.workers), args.steps if not args.tiny else 480, args.tiny, overrides)
         results["measured"] = measured
