@@ -169,7 +169,7 @@ departures:
   - id: paint-reward-in-actor
     paper: "Table 2's base form (\"Ours\") has no reward term in the actor's objective"
     here: "the PaintGym presets set reward_in_actor: true (AS-DDPG-AR): the actor ascends f_rew + γV, as every PaintGym result in BENCHMARKS.md was measured"
-    why: "the PaintGym results were all measured with it; the base form is --algo as-ddpg over the preset"
+    why: "the base form paints the canvas over (measured below): the telescoping reward makes V(s, s₁) alone grow the worse C₁ is; the base form is --algo as-ddpg over the preset"
     key: reward_in_actor
     value: false
     paper_value: false
@@ -199,7 +199,7 @@ departures:
 
   - id: wgan-discriminator
     paper: "the reward D(C_{t+1}, I) − D(C_t, I) of the prior works (Huang et al. 2019), without D's architecture or training"
-    here: "Learning to Paint's: WGAN-GP (λ 10), Adam 3e-4 β (0.5, 0.999), one D step per agent update on the batch's painted canvases, rewards recomputed at update time from a Polyak target D (τ 1e-3; 1.0 reads the online D)"
+    here: "Learning to Paint's: WGAN-GP (λ 10), Adam 3e-4 β (0.5, 0.999), one D step per agent update (on the Ray runtime per update of the model learner, which holds D) on the batch's painted canvases, rewards recomputed at update time from a Polyak target D (τ 1e-3; 1.0 reads the online D)"
     why: "the paper names the reward and leaves D to its prior work"
     key: wgan_target_tau
     value: 0.001

@@ -11,8 +11,10 @@ task:
   data_path: data/CUB_200_2011
 algo:
   algo: as-ddpg
-  # The AR form (reported as AS-DDPG-AR): the actor ascends f_rew + γV, as every PaintGym result in
-  # BENCHMARKS.md was measured; the paper's base form is `--algo as-ddpg` over this preset (or false here).
+  # The AR form (reported as AS-DDPG-AR): the actor ascends f_rew + γV. The paper's base form
+  # (`--algo as-ddpg` over this preset, or false here) paints the canvas over: PaintGym's reward
+  # telescopes, so V(s, s₁) alone grows the worse C₁ is (26.8 ± 1.4 final L_T/L_0 against AR's
+  # 0.57 ± 0.02 on the small cut, 3 seeds; the ledger's paint-reward-in-actor).
   reward_in_actor: true
   encoder: resnet18
   gamma: 0.99  # the paper's (Table 4)

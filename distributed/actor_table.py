@@ -11,10 +11,13 @@ the whole replay at each fit and serves the policy LearnerActor imagined batches
 
     ReplayActor --contents--> DataModelActor --imagined Batches, model weights--> policy LearnerActor
 
-A reward the task trains alongside the agent (the task kind's `learned_reward`) lives in the policy
-learner: it recomputes each sampled batch's rewards with it, steps it once per update, keeps it
-in its full state (so restarts and checkpoints carry it), and publishes the weights that pay
-rewards as "reward", which env workers load for the rewards they store and report.
+A reward the task trains alongside the agent (the task kind's `learned_reward`) lives in one
+learner (`learner_actors.reward_owner`): the model learner where the algorithm has one, else
+the policy learner. The owner recomputes each sampled batch's rewards with it, steps it once per
+update of its own, keeps it in its full state (so restarts and checkpoints carry it), and
+publishes the target weights that pay rewards as "reward" (before its model, at every
+publication). Env workers load them for the rewards they store and report; a policy learner
+that does not own the reward recomputes its batches' rewards with them.
 
 Weights travel through a WeightStore: a publisher hands it a CPU state dict with a version (the
 publisher's update count), the store `ray.put`s it once (so the store, which outlives learner

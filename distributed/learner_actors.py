@@ -26,6 +26,14 @@ from afterstate_rl.learners.batch import FIELDS, mixed_batch
 from afterstate_rl.run.config import RunConfig
 
 
+def reward_owner(config: RunConfig) -> str:
+    """The learner role that trains a task's learned reward (PaintGym's WGAN discriminator): the
+    model learner where a LearnerActor holds one (the discriminator's step beside the model's,
+    so the policy learner's update stays the agent's alone), else the policy learner."""
+    algo = config.algo
+    return "model" if algo.has_model_learner and algo.spec.data_model is None else "policy"
+
+
 @ray.remote(num_cpus=0.5, max_concurrency=4)  # the runtime gives each learner its <role>_learner_cpus
 class LearnerActor:
     """One learner (a ModelLearner or a PolicyLearner) on the device Ray assigned it: sample,
@@ -44,8 +52,12 @@ class LearnerActor:
         make = make_model_learner if role == "model" else make_policy_learner
         self.learner = make(config.algo, kind.obs_shape, kind.act_dim, kind.spec, self.device)
         # The learned reward (None for most tasks) shares its discriminator with kind.spec's
-        # transition reward, so the agent's imagined rewards read the same weights.
-        self.reward = kind.learned_reward() if role == "policy" else None
+        # transition reward, so the agent's imagined rewards read the same weights. One learner
+        # trains it (reward_owner); the policy learner of a run whose model learner owns it reads
+        # the target weights the owner publishes.
+        self.reward = kind.learned_reward()
+        self.owns_reward = self.reward is not None and reward_owner(config) == role
+        self.reward_weights = Subscription(self.store, "reward") if self.reward is not None and not self.owns_reward else None
         rt = config.ray
         self.publish_every = rt.model_publish_every if role == "model" else rt.publish_every
         self.state_every = rt.publish_every  # updates between two full-state publications: at most this many are lost in a restart
@@ -79,20 +91,20 @@ class LearnerActor:
     def _full_state(self) -> dict:
         """The learner's state dict, with the learned reward's under "reward" when there is one."""
         state = self.learner.state_dict()
-        if self.reward is not None:
+        if self.owns_reward:
             state["reward"] = self.reward.state_dict()
         return state
 
     def _load_state(self, state: dict) -> None:
-        if self.reward is not None:
+        if self.owns_reward:
             self.reward.load_state_dict(state["reward"])
         self.learner.load_state_dict({k: v for k, v in state.items() if k != "reward"})
 
     def _publish(self) -> None:
         version = self.learner.updates
-        self.store.publish.remote(self.learner.publishes, version, to_cpu(self.learner.weights()))
-        if self.reward is not None:
+        if self.owns_reward:  # before the model: a policy learner that sees this model finds the reward published
             self.store.publish.remote("reward", version, to_cpu(self.reward.weights()))
+        self.store.publish.remote(self.learner.publishes, version, to_cpu(self.learner.weights()))
         if version % self.state_every == 0:
             self.store.publish.remote(f"{self.role}_state", version, to_cpu(self._full_state()))
 
@@ -122,6 +134,31 @@ class LearnerActor:
             lag = self.learner.updates + 1 - self.model_version
             self.lag_sum, self.lag_count, self.lag_max = self.lag_sum + lag, self.lag_count + 1, max(self.lag_max, lag)
         return True
+
+    def _take_reward(self) -> bool:
+        """Load the owner's newest published target reward weights, waiting for its first
+        publication; False if stopped meanwhile."""
+        state = self.reward_weights.newer()
+        start = time.perf_counter()
+        while state is None and self.reward_weights.version < 0:
+            if self._stop.is_set():
+                return False
+            time.sleep(MODEL_WAIT_S)
+            state = self.reward_weights.newer(force=True)
+        if state is not None:
+            self.reward.load_weights(state)
+        self.clock.blocked += time.perf_counter() - start
+        return True
+
+    def _learn(self, batch: Batch) -> dict:
+        """One update on `batch`. With a learned reward, the batch's rewards are recomputed from
+        the stored (C, C₁, I) first, as the local runtime does: the owner's with its current
+        target, then its own step; a reader's with the owner's newest published target."""
+        if self.owns_reward:
+            return self.reward.train_with(self.learner.update, batch.to(self.device))
+        if self.reward is not None:
+            return self.learner.update(self.reward.relabel(batch.to(self.device)))
+        return self.learner.update(batch)
 
     def _sample_imagined(self) -> Any:
         """A ref to sample_batches stacked batches of imagined rows (with a data model), or None."""
@@ -171,14 +208,13 @@ class LearnerActor:
             for batch, imagined_batch in zip(batches.unstack(), imagined):
                 if self.model_weights is not None and not self._fresh_model():
                     return self.learner.updates
+                if self.reward_weights is not None and not self._take_reward():
+                    return self.learner.updates
                 start, cpu_start = time.perf_counter(), time.thread_time()
                 if imagined_batch is not None:
                     batch = mixed_batch(batch.to(self.device), imagined_batch, self.real_rows)
                 with self._lock:
-                    if self.reward is not None:  # the rewards as the current discriminator pays them, then its own step
-                        metrics = self.reward.train_with(self.learner.update, batch.to(self.device))
-                    else:
-                        metrics = self.learner.update(batch)
+                    metrics = self._learn(batch)
                     self.update_cpu_s += time.thread_time() - cpu_start
                     for k, v in metrics.items():
                         self.losses[k] = self.losses.get(k, 0.0) + float(v)
@@ -194,9 +230,10 @@ class LearnerActor:
             return to_cpu(self._full_state())
 
     def reward_state(self) -> dict | None:
-        """The learned reward's state dict as of now (what the driver evaluates with), or None."""
+        """The learned reward's state dict as of now (what the driver evaluates with), or None
+        where this learner does not train it."""
         with self._lock:
-            return None if self.reward is None else to_cpu(self.reward.state_dict())
+            return to_cpu(self.reward.state_dict()) if self.owns_reward else None
 
     def current_weights(self) -> tuple[int, dict]:
         """(updates, the weights it publishes) as of now, not as of its last publication."""
@@ -215,6 +252,8 @@ class LearnerActor:
                 lag = {"model_lag_mean": self.lag_sum / self.lag_count if self.lag_count else None,
                        "model_lag_max": self.lag_max if self.lag_count else None, "model_version": self.model_version}
                 self.lag_sum, self.lag_count, self.lag_max = 0, 0, 0
+            if self.reward_weights is not None:  # the owner's publication its batches' rewards come from
+                lag["reward_version"] = self.reward_weights.version
             return {"updates": self.learner.updates, "losses": losses, "pid": os.getpid(), "version": self.learner.updates,
                     "restored_updates": self.restored_updates, "lost_updates": self.lost_updates,
                     "update_cpu_s": self.update_cpu_s,

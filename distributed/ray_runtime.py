@@ -26,6 +26,7 @@ from tqdm import tqdm  # the type of the run loop's bar
 
 from afterstate_rl.distributed.actor_common import learner_state_path
 from afterstate_rl.distributed.actor_table import ActorEntry, actor_name, actor_requests, actor_table, driver_node_actors
+from afterstate_rl.distributed.learner_actors import reward_owner
 from afterstate_rl.distributed.resources import ResourceError, check_address, check_resources, placement_bundles
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import build, configure_torch, make_policy
@@ -74,7 +75,8 @@ class RayRuntime:
         self.kind = task_kind(config.task, rt.seed)
         check_memory(self.kind, rt.buffer_size, config.ray_plan.envs_per_worker, dataset_copies=2)  # the driver's and the replay actor's, one node
         self.eval_env = self.kind.make_eval_env(rt.eval_episodes, rt.seed + EVAL_SEED_OFFSET)
-        self.reward = self.kind.learned_reward()  # the eval env's: loaded from the policy learner's before each evaluation
+        self.reward = self.kind.learned_reward()  # the eval env's: loaded from its owner's (reward_owner) before each evaluation
+        self.reward_owner = reward_owner(config)
         self.roles = ("model", "policy") if config.algo.has_model_learner else ("policy",)
         self.initial_parts: dict[str, dict] | None = None  # a resumed run's learner states, by role
         self.resumed: dict | None = None  # what a resume restored, for events.jsonl
@@ -88,8 +90,8 @@ class RayRuntime:
             agent = build(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec)
             load_agent_state(agent, ckpt)  # proves the state fits before anything is started or written
             self.initial_parts = self._newer_learner_states(agent, ckpt)
-            if self.reward is not None and "reward" not in self.initial_parts["policy"]:
-                self.initial_parts["policy"]["reward"] = ckpt.runtime["wgan"]
+            if self.reward is not None and "reward" not in self.initial_parts[self.reward_owner]:
+                self.initial_parts[self.reward_owner]["reward"] = ckpt.runtime["wgan"]
             self.resumed = {"checkpoint": ckpt.path.name, "checkpoint_policy_updates": int(ckpt.agent["counters"]["policy_updates"]),
                             **{f"{role}_updates": int(part["counters"][f"{role}_updates"]) for role, part in self.initial_parts.items()}}
             self.policy = agent.policy
@@ -330,9 +332,10 @@ class RayRuntime:
         else:
             version, actor = ray.get(self.learners["policy"].current_weights.remote(), timeout=CALL_TIMEOUT_S)
         self.policy.actor.load_state_dict(actor)
-        if self.reward is not None:  # the eval env pays the rewards the policy learner's discriminator gives
-            reward = states["policy"]["reward"] if states is not None else ray.get(self.learners["policy"].reward_state.remote(),
-                                                                                    timeout=CALL_TIMEOUT_S)
+        if self.reward is not None:  # the eval env pays the rewards its owner's discriminator gives
+            owner = self.reward_owner
+            reward = states[owner]["reward"] if states is not None else ray.get(self.learners[owner].reward_state.remote(),
+                                                                                 timeout=CALL_TIMEOUT_S)
             self.reward.load_state_dict(reward)
         evaluation = self.kind.evaluate(self.policy.act_deterministic, self.eval_env, self.config.runtime.seed + EVAL_SEED_OFFSET)
         record = write_evaluation(self.run_dir, f"step_{self.env_step:012d}", self.kind, evaluation,
@@ -347,12 +350,12 @@ class RayRuntime:
     def save(self, states: dict[str, dict] | None = None, stats: dict | None = None) -> Path:
         parts = states if states is not None else self._learner_states()
         stats = stats if stats is not None else getattr(self, "stats", None)  # the newest poll's
-        policy_part = {k: v for k, v in parts["policy"].items() if k != "reward"}
-        agent_state = merge_states(policy_part, parts.get("model"))
+        agent_parts = {role: {k: v for k, v in part.items() if k != "reward"} for role, part in parts.items()}
+        agent_state = merge_states(agent_parts["policy"], agent_parts.get("model"))
         runtime_state = {"env_step": self.env_step, **self.schedule.state_dict(), "last_eval": self.last_eval, "runtime": "ray",
                          "wall_time": self.wall_time()}
-        if "reward" in parts["policy"]:  # where the local runtime keeps it too
-            runtime_state["wgan"] = parts["policy"]["reward"]
+        if "reward" in parts.get(self.reward_owner, {}):  # where the local runtime keeps it too
+            runtime_state["wgan"] = parts[self.reward_owner]["reward"]
         if stats is not None:  # every counter, for the record (a resume restores the learners' own from agent_state)
             runtime_state["counters"] = json.dumps({
                 "replay": {k: stats["replay"][k] for k in ("inserted", "samples", "inserted_by_source", "consumer_updates", "duplicates_dropped")},
@@ -453,6 +456,8 @@ class RayRuntime:
             row[f"{role}_learner_update_cpu_fraction"] = l["update_cpu_s"] / l["wall_s"]  # of busy: the rest was waiting for a core
             row[f"{role}_samples_per_insert"] = replay["samples_per_insert"].get(role)
             row.update(l["losses"])
+        if "reward_version" in policy:  # a learned reward the model learner trains: the version the policy's rewards came from
+            row["policy_reward_version"] = policy["reward_version"]
         if "model_lag_mean" in policy:
             row["model_lag_mean"], row["model_lag_max"] = policy["model_lag_mean"], policy["model_lag_max"]
         model = stats["learners"].get("model", {})

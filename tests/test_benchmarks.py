@@ -253,6 +253,12 @@ def test_ray_sizing_measures_every_component_and_predicts_the_smallest_bound(tmp
     for w, p in r["predicted"].items():
         assert p["env_steps_per_s"] == pytest.approx(min(p["bounds"].values())) and p["bounds"][p["bottleneck"]] == p["env_steps_per_s"]
         assert p["updates_per_s"] == pytest.approx(p["env_steps_per_s"] * costs["run"]["updates_per_step"])
+    # The same costs again, read back instead of measured, planned for two GPU update times.
+    again = run_script("benchmarks.ray.sizing", ["--workers", "1", "2", "--costs", str(tmp_path / "r.json"), "--gpu-update-s", "0.01", "0.1"],
+                       tmp_path / "again.json")
+    assert again["costs"] == costs and again["costs_from"] == str(tmp_path / "r.json")
+    assert [plan["gpu_update_s"] for plan in again["gpu_learner_plans"]] == [0.01, 0.1]
+    assert again["gpu_learner_plans"][0]["env_workers"] >= again["gpu_learner_plans"][1]["env_workers"]  # a faster learner needs no fewer
     # The bounds themselves, on costs where each term is known.
     made = {"run": {"updates_per_step": 0.5, "learners_sampling": 2}, "learners": {"policy_update_s": 0.1, "model_update_s": 0.05},
             "replay": {"insert_s_per_transition": 1e-4, "insert_s_per_transition_logged": 2e-4, "sample_s_per_batch": 1e-3},
@@ -278,15 +284,20 @@ def test_ray_sizing_plans_the_env_workers_one_gpu_learner_needs():
             "replay": {"insert_s_per_transition_logged": 2e-4, "sample_s_per_batch": 1e-3},
             "env_worker": {"env_steps_per_s": {"1": 10.0, "4": 8.0}}, "driver": {"poll_s_per_actor": 1e-3, "poll_period_s": 0.5},
             "broadcast": {"actor_bytes": 1000, "publish_every": 50}, "learners": {"policy_update_s": 1.0}}
+    replay = 1 / (2e-4 + 0.5 * 2 * 1e-3)  # 833 env steps/s
     slow = gpu_learner_plan(made, 0.1)  # takes 20 env steps/s: 4 workers of 8 supply 32, one of 10 is short
-    assert slow["env_steps_per_s"] == pytest.approx(20) and slow["env_workers"] == 4 and slow["measured_workers"]
+    assert slow["env_steps_per_s"] == pytest.approx(20) and slow["limit"] == "learner" and slow["env_workers"] == 4
+    assert slow["measured_workers"] and slow["then"] == "replay actor" and slow["headroom"] == pytest.approx(replay / 20)
     fast = gpu_learner_plan(made, 0.01)  # takes 200: past the measured counts, at 8 per worker
-    assert fast["env_workers"] == 25 and not fast["measured_workers"]
-    assert fast["then"] == "replay actor" and fast["headroom"] == pytest.approx(1 / (2e-4 + 0.5 * 2 * 1e-3) / 200)
+    assert fast["env_workers"] == 25 and not fast["measured_workers"] and fast["limit"] == "learner"
     assert fast["replay_cpu"] == pytest.approx(200 * (2e-4 + 0.5 * 2 * 1e-3)) and fast["cores"] == pytest.approx(25 + fast["replay_cpu"])
     assert fast["broadcast_bytes_per_s"] == pytest.approx(1000 * 25 * 100 / 50)  # every worker fetches each of 2 publications/s
+    fastest = gpu_learner_plan(made, 0.001)  # takes 2,000: the replay actor serves 833, which 105 workers supply
+    assert fastest["limit"] == "replay actor" and fastest["env_steps_per_s"] == pytest.approx(replay)
+    assert fastest["env_workers"] == math.ceil(replay / 8) and fastest["then"] == "learner"
     crowded = gpu_learner_plan({**made, "driver": {"poll_s_per_actor": 0.02, "poll_period_s": 0.5}}, 0.01)
-    assert crowded["then"] == "driver"  # 21 actors polled in a period: 25 workers are too many
+    assert crowded["limit"] == "driver" and crowded["env_steps_per_s"] == pytest.approx(21 * 8)  # 21 actors polled in a period
+    assert crowded["env_workers"] == 21
 
 
 @pytest.mark.slow

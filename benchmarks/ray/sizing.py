@@ -10,7 +10,8 @@ Measured, one thread each, at a preset's canvas size (`--preset`, 64² CPU or th
   one fetch);
 - driver: seconds of one stats round trip to an actor (the driver polls every worker's, the
   replay's and the learners' every POLL_S);
-- learners: seconds per policy update and per model update (CPU here; `--gpu-update-s` gives a
+- learners: seconds per policy update and per model update (CPU here, at 128² timed at batch 32
+  and scaled by the batch ratio; `--gpu-update-s` gives a
   GPU learner's, e.g. from benchmarks.paint.gpu: "not measured" otherwise).
 
 The model (`predict`): with u = updates_per_step, W env workers, C cores in all,
@@ -34,6 +35,7 @@ import json
 import math
 import os
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +66,7 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
     import ray
 
     from afterstate_rl.distributed.actor_common import to_cpu
+    from afterstate_rl.distributed.learner_actors import reward_owner
     from afterstate_rl.distributed.weight_store import WeightStore
     from afterstate_rl.replay.buffer import make_replay
     from afterstate_rl.replay.log import ChunkId, LoggedReplay, ReplayLog
@@ -75,18 +78,26 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
     algo = base.algo
     kind = task_kind(base.task, 0)
     n, rounds = (2, 2) if tiny else (10, 3)
+    # ResNet-18 at 128² on one CPU thread: tens of seconds per chunk, minutes per update at batch
+    # 256. Fewer repeats, and the learners timed on a smaller batch and scaled by the batch ratio
+    # (a convolution's cost is linear in the batch).
+    heavy = base.task.paint.canvas_size >= 128
+    env_n, env_rounds = (1, 2) if heavy else (n, rounds)
+    learner_batch = min(32, algo.batch_size) if heavy else algo.batch_size
     policy = make_policy(algo, kind.obs_shape, kind.act_dim, kind.spec)
 
     # env worker: its envs and its actor, as EnvWorker.run collects (chunks of insert_chunk transitions)
-    env_rates, lanes_of = {}, {}
+    env_rates, lanes_of, random_rates = {}, {}, {}
     for w in workers:
         config = base.replace(runtime="ray", num_workers=w)
         lanes = lanes_of[str(w)] = config.ray_plan.envs_per_worker
         collector = kind.collector(kind.make_vector(lanes, 0), 0)
         steps = max(1, config.ray_plan.insert_chunk // lanes)
-        collector.collect(None, steps)
+        start = time.perf_counter()
+        collector.collect(None, steps)  # random actions: the envs alone, without the actor's forward pass
+        random_rates[str(w)] = steps * lanes / (time.perf_counter() - start)
         env_rates[str(w)] = interleaved_medians({"env": rate_of(lambda: collector.collect(policy.act, steps), steps * lanes)},
-                                                n, rounds)["env"]["median"]
+                                                env_n, env_rounds)["env"]["median"]
     rt = config.runtime
 
     # replay actor: inserts (with and without the log) and samples
@@ -116,15 +127,26 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
         # learners: one update each on a sampled batch
         policy_learner = make_policy_learner(algo, kind.obs_shape, kind.act_dim, kind.spec)
         model_learner = make_model_learner(algo, kind.obs_shape, kind.act_dim, kind.spec)
-        batch = plain.buffer.sample(algo.batch_size, rng).to("cpu")  # as learners take it: tensors
-        reward = kind.learned_reward()  # PaintGym's WGAN: its relabelling and its step are the policy learner's
-        step = (lambda: reward.train_with(policy_learner.update, batch)) if reward is not None else (lambda: policy_learner.update(batch))
-        contenders = {"policy": rate_of(step)}
+        batch = plain.buffer.sample(learner_batch, rng).to("cpu")  # as learners take it: tensors
+        # PaintGym's WGAN: its owner (reward_owner: the model learner where there is one) relabels
+        # and steps the discriminator; a policy learner that does not own it only relabels.
+        reward = kind.learned_reward()
+        owner = reward_owner(base.replace(runtime="ray")) if reward is not None else None
+
+        def step(role: str, learner: Any) -> Any:
+            if owner == role:
+                return lambda: reward.train_with(learner.update, batch)
+            if reward is not None:
+                return lambda: learner.update(reward.relabel(batch))
+            return lambda: learner.update(batch)
+
+        contenders = {"policy": rate_of(step("policy", policy_learner))}
         if model_learner is not None:
-            contenders["model"] = rate_of(lambda: model_learner.update(batch))
-        heavy = base.task.paint.canvas_size >= 128  # ResNet-18 at 128² on one CPU thread: seconds per update
-        updates = interleaved_medians(contenders, 1 if heavy else max(1, n // 2), 2 if heavy else rounds, warmup=1)
-        results["learners"] = {f"{role}_update_s": 1 / r["median"] for role, r in updates.items()}
+            contenders["model"] = rate_of(step("model", model_learner))
+        updates = interleaved_medians(contenders, 1 if heavy else max(1, n // 2), 1 if heavy else rounds, warmup=1)
+        scale = algo.batch_size / learner_batch
+        results["learners"] = {**{f"{role}_update_s": scale / r["median"] for role, r in updates.items()},
+                               "measured_batch_size": learner_batch, "scaled_to_batch_size": algo.batch_size}
 
     # weight broadcast and the driver's poll: through Ray, in this process and one actor
     started = not ray.is_initialized()
@@ -148,7 +170,7 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
             ray.shutdown()
     results["broadcast"] = {"actor_bytes": nbytes, "publish_s": 1 / publish["publish"]["median"], "publish_every": config.ray.publish_every}
     results["driver"] = {"poll_s_per_actor": 1 / poll["poll"]["median"], "poll_period_s": POLL_S}
-    results["env_worker"] = {"env_steps_per_s": env_rates, "lanes": lanes_of}
+    results["env_worker"] = {"env_steps_per_s": env_rates, "lanes": lanes_of, "random_actions_env_steps_per_s": random_rates}
     results["run"] = {"preset": PRESETS[preset], "canvas_size": config.task.paint.canvas_size, "strokes_per_step": config.task.paint.strokes_per_step,
                       "updates_per_step": rt.updates_per_step, "batch_size": algo.batch_size, "encoder": algo.encoder,
                       "learners_sampling": 2 if model_learner is not None else 1, "reward": config.task.paint.reward}
@@ -187,27 +209,39 @@ def predict(costs: dict[str, Any], workers: int, cores: float, gpu_update_s: flo
 
 
 def gpu_learner_plan(costs: dict[str, Any], gpu_update_s: float) -> dict[str, Any]:
-    """What one GPU learner whose update takes `gpu_update_s` seconds needs: the env steps/s it
-    takes, the fewest CPU env workers that supply them (the measured worker counts first; past
-    them, more workers at the rate of the fewest lanes measured), the cores those workers and the
-    replay use, and what limits the run once the learner is fed (the smallest other bound and its
-    headroom over the learner's rate), with the weight broadcast's bytes/s to every worker."""
+    """A run with one GPU learner whose update takes `gpu_update_s` seconds and as many CPU env
+    workers as it can use: the env steps/s the learner takes (1 / (u · t)); what the run gets,
+    the smallest of that and the replay actor's and the driver's bounds (`limit`), with the
+    next limit behind it and its headroom; the fewest CPU env workers that supply that rate (the
+    measured worker counts first; past them, at the rate of the fewest lanes measured); their
+    cores with the replay actor's; and the weight broadcast's bytes/s to every worker."""
     u = costs["run"]["updates_per_step"]
-    takes = 1 / (u * gpu_update_s)
     rates = {int(w): r for w, r in costs["env_worker"]["env_steps_per_s"].items()}
-    fed = [w for w in sorted(rates) if w * rates[w] >= takes]
-    workers = fed[0] if fed else max(max(rates), math.ceil(takes / rates[max(rates)]))
-    at = predict(costs, workers, cores=math.inf, gpu_update_s=gpu_update_s)
-    others = {k: v for k, v in at["bounds"].items() if k not in ("env workers", "learners", "cores")}
-    then = min(others, key=others.get)
+    learner = 1 / (u * gpu_update_s)
+    replay_bound = predict(costs, max(rates), cores=math.inf, gpu_update_s=gpu_update_s)["bounds"]["replay actor"]
+    limits = {"learner": learner, "replay actor": replay_bound}
+    rate = min(limits.values())
+
+    def workers_for(rate: float) -> tuple[int, bool]:
+        fed = [w for w in sorted(rates) if w * rates[w] >= rate]
+        return (fed[0], True) if fed else (max(max(rates), math.ceil(rate / rates[max(rates)])), False)
+
+    workers, measured = workers_for(rate)
+    driver_workers = costs["driver"]["poll_period_s"] / costs["driver"]["poll_s_per_actor"] - 4  # as predict counts it
+    limits["driver"] = max(0.0, driver_workers) * rates[max(rates)]  # the most workers it polls in time, at their rate
+    if limits["driver"] < rate:
+        rate = limits["driver"]
+        workers, measured = workers_for(rate)
+    ranked = sorted(limits, key=limits.get)
+    limit, then = ranked[0], ranked[1]
     replay = costs["replay"]
-    replay_cpu = takes * (replay["insert_s_per_transition_logged"] + u * costs["run"]["learners_sampling"]
-                          * (replay["sample_s_per_batch"] + replay.get("transfer_s_per_batch", 0.0)))
+    replay_cpu = rate * (replay["insert_s_per_transition_logged"] + u * costs["run"]["learners_sampling"]
+                         * (replay["sample_s_per_batch"] + replay.get("transfer_s_per_batch", 0.0)))
     broadcast = costs["broadcast"]
-    return {"gpu_update_s": gpu_update_s, "env_steps_per_s": takes, "updates_per_s": takes * u, "env_workers": workers,
-            "measured_workers": bool(fed), "cores": workers + replay_cpu, "replay_cpu": replay_cpu,
-            "then": then, "then_env_steps_per_s": others[then], "headroom": others[then] / takes,
-            "broadcast_bytes_per_s": broadcast["actor_bytes"] * workers * takes * u / broadcast["publish_every"]}
+    return {"gpu_update_s": gpu_update_s, "learner_takes_env_steps_per_s": learner, "env_steps_per_s": rate, "updates_per_s": rate * u,
+            "limit": limit, "then": then, "headroom": limits[then] / rate, "limits": limits,
+            "env_workers": workers, "measured_workers": measured, "cores": workers + replay_cpu, "replay_cpu": replay_cpu,
+            "broadcast_bytes_per_s": broadcast["actor_bytes"] * workers * rate * u / broadcast["publish_every"]}
 
 
 def _check_run(preset: str, tiny: bool, overrides: dict, steps: int) -> dict[str, Any]:
@@ -308,11 +342,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
               f"predicted; first bottleneck: {pr['bottleneck']}")
     if len(gpus) > 1:
         results["gpu_learner_plans"] = [gpu_learner_plan(costs, t) for t in gpus]
-        print("| GPU update (s, assumed) | env steps/s it takes | CPU env workers | cores | then limits | its headroom | broadcast |")
-        print("|---|---|---|---|---|---|---|")
+        print("| GPU update (s, assumed) | the learner takes (env steps/s) | the run gets | limited by | CPU env workers | cores "
+              "| then | its headroom | broadcast |")
+        print("|---|---|---|---|---|---|---|---|---|")
         for plan in results["gpu_learner_plans"]:
-            print(f"| {plan['gpu_update_s']:g} | {plan['env_steps_per_s']:.0f} | {plan['env_workers']}{'' if plan['measured_workers'] else ' (extrapolated)'} "
-                  f"| {plan['cores']:.1f} | {plan['then']} | {plan['headroom']:.1f}× | {plan['broadcast_bytes_per_s'] / 1e6:.0f} MB/s |")
+            print(f"| {plan['gpu_update_s']:g} | {plan['learner_takes_env_steps_per_s']:.0f} | {plan['env_steps_per_s']:.0f} | {plan['limit']} "
+                  f"| {plan['env_workers']}{'' if plan['measured_workers'] else ' (extrapolated)'} | {plan['cores']:.1f} | {plan['then']} "
+                  f"| {plan['headroom']:.1f}× | {plan['broadcast_bytes_per_s'] / 1e6:.0f} MB/s |")
     if args.check:
         measured = measured_rates(args.preset, tuple(args.workers), args.steps if not args.tiny else 480, args.tiny, overrides)
         results["measured"] = measured

@@ -5,9 +5,10 @@ D is a critic on (canvas, target) pairs, trained alongside the agent with the WG
 painted, so D scores how much a canvas looks like its target; λ = 10 weighs the gradient
 penalty on random interpolates. Rewards are read from a Polyak-averaged target copy of D
 (`target_tau`, Learning to Paint's τ 1e-3; 1.0 reads the online D). The owner of the training
-loop calls `update` (the local runtime does, through the task kind's `learned_reward()`; the Ray
-runtime's policy learner, which publishes the target D to the env workers), once per agent
-update, with the replay batch's next canvases; the env and the learners' imagined steps read
+loop calls `update` (the local runtime does, through the task kind's `learned_reward()`, once
+per agent update; on the Ray runtime the learner that owns it, the model learner where there is
+one, once per update of its own, and publishes the target D to the env workers and the policy
+learner), with the replay batch's next canvases; the env and the learners' imagined steps read
 rewards from the same object.
 """
 

@@ -224,27 +224,31 @@ def test_weight_store_killed_is_an_event_and_the_run_finishes(cluster, tiny, tmp
     check_run(runtime.run_dir, 1600)
 
 
-def test_wgan_policy_learner_killed_restarts_with_its_discriminator(cluster, tmp_path, monkeypatch):
-    """PaintGym's WGAN discriminator lives in the policy learner: a restarted one takes it back
-    from the state it last published, so D and the agent go on counting the same updates."""
+@pytest.mark.parametrize("algo, owner", [("ddpg", "policy"), ("as-ddpg", "model")])
+def test_wgan_discriminator_owner_killed_restarts_with_its_discriminator(algo, owner, cluster, tmp_path, monkeypatch):
+    """PaintGym's WGAN discriminator lives in one learner (the model learner where there is one,
+    else the policy learner): a restarted one takes it back from the state it last published, so
+    D and that learner go on counting the same updates."""
     import torch
 
+    from afterstate_rl.distributed.learner_actors import reward_owner
     from afterstate_rl.distributed.ray_runtime import RayRuntime
 
     monkeypatch.chdir(tmp_path)
-    paint = {"env": "afterstate_rl/PaintGym-v0", "algo": "ddpg", "canvas_size": 32, "dataset_limit": 48, "num_envs": 4,
+    paint = {"env": "afterstate_rl/PaintGym-v0", "algo": algo, "canvas_size": 32, "dataset_limit": 48, "num_envs": 4,
              "max_episode_steps": 10, "batch_size": 16, "hidden_sizes": [32], "buffer_size": 4000, "warmup_steps": 80,
              "updates_per_step": 0.25, "eval_episodes": 2, "reward": "wgan", "progress": False}
     config = RunConfig.from_flat({**FAULT, **paint, "chunk_size": 16, "total_steps": 1600})
+    assert reward_owner(config) == owner
     runtime = RayRuntime(config, Path("runs/wgan"))
-    kill_during_run(runtime, "policy learner", after_steps=400)
-    (restarted,) = [e for e in events(runtime.run_dir) if e["event"] == "policy learner restarted"]
+    kill_during_run(runtime, f"{owner} learner", after_steps=400)
+    (restarted,) = [e for e in events(runtime.run_dir) if e["event"] == f"{owner} learner restarted"]
     assert restarted["restored_updates"] >= 1
     state = torch.load(list_checkpoints(runtime.run_dir)[-1] / "state.pt", weights_only=True)
     # The restart counts on from the most its predecessor can have done (lost_updates_max past the
     # restored state); D, restored with that state, missed exactly those: a fresh D would have
     # missed the restored updates as well.
-    assert state["runtime"]["wgan"]["updates"] == state["agent"]["counters"]["policy_updates"] - restarted["lost_updates_max"]
+    assert state["runtime"]["wgan"]["updates"] == state["agent"]["counters"][f"{owner}_updates"] - restarted["lost_updates_max"]
 
 
 def test_a_learner_state_that_cannot_be_written_stops_the_ray_run_with_a_final_checkpoint(cluster, tiny, tmp_path):

@@ -73,10 +73,22 @@ def test_resume_continues_with_the_replay_of_the_checkpoint(tiny, ray_local, tmp
     assert min(r["replay_size"] for r in resumed_rows) > held  # started from the checkpoint's replay, not empty
 
 
+def test_the_learned_reward_trains_in_the_model_learner_where_there_is_one():
+    from afterstate_rl.distributed.learner_actors import reward_owner
+
+    def owner(algo: str, env: str = "afterstate_rl/PaintGym-v0") -> str:
+        return reward_owner(RunConfig.from_flat({"runtime": "ray", "algo": algo, "env": env}))
+
+    assert owner("as-ddpg") == owner("as-td3") == "model"  # a LearnerActor for the model: D's step beside it
+    assert owner("ddpg") == "policy"  # no model learner
+    assert owner("mbpo", "Hopper-v5") == "policy"  # a data model's actor refits; it holds no per-update step
+
+
 def test_paintgym_with_the_wgan_reward_through_the_ray_runtime(ray_local, tmp_path):
     """PaintGym's env runs inside the Ray env workers unchanged; the replay actor stores canvases
-    once. The WGAN discriminator trains in the policy learner, one step per agent update (each on
-    the batch relabelled with it, as in one process: test_paint_train), the checkpoint carries it
+    once. The WGAN discriminator trains in the model learner, one step per model update (each on
+    the batch relabelled with it, as in one process: test_paint_train); the policy learner
+    relabels its batches with the target the model learner published; the checkpoint carries D
     where the local runtime keeps it, and the env workers pay rewards with its published target."""
     import torch
 
@@ -93,9 +105,13 @@ def test_paintgym_with_the_wgan_reward_through_the_ray_runtime(ray_local, tmp_pa
     assert last["env_step"] >= 240 and last["policy_updates"] > 0 and last["model_updates"] > 0
     assert last["replay_size"] == last["env_step"]
     assert last["wgan_distance"] is not None and last["wgan_penalty"] is not None
+    # The policy's rewards came from a target D the model learner published (at its model
+    # publications, every model_publish_every updates), not from an untrained copy of its own.
+    assert 0 < last["policy_reward_version"] <= last["model_updates"]
+    assert last["policy_reward_version"] % RunConfig.from_flat(RAY_TINY).ray.model_publish_every == 0
     state = torch.load(list_checkpoints(run)[-1] / "state.pt", weights_only=True)
     wgan = state["runtime"]["wgan"]
-    assert wgan["updates"] == state["agent"]["counters"]["policy_updates"] > 0  # D stepped once per agent update
+    assert wgan["updates"] == state["agent"]["counters"]["model_updates"] > 0  # D stepped once per model update
     assert "reward" not in state["agent"]
     moved = [not torch.equal(d, t) for d, t in zip(wgan["discriminator"].values(), wgan["target"].values())]
     assert any(moved)  # the target trails the online D
