@@ -27,9 +27,10 @@ from afterstate_rl.run.config import RunConfig
 
 
 def reward_owner(config: RunConfig) -> str:
-    """The learner role that trains a task's learned reward (PaintGym's WGAN discriminator): the
-    model learner where a LearnerActor holds one (the discriminator's step beside the model's,
-    so the policy learner's update stays the agent's alone), else the policy learner."""
+    """The learner role that trains a task's learned reward (the task kind's `learned_reward`, a
+    WGAN discriminator, say): the model learner where a LearnerActor holds one (the reward's step
+    beside the model's, so the policy learner's update stays the agent's alone), else the policy
+    learner."""
     algo = config.algo
     return "model" if algo.has_model_learner and algo.spec.data_model is None else "policy"
 
