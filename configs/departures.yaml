@@ -134,7 +134,7 @@ departures:
     value: stroke
     paper_value: mlp
     applies: {env: [afterstate_rl/PaintGym-v0], algo: [as-sac, as-td3, as-ddpg], models: [learned]}
-    measured: "PaintGym --small cut, 3 seeds, AR (docs/benchmarks/paint-learning.md, The paper's D.3 world model against this project's): D.3's cVAE with its learned reward 1.226 ± 0.314 final L_T/L_0 (best 0.939 ± 0.041), this project's model 0.568 ± 0.022; held out at 64×64, 1,200 updates, D.3's cVAE 0.0347 next-canvas MSE against 0.0024 (stroke decoder) and 0.0092 (no change)"
+    measured: "PaintGym --small cut, 3 seeds, AR (docs/benchmarks/paint-learning.md, The paper's D.3 world model against this project's): D.3's cVAE with its learned reward 1.226 ± 0.314 final L_T/L_0 (best 0.939 ± 0.041), this project's model 0.568 ± 0.022; held out at 64×64, 1,200 updates, D.3's cVAE 0.0347 next-canvas MSE against 0.0024 (stroke decoder) and 0.0092 (no change); the goal preset (64×64, 16,000 env steps, 3 seeds), the paper's whole form (D.3's cVAE, the ELBO, the learned reward, no f_rew in the actor): 7.089 ± 4.127 final L_T/L_0 (10.13, 1.25, 9.89) against this project's AR form 0.625 ± 0.156"
 
   - id: paint-d3-stroke-image-encoder
     paper: "D.3's listing also has an a2img_encoder: 1×1 convolutions over 67 planes at half resolution, then Linear layers to 32 features"
