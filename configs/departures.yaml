@@ -37,6 +37,7 @@ departures:
     value: known
     paper_value: value
     applies: {algo: [as-sac, as-td3, as-ddpg, mbpo-as], imagined_termination: [known]}
+    unless: {env: [Pendulum-v1, afterstate_rl/PaintGym-v0, afterstate_rl/RecSim-v0]}  # no health check: nothing is masked
     measured: "Hopper-v5, CPU budget, 3 seeds: known 1708 ± 556, learned 2102 ± 984, value (the paper's) 737 ± 161 final return (docs/benchmarks/mujoco.md, Imagined termination); Walker2d-v5, 3 seeds: known 601 ± 458 final, 320 ± 142 late mean, learned 526 ± 268 and 349 ± 29 (within one std), value (the paper's) 202 ± 88 and 207 ± 17"
 
   - id: imagined-termination-learned

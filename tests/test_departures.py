@@ -57,6 +57,7 @@ def test_a_departure_is_active_only_where_it_applies_and_the_run_is_not_at_the_p
     assert not {"imagined-termination-known", "delta-state-dynamics", "model-learning-rate"} & ids({"algo": "sac", "env": "Hopper-v5"})
     paint = {"algo": "as-ddpg", "env": "afterstate_rl/PaintGym-v0", "action_penalty": 0.01}
     assert {"paint-exact-reward", "paint-hybrid-objective", "paint-action-penalty"} <= ids(paint)
+    assert "imagined-termination-known" not in ids(paint)  # no health check to mask with
     paper_paint = ids({**paint, "reward_model": "learned", "model_objective": "elbo", "action_penalty": 0.0})
     assert not {"paint-exact-reward", "paint-hybrid-objective", "paint-action-penalty"} & paper_paint
     assert "wgan-discriminator" in ids({**paint, "reward": "wgan"}) and "wgan-discriminator" not in ids(paint)
