@@ -131,7 +131,7 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
         # PaintGym's WGAN: its owner (reward_owner: the model learner where there is one) relabels
         # and steps the discriminator; a policy learner that does not own it only relabels.
         reward = kind.learned_reward()
-        owner = reward_owner(base.replace(runtime="ray")) if reward is not None else None
+        owner = reward_owner(base) if reward is not None else None
 
         def step(role: str, learner: Any) -> Any:
             if owner == role:
@@ -177,6 +177,11 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
     return results
 
 
+def _driver_workers(costs: dict[str, Any]) -> float:
+    """The env workers the driver polls within its period, besides the replay, the store and two learners."""
+    return costs["driver"]["poll_period_s"] / costs["driver"]["poll_s_per_actor"] - 4
+
+
 def predict(costs: dict[str, Any], workers: int, cores: float, gpu_update_s: float | None = None,
             replay_log: bool = True) -> dict[str, Any]:
     """Env steps/s and updates/s the costs predict for `workers` env workers on `cores` cores in
@@ -199,7 +204,7 @@ def predict(costs: dict[str, Any], workers: int, cores: float, gpu_update_s: flo
         "replay actor": 1 / (c_insert + u * k * c_sample),
         "cores": cores / per_step_cpu,
     }
-    driver_workers = costs["driver"]["poll_period_s"] / costs["driver"]["poll_s_per_actor"] - 4  # the replay, the store, two learners
+    driver_workers = _driver_workers(costs)
     if workers > driver_workers:
         bounds["driver"] = driver_workers / workers * min(bounds.values())
     first = min(bounds, key=bounds.get)
@@ -227,8 +232,7 @@ def gpu_learner_plan(costs: dict[str, Any], gpu_update_s: float) -> dict[str, An
         return (fed[0], True) if fed else (max(max(rates), math.ceil(rate / rates[max(rates)])), False)
 
     workers, measured = workers_for(rate)
-    driver_workers = costs["driver"]["poll_period_s"] / costs["driver"]["poll_s_per_actor"] - 4  # as predict counts it
-    limits["driver"] = max(0.0, driver_workers) * rates[max(rates)]  # the most workers it polls in time, at their rate
+    limits["driver"] = max(0.0, _driver_workers(costs)) * rates[max(rates)]  # the most workers it polls in time, at their rate
     if limits["driver"] < rate:
         rate = limits["driver"]
         workers, measured = workers_for(rate)
