@@ -11,6 +11,9 @@ the whole replay at each fit and serves the policy LearnerActor imagined batches
 
     ReplayActor --contents--> DataModelActor --imagined Batches, model weights--> policy LearnerActor
 
+With `replay_shards` = N > 1 the replay is N ReplayActors ("replay <k>"): env worker i inserts
+into shard i mod N, and each learner's sample call draws from all of them (replay_shards.py).
+
 A reward the task trains alongside the agent (the task kind's `learned_reward`) lives in one
 learner (`learner_actors.reward_owner`): the model learner where the algorithm has one, else
 the policy learner. The owner recomputes each sampled batch's rewards with it, steps it once per
@@ -47,6 +50,7 @@ from typing import Any
 from afterstate_rl.distributed.env_worker import EnvWorker
 from afterstate_rl.distributed.learner_actors import DataModelActor, LearnerActor
 from afterstate_rl.distributed.replay_actor import ReplayActor
+from afterstate_rl.distributed.replay_shards import replay_shards, shard_of_worker
 from afterstate_rl.distributed.resources import REPLAY_CPUS, WORKER_CPUS
 from afterstate_rl.distributed.weight_store import WeightStore
 from afterstate_rl.run.config import RunConfig
@@ -57,9 +61,10 @@ class ActorEntry:
     """One actor of a Ray-runtime run, as start, stop, restart detection, events and the
     resource checks know it.
 
-    name: as errors, events and resource checks say it ("weight store", "replay", "model
-        learner", "policy learner", "env worker <i>").
-    kind: "store", "replay", "learner" or "worker": the group it starts and stops with.
+    name: as errors, events and resource checks say it ("weight store", "replay" (or
+        "replay <k>", shard k of several), "model learner", "policy learner", "env worker <i>").
+    kind: "store", "replay", "learner" or "worker": the group it starts and stops with (the
+        replay's shards, replay_shards.py, are one "replay" entry each).
     actor_class: the @ray.remote class; args: its constructor's arguments (peers by their Ray
         name, never a handle: a restart calls the constructor again with them).
     request: Ray resources in units, e.g. {"CPU": 0.25} or a learner's {"CPU": 0.5, "GPU": 1}.
@@ -87,15 +92,18 @@ def actor_name(run_id: str, name: str) -> str:
 
 def actor_table(config: RunConfig, run_dir: str = "", run_id: str = "run") -> list[ActorEntry]:
     """Every actor of a Ray-runtime run of `config`, in the order they start: the weight store,
-    the replay, the learners (a data model's actor before the policy learner that samples its
-    buffer), the env workers. `run_dir` and `run_id` only fill the constructors' arguments."""
+    the replay's shards, the learners (a data model's actor before the policy learner that samples its
+    buffer), the env workers. `run_dir` and `run_id` only fill the constructors' arguments. A
+    learner is given every shard's name, an env worker its own shard's."""
     rt, algo = config.ray, config.algo
-    peer_of = {role: actor_name(run_id, name) for role, name in (("store", "weight store"), ("replay", "replay"), ("model", "model learner"))}
+    shards = replay_shards(config)
+    peer_of = {role: actor_name(run_id, name) for role, name in (("store", "weight store"), ("model", "model learner"))}
+    peer_of["replay"] = tuple(actor_name(run_id, s.name) for s in shards)
     roles = ("model", "policy") if algo.has_model_learner else ("policy",)
     data_model = algo.spec.data_model is not None
     consumers = ("policy",) if data_model else roles  # a data model reads the whole replay at each fit, outside the limiter
     table = [ActorEntry("weight store", "store", WeightStore, (run_dir,), {}, True),
-             ActorEntry("replay", "replay", ReplayActor, (config, consumers, run_dir), {"CPU": REPLAY_CPUS}, True)]
+             *(ActorEntry(s.name, "replay", ReplayActor, (config, consumers, run_dir, s.index), {"CPU": REPLAY_CPUS}, True) for s in shards)]
     for role in roles:
         request = {"CPU": getattr(rt, f"{role}_learner_cpus"), "GPU": getattr(rt, f"{role}_learner_gpus")}
         if role == "model" and data_model:
@@ -104,15 +112,16 @@ def actor_table(config: RunConfig, run_dir: str = "", run_id: str = "run") -> li
             cls, args = LearnerActor, (role, config, peer_of["replay"], peer_of["store"], *((peer_of["model"],) if data_model else ()))
         table.append(ActorEntry(f"{role} learner", "learner", cls, args, request, False))
     worker = {"CPU": WORKER_CPUS, **({rt.worker_resource: 1.0} if rt.worker_resource else {})}
-    table += [ActorEntry(f"env worker {i}", "worker", EnvWorker, (config, i, peer_of["replay"], peer_of["store"]), dict(worker), False)
+    table += [ActorEntry(f"env worker {i}", "worker", EnvWorker, (config, i, peer_of["replay"][shard_of_worker(i, len(shards))],
+                                                                 peer_of["store"]), dict(worker), False)
               for i in range(rt.num_workers)]
     return table
 
 
 def actor_requests(config: RunConfig) -> dict[str, dict[str, float]]:
     """Every actor's Ray resource request in a Ray-runtime run of `config`, by name (actor_table):
-    "env worker <i>" ({"CPU": 0.25} and one unit of `worker_resource` if set), "replay"
-    ({"CPU": 0.25}), "<role> learner" (`<role>_learner_cpus`, `<role>_learner_gpus`; the model
+    "env worker <i>" ({"CPU": 0.25} and one unit of `worker_resource` if set), "replay" or each
+    "replay <k>" ({"CPU": 0.25}), "<role> learner" (`<role>_learner_cpus`, `<role>_learner_gpus`; the model
     learner only for algorithms with learned models or a data model); the weight store asks for nothing."""
     return {e.name: dict(e.request) for e in actor_table(config) if e.request}
 

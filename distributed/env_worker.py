@@ -37,6 +37,9 @@ class EnvWorker:
         joined = ray.get(self.replay.register.remote(index))
         self.epoch, self.seq = joined["epoch"], 0
         self.inserted = joined["inserted"]
+        # Its replay's share of the run (all of it with one replay): it collects until its replay
+        # holds `total_steps`, acting at random for the first `warmup_steps`.
+        self.total_steps, self.warmup_steps = joined["total_steps"], joined["warmup_steps"]
         self.inserted_base = joined["inserted_from_source"]  # what earlier incarnations of this worker inserted
         self.acknowledged = 0  # transitions of this incarnation the replay confirmed
         seed = int(np.random.SeedSequence([config.runtime.seed, index, joined["inserted"], self.epoch]).generate_state(1)[0] % 2**31)
@@ -60,14 +63,14 @@ class EnvWorker:
             self.reward.load_weights(state)
 
     def run(self) -> int:
-        """Collect until the replay holds `total_steps` transitions or `stop` is called."""
+        """Collect until its replay holds its share of `total_steps` transitions or `stop` is called."""
         configure_torch(1)  # this method's thread, not the constructor's, does the work
         steps = self.config.ray_plan.insert_chunk // self.collector.lanes
         inflight: collections.deque = collections.deque()
-        while not self._stop.is_set() and self.inserted < self.config.runtime.total_steps:
+        while not self._stop.is_set() and self.inserted < self.total_steps:
             start = time.perf_counter()
             self._pull_weights()
-            warmup = self.inserted < self.config.runtime.warmup_steps or self.actor_weights.version < 0
+            warmup = self.inserted < self.warmup_steps or self.actor_weights.version < 0
             chunk = self.collector.collect(None if warmup else self.policy.act, steps)
             with self._lock:
                 self._finished.extend(self.collector.pop_returns())

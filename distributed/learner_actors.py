@@ -18,6 +18,7 @@ import ray
 import torch
 
 from afterstate_rl.distributed.actor_common import MODEL_WAIT_S, POLL_EMPTY_S, Clock, peer, to_cpu, was_reconstructed
+from afterstate_rl.distributed.replay_shards import ReplayClient
 from afterstate_rl.distributed.resources import current_learner_device
 from afterstate_rl.distributed.weight_store import Subscription
 from afterstate_rl.envs import task_kind
@@ -42,7 +43,7 @@ class LearnerActor:
 
     def __init__(self, role: str, config: RunConfig, replay: Any, store: Any, model_learner: Any = None) -> None:
         configure_torch(1)
-        self.role, self.replay, self.store = role, peer(replay), peer(store)
+        self.role, self.replay, self.store = role, ReplayClient(replay, config.runtime.seed + (11 if role == "model" else 12)), peer(store)
         # With a data model, each real batch is mixed with imagined rows sampled from the data
         # model actor's buffer (learners.batch.mixed_batch), as the agent does in one process.
         self.model_learner = None if model_learner is None else peer(model_learner)
@@ -71,13 +72,13 @@ class LearnerActor:
         self.restored_updates = self.learner.updates
         self.lost_updates: tuple[int, int] | None = None
         if was_reconstructed():  # what the previous incarnation did past the state restored here
-            known = ray.get(self.replay.stats.remote())["consumer_updates"].get(role, self.restored_updates)
+            known = self.replay.consumer_updates(role, self.restored_updates)
             self.lost_updates = (max(0, known - self.restored_updates), max(0, known - self.restored_updates) + rt.sample_batches)
             # The count goes on from the most the dead incarnation can have done: it counts updates
             # made (the lost ones included) and never goes back, and this learner's next
             # publications are newer than any of its predecessor's.
             self.learner.updates = self.restored_updates + self.lost_updates[1]
-            self.replay.rebase.remote(role)
+            self.replay.rebase(role)
         self.model_weights = Subscription(self.store, "model") if "model" in self.learner.needs else None
         self.real_rows = config.algo.real_rows  # the rest of a batch is imagined, with a data model
         self.model_version = -1  # model updates of the model the policy learner imagines with
@@ -190,21 +191,20 @@ class LearnerActor:
         rt, batch_size = self.config.ray, self.config.algo.batch_size
         if self.learner.publishes == "actor":
             self._publish()  # env workers act with this learner's actor from the start
-        pending = self.replay.sample.remote(self.role, batch_size, rt.sample_batches, self.learner.updates)
+        pending = self.replay.request(self.role, batch_size, rt.sample_batches, self.learner.updates)
         pending_imagined = self._sample_imagined()
         while not self._stop.is_set():
             start = time.perf_counter()
-            ready, _ = ray.wait([pending], timeout=1.0)
-            if not ready:
+            if not self.replay.ready(pending, timeout=1.0):
                 self.clock.blocked += time.perf_counter() - start
                 continue
-            batches = ray.get(pending)
+            batches = self.replay.result(pending)
             self.clock.blocked += time.perf_counter() - start
             imagined = self._imagined(pending_imagined)
             if imagined is None:
                 return self.learner.updates
             # prefetch the next
-            pending = self.replay.sample.remote(self.role, batch_size, rt.sample_batches, self.learner.updates)
+            pending = self.replay.request(self.role, batch_size, rt.sample_batches, self.learner.updates)
             pending_imagined = self._sample_imagined()
             for batch, imagined_batch in zip(batches.unstack(), imagined):
                 if self.model_weights is not None and not self._fresh_model():
@@ -281,7 +281,7 @@ class DataModelActor:
 
     def __init__(self, config: RunConfig, replay: Any, store: Any) -> None:
         configure_torch(1)
-        self.replay, self.store = peer(replay), peer(store)
+        self.replay, self.store = ReplayClient(replay, config.runtime.seed + 11), peer(store)
         self.config = config
         self.device = current_learner_device("model")
         torch.manual_seed(config.runtime.seed + 1)
@@ -313,7 +313,7 @@ class DataModelActor:
             self.store.publish.remote("model", self.learner.updates, to_cpu(self.learner.weights()))
         while not self._stop.is_set():
             start = time.perf_counter()
-            self.inserted, contents = ray.get(self.replay.contents.remote(self.learner.next_fit_at(self.min_size)))
+            self.inserted, contents = self.replay.contents(self.learner.next_fit_at(self.min_size))
             if contents is None or self._newest_actor() < 0:  # not due, or no actor published yet
                 time.sleep(POLL_EMPTY_S)
                 self.clock.blocked += time.perf_counter() - start

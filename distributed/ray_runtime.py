@@ -27,6 +27,7 @@ from tqdm import tqdm  # the type of the run loop's bar
 from afterstate_rl.distributed.actor_common import learner_state_path
 from afterstate_rl.distributed.actor_table import ActorEntry, actor_name, actor_requests, actor_table, driver_node_actors
 from afterstate_rl.distributed.learner_actors import reward_owner
+from afterstate_rl.distributed.replay_shards import merge_stats, replay_shards
 from afterstate_rl.distributed.resources import ResourceError, check_address, check_resources, placement_bundles
 from afterstate_rl.envs import NonFiniteTransitionError, task_kind
 from afterstate_rl.learners import build, configure_torch, make_policy
@@ -86,7 +87,10 @@ class RayRuntime:
         self.last_eval: float | None = None
         if resume:
             storage = self.kind.storage(config.ray_plan.envs_per_worker)
-            ckpt = latest_checkpoint(self.run_dir, self.meta, lambda path: load_replay(path, storage))
+            # Every shard's snapshot must load (the replay actors restore from them).
+            shards = replay_shards(config)
+            ckpt = latest_checkpoint(self.run_dir, self.meta, lambda path: [load_replay(folder / path.name, storage) for folder in
+                                                                           (s.snapshot_folders([path.parent])[0] for s in shards)])
             agent = build(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec)
             load_agent_state(agent, ckpt)  # proves the state fits before anything is started or written
             self.initial_parts = self._newer_learner_states(agent, ckpt)
@@ -177,13 +181,15 @@ class RayRuntime:
                 self.actors[entry.name] = entry.actor_class.options(**self._options(entry, placed, self.driver_node)).remote(*entry.args)
 
         start(("store", "replay"))
-        self.store, self.replay = self.actors["weight store"], self.actors["replay"]
+        self.store = self.actors["weight store"]
+        self.shards = replay_shards(self.config)
+        self.replays = [self.actors[s.name] for s in self.shards]
         if self.initial_parts is not None:  # the store owns the resumed state: a learner restarted at any moment finds it
             ray.get([self.store.publish.remote(f"{role}_state", int(part["counters"][f"{role}_updates"]), part)
                      for role, part in self.initial_parts.items()], timeout=CALL_TIMEOUT_S)
         start(("learner",))
         self.learners = {e.role: self.actors[e.name] for e in self.table if e.kind == "learner"}
-        for name in ("replay", *(e.name for e in self.table if e.kind == "learner")):
+        for name in (e.name for e in self.table if e.kind in ("replay", "learner")):
             try:  # constructed, or the reason it could not be
                 ray.get(self.actors[name].stats.remote(), timeout=CALL_TIMEOUT_S)
             except ray.exceptions.RayActorError as exc:
@@ -251,7 +257,7 @@ class RayRuntime:
         try:
             # Workers before the replay: what a worker saw acknowledged must be in the replay polled after it.
             workers = ray.get([w.stats.remote() for w in self.workers], timeout=CALL_TIMEOUT_S)
-            replay = ray.get(self.replay.stats.remote(), timeout=CALL_TIMEOUT_S)
+            replay = merge_stats(ray.get([r.stats.remote() for r in self.replays], timeout=CALL_TIMEOUT_S))
             learners = dict(zip(self.learners, ray.get([l.stats.remote() for l in self.learners.values()], timeout=CALL_TIMEOUT_S)))
             store = ray.get(self.store.stats.remote(), timeout=CALL_TIMEOUT_S)
         except (ray.exceptions.GetTimeoutError, ray.exceptions.RayActorError):
@@ -269,11 +275,12 @@ class RayRuntime:
         # Transitions a worker had acknowledged that the replay does not hold: lost by the replay (0 with its log).
         replay["lost_acknowledged"] = int(sum(max(0, w["acknowledged_total"] - replay["inserted_by_source"].get(i, 0))
                                               for i, w in enumerate(workers)))
-        if "replay" in self.pids and replay["pid"] != self.pids["replay"]:
-            self._event(bar, "replay restarted", restored_snapshot=replay["restored_snapshot"],
-                        restored_from_log=replay["restored_inserted"] - replay["restored_snapshot"],
-                        restored_transitions=replay["restored_inserted"], lost_transitions=replay["lost_acknowledged"])
-        self.pids["replay"] = replay["pid"]
+        for shard, part in zip(self.shards, replay["shards"]):
+            if shard.name in self.pids and part["pid"] != self.pids[shard.name]:
+                self._event(bar, "replay restarted", **({"shard": shard.index} if shard.count > 1 else {}),
+                            restored_snapshot=part["restored_snapshot"], restored_from_log=part["restored_inserted"] - part["restored_snapshot"],
+                            restored_transitions=part["restored_inserted"], lost_transitions=replay["lost_acknowledged"])
+            self.pids[shard.name] = part["pid"]
         for i, w in enumerate(workers):
             key = f"env worker {i}"
             if key in self.pids and w["pid"] != self.pids[key]:
@@ -363,8 +370,10 @@ class RayRuntime:
                 "learners": {role: {"updates": l["updates"], "model_version": l.get("model_version")} for role, l in stats["learners"].items()}})
 
         def write_replay(path: Path) -> int:
+            """Every shard's snapshot, at once; the transitions they hold together."""
+            targets = [str(folder.resolve() / path.name) for folder in (s.snapshot_folders([path.parent])[0] for s in self.shards)]
             try:
-                return int(ray.get(self.replay.save.remote(str(path.resolve())), timeout=CALL_TIMEOUT_S))
+                return int(sum(ray.get([r.save.remote(t) for r, t in zip(self.replays, targets)], timeout=CALL_TIMEOUT_S)))
             except ray.exceptions.RayTaskError as exc:
                 _raise_write_failure(exc)
                 raise
@@ -394,7 +403,7 @@ class RayRuntime:
         self.unreachable_since: float | None = None  # since when an actor has not answered a poll
         self._start_actors()
         if self.resumed is not None:
-            replay = ray.get(self.replay.stats.remote(), timeout=CALL_TIMEOUT_S)
+            replay = merge_stats(ray.get([r.stats.remote() for r in self.replays], timeout=CALL_TIMEOUT_S))
             self._event(self.bar, "resumed", **self.resumed, restored_snapshot=replay["restored_snapshot"],
                         restored_from_log=replay["restored_inserted"] - replay["restored_snapshot"])
 

@@ -243,8 +243,10 @@ def test_ray_throughput(tmp_path):  # starts Ray and runs both runtimes: tens of
 def test_ray_sizing_measures_every_component_and_predicts_the_smallest_bound(tmp_path, ray_local):
     from benchmarks.ray.sizing import predict
 
-    r = run_script("benchmarks.ray.sizing", ["--workers", "1", "2"], tmp_path / "r.json")
+    r = run_script("benchmarks.ray.sizing", ["--workers", "1", "2", "--measure-shards", "1", "2"], tmp_path / "r.json")
     costs = r["costs"]
+    shards = r["replay_shards_measured"]  # rows one learner drew from one and from two replay actors, and the merge of a batch
+    assert positive(shards["1"]["rows_per_s"]) and positive(shards["2"]["rows_per_s"]) and positive(costs["replay"]["merge_s_per_batch"])
     assert all(positive(v) for v in costs["env_worker"]["env_steps_per_s"].values()) and costs["env_worker"]["lanes"] == {"1": 4, "2": 2}
     assert all(positive(costs["replay"][k]) for k in ("insert_s_per_transition", "insert_s_per_transition_logged", "sample_s_per_batch",
                                                       "transfer_s_per_batch", "bytes_per_batch"))
@@ -275,6 +277,7 @@ def test_ray_sizing_measures_every_component_and_predicts_the_smallest_bound(tmp
     assert gpu["bounds"]["cores"] == pytest.approx(1 / (1 / 8.0 + 2e-4 + 0.5 * 2 * 1e-3)) and gpu["bounds"]["learners"] == pytest.approx(200)
     moved = {**made, "replay": {**made["replay"], "transfer_s_per_batch": 1e-3}}  # a sampled batch's trip through Ray is the replay's
     assert predict(moved, 4, cores=64)["bounds"]["replay actor"] == pytest.approx(1 / (2e-4 + 0.5 * 2 * 2e-3))
+    assert predict(moved, 4, cores=64, shards=2)["bounds"]["replay actor"] == pytest.approx(2 / (2e-4 + 0.5 * 2 * 2e-3))
 
 
 def test_ray_sizing_plans_the_env_workers_one_gpu_learner_needs():
@@ -295,6 +298,11 @@ def test_ray_sizing_plans_the_env_workers_one_gpu_learner_needs():
     fastest = gpu_learner_plan(made, 0.001)  # takes 2,000: the replay actor serves 833, which 105 workers supply
     assert fastest["limit"] == "replay actor" and fastest["env_steps_per_s"] == pytest.approx(replay)
     assert fastest["env_workers"] == math.ceil(replay / 8) and fastest["then"] == "learner"
+    # Two replay actors serve twice the rows; the learner then merges each batch's parts.
+    sharded = gpu_learner_plan({**made, "replay": {**made["replay"], "merge_s_per_batch": 1e-4}}, 0.001, shards=2)
+    assert sharded["limits"]["replay actor"] == pytest.approx(2 * replay) and sharded["replay_shards"] == 2
+    assert sharded["limits"]["learner"] == pytest.approx(1 / (0.5 * (0.001 + 1e-4)))
+    assert gpu_learner_plan(made, 0.001, shards=3)["limit"] == "learner"  # 2,500 rows/s from three, more than the learner's 2,000
     crowded = gpu_learner_plan({**made, "driver": {"poll_s_per_actor": 0.02, "poll_period_s": 0.5}}, 0.01)
     assert crowded["limit"] == "driver" and crowded["env_steps_per_s"] == pytest.approx(21 * 8)  # 21 actors polled in a period
     assert crowded["env_workers"] == 21

@@ -135,15 +135,19 @@ class RayConfig:
     model_learner_cpus: float = 0.5  # CPUs Ray reserves for the model learner
     resource_wait_s: float = 10.0  # how long to wait for the cluster to offer what the actors need
     replay_log: bool = True  # the replay actor's write-ahead log: a restarted replay loses nothing (off: back to the last snapshot)
+    replay_shards: int = 1  # replay actors, each with its env workers (worker i: shard i mod N), its log and its share of the capacity
 
     def __post_init__(self) -> None:
         if self.model_warmup_updates is not None and self.model_warmup_updates < 0:
             raise ConfigError(f"model_warmup_updates must be >= 0 or null, got {self.model_warmup_updates}")
-        for name in ("num_workers", "chunk_size", "sample_batches", "publish_every", "model_publish_every"):
+        for name in ("num_workers", "chunk_size", "sample_batches", "publish_every", "model_publish_every", "replay_shards"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)}")
         if self.envs_per_worker is not None and self.envs_per_worker < 1:
             raise ConfigError(f"envs_per_worker must be >= 1 or null, got {self.envs_per_worker}")
+        if self.replay_shards > self.num_workers:
+            raise ConfigError(f"replay_shards={self.replay_shards} needs at least as many env workers (num_workers={self.num_workers}): "
+                              "each shard is fed by its own workers")
         if self.max_model_lag < self.model_publish_every:
             raise ConfigError(f"max_model_lag={self.max_model_lag} must be >= model_publish_every={self.model_publish_every}: "
                               "a lag below the publication interval can leave the policy learner waiting for a model never published")
@@ -354,6 +358,10 @@ class RunConfig:
         if self.task.num_envs > self.runtime.buffer_size:
             raise ConfigError(f"num_envs={self.task.num_envs} is larger than buffer_size={self.runtime.buffer_size}: one step of "
                               "the vector env would not fit in the replay")
+        shards = self.ray.replay_shards
+        if self.runtime.runtime == "ray" and shards > 1 and self.runtime.buffer_size // shards < self.ray_plan.envs_per_worker:
+            raise ConfigError(f"buffer_size={self.runtime.buffer_size} over replay_shards={shards} leaves a shard less than one "
+                              f"step of an env worker's {self.ray_plan.envs_per_worker} envs")
         if self.algo.batch_size > self.runtime.buffer_size:
             raise ConfigError(f"batch_size={self.algo.batch_size} is larger than buffer_size={self.runtime.buffer_size}")
         if self.algo.afterstate and self.algo.models == "ground-truth":

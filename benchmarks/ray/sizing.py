@@ -17,8 +17,9 @@ Measured, one thread each, at a preset's canvas size (`--preset`, 64² CPU or th
 The model (`predict`): with u = updates_per_step, W env workers, C cores in all,
     env workers supply        W · r_env                      env steps/s
     the learners take at most 1 / (u · max(t_policy, t_model))   (each learner its own core or GPU)
-    the replay absorbs        1 / (c_insert + u · k · c_sample)   (k learners that sample; c_sample
-                                                                 with the batch's transfer)
+    the replay absorbs        S / (c_insert + u · k · c_sample)   (k learners that sample; c_sample
+                                                                 with the batch's transfer; S replay
+                                                                 actors, `--replay-shards`, a core each)
     the driver keeps up while W · t_poll < POLL_S
     the cores hold            C / (1 / r_env + u · (t_policy + t_model) + c_insert + u · k · c_sample)
                               (CPU learners only; a GPU learner's update costs its driver core ~0)
@@ -26,7 +27,9 @@ and the run goes at the smallest of these (the rate limiter ties env steps to up
 is the first bottleneck. `python -m benchmarks.ray.sizing --cluster CPUS_PER_NODE NODES GPUS`
 prints the prediction for a cluster from the costs measured here; `--check` runs the Ray runtime
 with each number of workers and compares, and `--check-nodes NODES CPUS_PER_NODE` runs them again
-on a `ray.cluster_utils` cluster of several small nodes on this machine.
+on a `ray.cluster_utils` cluster of several small nodes on this machine. `--measure-shards 1 2`
+measures the rows/s one learner draws from 1 and 2 replay actors here, and what merging a batch's
+parts costs the learner (c_merge, added to each update when S > 1).
 """
 
 from __future__ import annotations
@@ -177,16 +180,91 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
     return results
 
 
+def measure_shards(preset: str, shard_counts: tuple[int, ...], seconds: float, tiny: bool, overrides: dict) -> dict[str, Any]:
+    """Rows/s one learner draws through Ray from 1, 2, ... replay actors (ReplayActors filled with
+    collected chunks, no rate limiter; a ReplayClient keeping two sample calls in flight, each
+    batch made writable as a learner's `to` makes it: a copy of one actor's read-only batch, the
+    merge itself for several); and the merge of one batch's parts, in this process
+    (`merge_s_per_batch`). On this machine the actors and the consumer share its cores."""
+    import ray
+
+    from afterstate_rl.distributed.replay_actor import ReplayActor
+    from afterstate_rl.distributed.replay_shards import ReplayClient, interleave, shard_counts as counts_of
+    from afterstate_rl.envs import task_kind
+    from afterstate_rl.learners import Batch
+    from afterstate_rl.learners.batch import FIELDS
+    from afterstate_rl.replay.buffer import make_replay
+
+    base = _config(preset, tiny, overrides)
+    batch, k = base.algo.batch_size, base.ray.sample_batches
+    kind = task_kind(base.task, 0)
+    out: dict[str, Any] = {"batch_size": batch, "sample_batches": k}
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address="local", num_cpus=max(2, max(shard_counts) + 1), include_dashboard=False)
+    try:
+        for n in shard_counts:
+            config = base.replace(runtime="ray", num_workers=n, replay_shards=n, rate_limiter=False, warmup_steps=batch,
+                                  buffer_size=max(4 * batch, 512) * n)
+            lanes = config.ray_plan.envs_per_worker
+            collector = kind.collector(kind.make_vector(lanes, 0), 0)
+            chunks = [collector.collect(None, max(1, config.ray_plan.insert_chunk // lanes)) for _ in range(2)]
+            with tempfile.TemporaryDirectory() as tmp:
+                actors = [ReplayActor.remote(config.replace(replay_log=False), ("policy",), tmp, i) for i in range(n)]
+                for i, actor in enumerate(actors):
+                    for seq in range(max(2, -(-2 * batch // len(chunks[0])))):  # at least two batches' rows each
+                        ray.get(actor.insert.remote(chunks[seq % 2], (i, 0, seq)))
+                client = ReplayClient(actors, seed=0)
+
+                def draw(client: Any = client) -> None:
+                    got = client.result(inflight.pop(0))
+                    for f in FIELDS:
+                        np.require(getattr(got, f), requirements="CW")
+
+                inflight = [client.request("policy", batch, k) for _ in range(2)]
+                draw()
+                inflight.append(client.request("policy", batch, k))
+                calls, start = 0, time.perf_counter()
+                while time.perf_counter() - start < seconds:
+                    draw()
+                    inflight.append(client.request("policy", batch, k))
+                    calls += 1
+                elapsed = time.perf_counter() - start
+                draw()
+                out[str(n)] = {"batches_per_s": calls * k / elapsed, "rows_per_s": calls * k * batch / elapsed, "seconds": elapsed}
+                print(f"{n} replay actor(s): {calls * k / elapsed:.1f} batches of {batch}/s to one learner", flush=True)
+                for actor in actors:
+                    ray.kill(actor, no_restart=True)
+        # The merge alone: two parts of one call's k batches, in this process.
+        replay = make_replay(kind.storage(lanes), 4 * batch)
+        for chunk in chunks * max(1, -(-2 * batch // len(chunks[0]))):
+            replay.add(chunk)
+        rng = np.random.default_rng(0)
+        counts = counts_of([1, 1], batch, k, rng)
+        parts = []
+        for rows in counts.sum(axis=0):
+            b = replay.sample(int(rows), rng, 1)
+            parts.append(Batch(*(getattr(b, f)[0] for f in FIELDS), extras={e: v[0] for e, v in b.extras.items()}, decode=b.decode))
+        merge = interleaved_medians({"merge": rate_of(lambda: interleave(parts, counts, rng), k)}, 5, 3)
+        out["merge_s_per_batch"] = 1 / merge["merge"]["median"]
+    finally:
+        if started:
+            ray.shutdown()
+    return out
+
+
 def _driver_workers(costs: dict[str, Any]) -> float:
     """The env workers the driver polls within its period, besides the replay, the store and two learners."""
     return costs["driver"]["poll_period_s"] / costs["driver"]["poll_s_per_actor"] - 4
 
 
 def predict(costs: dict[str, Any], workers: int, cores: float, gpu_update_s: float | None = None,
-            replay_log: bool = True) -> dict[str, Any]:
+            replay_log: bool = True, shards: int = 1) -> dict[str, Any]:
     """Env steps/s and updates/s the costs predict for `workers` env workers on `cores` cores in
     all, and the first bottleneck. `gpu_update_s`: one GPU learner update (then the learners'
-    CPU costs drop out of the core budget)."""
+    CPU costs drop out of the core budget). `shards`: replay actors (ray.replay_shards), each
+    taking its share of the inserts and of every batch's rows on a core of its own; a learner
+    then merges each batch's parts (`merge_s_per_batch`, measured with --measure-shards)."""
     u = costs["run"]["updates_per_step"]
     k = costs["run"]["learners_sampling"]
     learners = costs["learners"]
@@ -195,13 +273,14 @@ def predict(costs: dict[str, Any], workers: int, cores: float, gpu_update_s: flo
     replay = costs["replay"]
     c_insert = replay["insert_s_per_transition_logged" if replay_log else "insert_s_per_transition"]
     c_sample = replay["sample_s_per_batch"] + replay.get("transfer_s_per_batch", 0.0)
+    c_merge = replay.get("merge_s_per_batch", 0.0) if shards > 1 else 0.0  # the learner's, per batch
     rates = costs["env_worker"]["env_steps_per_s"]
     r_env = rates[str(workers)] if str(workers) in rates else min(rates.values())  # a number not measured: the fewest lanes
-    per_step_cpu = 1 / r_env + c_insert + u * k * c_sample + (0.0 if gpu_update_s is not None else u * (t_policy + t_model))
+    per_step_cpu = 1 / r_env + c_insert + u * k * (c_sample + c_merge) + (0.0 if gpu_update_s is not None else u * (t_policy + t_model))
     bounds = {
         "env workers": workers * r_env,
-        "learners": 1 / (u * max(t_policy, t_model)),
-        "replay actor": 1 / (c_insert + u * k * c_sample),
+        "learners": 1 / (u * (max(t_policy, t_model) + c_merge)),
+        "replay actor": shards / (c_insert + u * k * c_sample),
         "cores": cores / per_step_cpu,
     }
     driver_workers = _driver_workers(costs)
@@ -209,21 +288,23 @@ def predict(costs: dict[str, Any], workers: int, cores: float, gpu_update_s: flo
         bounds["driver"] = driver_workers / workers * min(bounds.values())
     first = min(bounds, key=bounds.get)
     rate = bounds[first]
-    return {"workers": workers, "cores": cores, "env_steps_per_s": rate, "updates_per_s": rate * u, "bottleneck": first,
+    return {"workers": workers, "cores": cores, "replay_shards": shards, "env_steps_per_s": rate, "updates_per_s": rate * u, "bottleneck": first,
             "bounds": bounds, "workers_to_feed_learners": math.ceil(bounds["learners"] / r_env)}
 
 
-def gpu_learner_plan(costs: dict[str, Any], gpu_update_s: float) -> dict[str, Any]:
+def gpu_learner_plan(costs: dict[str, Any], gpu_update_s: float, shards: int = 1) -> dict[str, Any]:
     """A run with one GPU learner whose update takes `gpu_update_s` seconds and as many CPU env
     workers as it can use: the env steps/s the learner takes (1 / (u · t)); what the run gets,
     the smallest of that and the replay actor's and the driver's bounds (`limit`), with the
     next limit behind it and its headroom; the fewest CPU env workers that supply that rate (the
     measured worker counts first; past them, at the rate of the fewest lanes measured); their
-    cores with the replay actor's; and the weight broadcast's bytes/s to every worker."""
+    cores with the replay actor's; and the weight broadcast's bytes/s to every worker. `shards`:
+    replay actors, as `predict`'s (the learner's merge of a batch's parts counts in its update)."""
     u = costs["run"]["updates_per_step"]
     rates = {int(w): r for w, r in costs["env_worker"]["env_steps_per_s"].items()}
-    learner = 1 / (u * gpu_update_s)
-    replay_bound = predict(costs, max(rates), cores=math.inf, gpu_update_s=gpu_update_s)["bounds"]["replay actor"]
+    merge = costs["replay"].get("merge_s_per_batch", 0.0) if shards > 1 else 0.0
+    learner = 1 / (u * (gpu_update_s + merge))
+    replay_bound = predict(costs, max(rates), cores=math.inf, gpu_update_s=gpu_update_s, shards=shards)["bounds"]["replay actor"]
     limits = {"learner": learner, "replay actor": replay_bound}
     rate = min(limits.values())
 
@@ -242,7 +323,7 @@ def gpu_learner_plan(costs: dict[str, Any], gpu_update_s: float) -> dict[str, An
     replay_cpu = rate * (replay["insert_s_per_transition_logged"] + u * costs["run"]["learners_sampling"]
                          * (replay["sample_s_per_batch"] + replay.get("transfer_s_per_batch", 0.0)))
     broadcast = costs["broadcast"]
-    return {"gpu_update_s": gpu_update_s, "learner_takes_env_steps_per_s": learner, "env_steps_per_s": rate, "updates_per_s": rate * u,
+    return {"gpu_update_s": gpu_update_s, "replay_shards": shards, "learner_takes_env_steps_per_s": learner, "env_steps_per_s": rate, "updates_per_s": rate * u,
             "limit": limit, "then": then, "headroom": limits[then] / rate, "limits": limits,
             "env_workers": workers, "measured_workers": measured, "cores": workers + replay_cpu, "replay_cpu": replay_cpu,
             "broadcast_bytes_per_s": broadcast["actor_bytes"] * workers * rate * u / broadcast["publish_every"]}
@@ -328,6 +409,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                    help="seconds per GPU learner update, one or several (default: not measured: CPU learners); with several, the "
                         "plan of one GPU learner for each")
     p.add_argument("--costs", type=Path, help="predict from the costs of an earlier result file instead of measuring them")
+    p.add_argument("--replay-shards", type=int, nargs="+", default=[1],
+                   help="replay actors (ray.replay_shards) to predict and plan for, one or several")
+    p.add_argument("--measure-shards", type=int, nargs="+", metavar="N",
+                   help="also measure the rows/s one learner draws from N replay actors here, and a batch's merge")
+    p.add_argument("--shard-seconds", type=float, default=20.0, help="with --measure-shards: seconds of sampling for each N")
     p.add_argument("--check-nodes", type=int, nargs=2, metavar=("NODES", "CPUS_PER_NODE"),
                    help="with --check: also run on a ray.cluster_utils cluster of NODES nodes of CPUS_PER_NODE logical CPUs")
     args = parse(p, argv, "benchmarks.ray.sizing")
@@ -335,22 +421,28 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if args.num_envs is not None:
         overrides["num_envs"] = args.num_envs
     costs = json.loads(args.costs.read_text())["costs"] if args.costs else measure(args.preset, args.tiny, tuple(args.workers), overrides)
+    shard_rates = None
+    if args.measure_shards:
+        shard_rates = measure_shards(args.preset, tuple(args.measure_shards), 2.0 if args.tiny else args.shard_seconds, args.tiny, overrides)
+        costs = {**costs, "replay": {**costs["replay"], "merge_s_per_batch": shard_rates["merge_s_per_batch"]}}
     cores = args.cluster[0] * args.cluster[1] if args.cluster else float(len(os.sched_getaffinity(0)))
     gpus = args.gpu_update_s if (args.gpu_update_s and (args.cluster is None or args.cluster[2] > 0)) else []
     gpu = gpus[0] if len(gpus) == 1 else None
     predictions = {str(w): predict(costs, w, cores, gpu) for w in args.workers}
     results: dict[str, Any] = {"tiny": args.tiny, "costs": costs, "costs_from": str(args.costs) if args.costs else "measured",
                                "cores": cores, "gpu_update_s": gpus or "not measured", "predicted": predictions}
+    if shard_rates is not None:
+        results["replay_shards_measured"] = shard_rates
     for w, pr in predictions.items():
         print(f"{w} env workers on {cores:g} cores: {pr['env_steps_per_s']:.1f} env steps/s, {pr['updates_per_s']:.2f} updates/s "
               f"predicted; first bottleneck: {pr['bottleneck']}")
     if len(gpus) > 1:
-        results["gpu_learner_plans"] = [gpu_learner_plan(costs, t) for t in gpus]
-        print("| GPU update (s, assumed) | the learner takes (env steps/s) | the run gets | limited by | CPU env workers | cores "
-              "| then | its headroom | broadcast |")
-        print("|---|---|---|---|---|---|---|---|---|")
+        results["gpu_learner_plans"] = [gpu_learner_plan(costs, t, n) for n in args.replay_shards for t in gpus]
+        print("| replay actors | GPU update (s, assumed) | the learner takes (env steps/s) | the run gets | limited by | CPU env workers "
+              "| cores | then | its headroom | broadcast |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for plan in results["gpu_learner_plans"]:
-            print(f"| {plan['gpu_update_s']:g} | {plan['learner_takes_env_steps_per_s']:.0f} | {plan['env_steps_per_s']:.0f} | {plan['limit']} "
+            print(f"| {plan['replay_shards']} | {plan['gpu_update_s']:g} | {plan['learner_takes_env_steps_per_s']:.0f} | {plan['env_steps_per_s']:.0f} | {plan['limit']} "
                   f"| {plan['env_workers']}{'' if plan['measured_workers'] else ' (extrapolated)'} | {plan['cores']:.1f} | {plan['then']} "
                   f"| {plan['headroom']:.1f}× | {plan['broadcast_bytes_per_s'] / 1e6:.0f} MB/s |")
     if args.check:

@@ -192,8 +192,18 @@ def test_the_actor_table_names_every_actor_its_request_and_its_node():
     # peers by the names the runtime gives them, never a handle
     policy = table[3]
     assert policy.actor_class is LearnerActor and policy.role == "policy"
-    assert policy.args[2:] == (actor_name("abc", "replay"), actor_name("abc", "weight store"))
-    assert table[1].args[1:] == (("model", "policy"), "/runs/r")  # both learners sample under the limiter
+    assert policy.args[2:] == ((actor_name("abc", "replay"),), actor_name("abc", "weight store"))
+    assert table[1].args[1:] == (("model", "policy"), "/runs/r", 0)  # both learners sample under the limiter
+
+    # A sharded replay: one actor per shard on the driver's node, each worker its shard's name, each learner all of them.
+    sharded = RunConfig.from_flat({"runtime": "ray", "algo": "as-sac", "num_workers": 5, "replay_shards": 2})
+    entries = {e.name: e for e in actor_table(sharded, "/runs/s", "s")}
+    assert [n for n, e in entries.items() if e.kind == "replay"] == ["replay 0", "replay 1"]
+    assert [entries[f"replay {k}"].args[3] for k in (0, 1)] == [0, 1]
+    assert driver_node_actors(sharded) == ("weight store", "replay 0", "replay 1")
+    assert actor_requests(sharded)["replay 1"] == {"CPU": WORKER_CPUS}
+    assert [entries[f"env worker {i}"].args[2] for i in range(5)] == [actor_name("s", f"replay {i % 2}") for i in range(5)]
+    assert entries["model learner"].args[2] == (actor_name("s", "replay 0"), actor_name("s", "replay 1"))
 
     assert [e.name for e in actor_table(RunConfig.from_flat({"runtime": "ray", "algo": "sac"})) if e.kind == "learner"] == ["policy learner"]
     mbpo = {e.name: e for e in actor_table(RunConfig.from_flat({"runtime": "ray", "algo": "mbpo"}), "/runs/m", "m")}
