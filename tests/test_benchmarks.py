@@ -245,8 +245,9 @@ def test_ray_sizing_measures_every_component_and_predicts_the_smallest_bound(tmp
 
     r = run_script("benchmarks.ray.sizing", ["--workers", "1", "2", "--measure-shards", "1", "2"], tmp_path / "r.json")
     costs = r["costs"]
-    shards = r["replay_shards_measured"]  # rows one learner drew from one and from two replay actors, and the merge of a batch
-    assert positive(shards["1"]["rows_per_s"]) and positive(shards["2"]["rows_per_s"]) and positive(costs["replay"]["merge_s_per_batch"])
+    shards = r["replay_shards_measured"]  # rows one and two replay actors served one learner; a batch's copy and merge
+    assert all(positive(shards[n][k]) for n in ("1", "2") for k in ("served_rows_per_s", "drawn_rows_per_s"))
+    assert positive(costs["replay"]["copy_s_per_batch"]) and positive(costs["replay"]["merge_s_per_batch"])
     assert all(positive(v) for v in costs["env_worker"]["env_steps_per_s"].values()) and costs["env_worker"]["lanes"] == {"1": 4, "2": 2}
     assert all(positive(costs["replay"][k]) for k in ("insert_s_per_transition", "insert_s_per_transition_logged", "sample_s_per_batch",
                                                       "transfer_s_per_batch", "bytes_per_batch"))
@@ -303,6 +304,8 @@ def test_ray_sizing_plans_the_env_workers_one_gpu_learner_needs():
     assert sharded["limits"]["replay actor"] == pytest.approx(2 * replay) and sharded["replay_shards"] == 2
     assert sharded["limits"]["learner"] == pytest.approx(1 / (0.5 * (0.001 + 1e-4)))
     assert gpu_learner_plan(made, 0.001, shards=3)["limit"] == "learner"  # 2,500 rows/s from three, more than the learner's 2,000
+    copied = gpu_learner_plan({**made, "replay": {**made["replay"], "copy_s_per_batch": 1e-3}}, 0.001)  # one actor's batch: a copy
+    assert copied["limits"]["learner"] == pytest.approx(1 / (0.5 * 0.002))
     crowded = gpu_learner_plan({**made, "driver": {"poll_s_per_actor": 0.02, "poll_period_s": 0.5}}, 0.01)
     assert crowded["limit"] == "driver" and crowded["env_steps_per_s"] == pytest.approx(21 * 8)  # 21 actors polled in a period
     assert crowded["env_workers"] == 21

@@ -16,7 +16,7 @@ Measured, one thread each, at a preset's canvas size (`--preset`, 64² CPU or th
 
 The model (`predict`): with u = updates_per_step, W env workers, C cores in all,
     env workers supply        W · r_env                      env steps/s
-    the learners take at most 1 / (u · max(t_policy, t_model))   (each learner its own core or GPU)
+    the learners take at most 1 / (u · (max(t_policy, t_model) + c_prep))   (each its own core or GPU)
     the replay absorbs        S / (c_insert + u · k · c_sample)   (k learners that sample; c_sample
                                                                  with the batch's transfer; S replay
                                                                  actors, `--replay-shards`, a core each)
@@ -28,8 +28,9 @@ is the first bottleneck. `python -m benchmarks.ray.sizing --cluster CPUS_PER_NOD
 prints the prediction for a cluster from the costs measured here; `--check` runs the Ray runtime
 with each number of workers and compares, and `--check-nodes NODES CPUS_PER_NODE` runs them again
 on a `ray.cluster_utils` cluster of several small nodes on this machine. `--measure-shards 1 2`
-measures the rows/s one learner draws from 1 and 2 replay actors here, and what merging a batch's
-parts costs the learner (c_merge, added to each update when S > 1).
+measures the rows/s 1 and 2 replay actors serve one learner here, and what making a batch
+writable costs the learner (c_prep: a copy from one actor, a merge of several actors' parts;
+added to each update).
 """
 
 from __future__ import annotations
@@ -181,11 +182,14 @@ def measure(preset: str = "64", tiny: bool = False, workers: tuple[int, ...] = (
 
 
 def measure_shards(preset: str, shard_counts: tuple[int, ...], seconds: float, tiny: bool, overrides: dict) -> dict[str, Any]:
-    """Rows/s one learner draws through Ray from 1, 2, ... replay actors (ReplayActors filled with
-    collected chunks, no rate limiter; a ReplayClient keeping two sample calls in flight, each
-    batch made writable as a learner's `to` makes it: a copy of one actor's read-only batch, the
-    merge itself for several); and the merge of one batch's parts, in this process
-    (`merge_s_per_batch`). On this machine the actors and the consumer share its cores."""
+    """What 1, 2, ... replay actors (ReplayActors filled with collected chunks, no rate limiter)
+    serve one learner, a ReplayClient keeping two sample calls in flight:
+    - `served_rows_per_s`: the calls answered, the learner taking nothing out (the actors' side);
+    - `drawn_rows_per_s`: each batch taken as a learner takes it, made writable for its `to`
+      (a copy of one actor's read-only batch; for several, their merge);
+    and, in this process, a batch's copy and its merge from two parts (`copy_s_per_batch`,
+    `merge_s_per_batch`: the learner's, per batch). The actors and the learner share this
+    machine's cores."""
     import ray
 
     from afterstate_rl.distributed.replay_actor import ReplayActor
@@ -202,6 +206,29 @@ def measure_shards(preset: str, shard_counts: tuple[int, ...], seconds: float, t
     started = not ray.is_initialized()
     if started:
         ray.init(address="local", num_cpus=max(2, max(shard_counts) + 1), include_dashboard=False)
+
+    def pipelined(client: Any, take: bool) -> float:
+        """Rows/s over `seconds`, two calls in flight; `take`: fetch and make each batch writable."""
+        def done(pending: Any) -> None:
+            if take:
+                got = client.result(pending)
+                for f in FIELDS:
+                    np.require(getattr(got, f), requirements="CW")
+            else:
+                client.ready(pending, timeout=60.0)
+
+        inflight = [client.request("policy", batch, k) for _ in range(2)]
+        done(inflight.pop(0))
+        inflight.append(client.request("policy", batch, k))
+        calls, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            done(inflight.pop(0))
+            inflight.append(client.request("policy", batch, k))
+            calls += 1
+        elapsed = time.perf_counter() - start
+        done(inflight.pop(0))
+        return calls * k * batch / elapsed
+
     try:
         for n in shard_counts:
             config = base.replace(runtime="ray", num_workers=n, replay_shards=n, rate_limiter=False, warmup_steps=batch,
@@ -215,27 +242,16 @@ def measure_shards(preset: str, shard_counts: tuple[int, ...], seconds: float, t
                     for seq in range(max(2, -(-2 * batch // len(chunks[0])))):  # at least two batches' rows each
                         ray.get(actor.insert.remote(chunks[seq % 2], (i, 0, seq)))
                 client = ReplayClient(actors, seed=0)
-
-                def draw(client: Any = client) -> None:
-                    got = client.result(inflight.pop(0))
-                    for f in FIELDS:
-                        np.require(getattr(got, f), requirements="CW")
-
-                inflight = [client.request("policy", batch, k) for _ in range(2)]
-                draw()
-                inflight.append(client.request("policy", batch, k))
-                calls, start = 0, time.perf_counter()
-                while time.perf_counter() - start < seconds:
-                    draw()
-                    inflight.append(client.request("policy", batch, k))
-                    calls += 1
-                elapsed = time.perf_counter() - start
-                draw()
-                out[str(n)] = {"batches_per_s": calls * k / elapsed, "rows_per_s": calls * k * batch / elapsed, "seconds": elapsed}
-                print(f"{n} replay actor(s): {calls * k / elapsed:.1f} batches of {batch}/s to one learner", flush=True)
+                client.result(client.request("policy", batch, 1))  # the shards' sizes, for the split
+                served = pipelined(client, take=False)
+                drawn = pipelined(client, take=True)
+                out[str(n)] = {"served_rows_per_s": served, "drawn_rows_per_s": drawn,
+                               "served_batches_per_s": served / batch, "drawn_batches_per_s": drawn / batch}
+                print(f"{n} replay actor(s): {served / batch:.1f} batches of {batch}/s served, {drawn / batch:.1f} taken by one learner",
+                      flush=True)
                 for actor in actors:
                     ray.kill(actor, no_restart=True)
-        # The merge alone: two parts of one call's k batches, in this process.
+        # A batch's copy (one actor's) and merge (two actors' parts), in this process.
         replay = make_replay(kind.storage(lanes), 4 * batch)
         for chunk in chunks * max(1, -(-2 * batch // len(chunks[0]))):
             replay.add(chunk)
@@ -245,12 +261,26 @@ def measure_shards(preset: str, shard_counts: tuple[int, ...], seconds: float, t
         for rows in counts.sum(axis=0):
             b = replay.sample(int(rows), rng, 1)
             parts.append(Batch(*(getattr(b, f)[0] for f in FIELDS), extras={e: v[0] for e, v in b.extras.items()}, decode=b.decode))
-        merge = interleaved_medians({"merge": rate_of(lambda: interleave(parts, counts, rng), k)}, 5, 3)
-        out["merge_s_per_batch"] = 1 / merge["merge"]["median"]
+        whole = replay.sample(batch, rng, k)
+        for f in FIELDS:
+            getattr(whole, f).flags.writeable = False  # as Ray hands it over
+
+        def copy() -> None:
+            for f in FIELDS:
+                np.require(getattr(whole, f), requirements="CW")
+
+        prepared = interleaved_medians({"copy": rate_of(copy, k), "merge": rate_of(lambda: interleave(parts, counts, rng), k)}, 5, 3)
+        out["copy_s_per_batch"] = 1 / prepared["copy"]["median"]
+        out["merge_s_per_batch"] = 1 / prepared["merge"]["median"]
     finally:
         if started:
             ray.shutdown()
     return out
+
+
+def _prepare_s(costs: dict[str, Any], shards: int) -> float:
+    """A learner's seconds to make one sampled batch writable: a copy from one replay actor, a merge from several."""
+    return costs["replay"].get("copy_s_per_batch" if shards == 1 else "merge_s_per_batch", 0.0)
 
 
 def _driver_workers(costs: dict[str, Any]) -> float:
@@ -263,8 +293,10 @@ def predict(costs: dict[str, Any], workers: int, cores: float, gpu_update_s: flo
     """Env steps/s and updates/s the costs predict for `workers` env workers on `cores` cores in
     all, and the first bottleneck. `gpu_update_s`: one GPU learner update (then the learners'
     CPU costs drop out of the core budget). `shards`: replay actors (ray.replay_shards), each
-    taking its share of the inserts and of every batch's rows on a core of its own; a learner
-    then merges each batch's parts (`merge_s_per_batch`, measured with --measure-shards)."""
+    taking its share of the inserts and of every batch's rows on a core of its own. A learner
+    makes each batch writable before its update: a copy of one actor's (`copy_s_per_batch`), a
+    merge of several actors' parts (`merge_s_per_batch`); both measured with --measure-shards,
+    0 where not."""
     u = costs["run"]["updates_per_step"]
     k = costs["run"]["learners_sampling"]
     learners = costs["learners"]
@@ -273,13 +305,13 @@ def predict(costs: dict[str, Any], workers: int, cores: float, gpu_update_s: flo
     replay = costs["replay"]
     c_insert = replay["insert_s_per_transition_logged" if replay_log else "insert_s_per_transition"]
     c_sample = replay["sample_s_per_batch"] + replay.get("transfer_s_per_batch", 0.0)
-    c_merge = replay.get("merge_s_per_batch", 0.0) if shards > 1 else 0.0  # the learner's, per batch
+    c_prep = _prepare_s(costs, shards)
     rates = costs["env_worker"]["env_steps_per_s"]
     r_env = rates[str(workers)] if str(workers) in rates else min(rates.values())  # a number not measured: the fewest lanes
-    per_step_cpu = 1 / r_env + c_insert + u * k * (c_sample + c_merge) + (0.0 if gpu_update_s is not None else u * (t_policy + t_model))
+    per_step_cpu = 1 / r_env + c_insert + u * k * (c_sample + c_prep) + (0.0 if gpu_update_s is not None else u * (t_policy + t_model))
     bounds = {
         "env workers": workers * r_env,
-        "learners": 1 / (u * (max(t_policy, t_model) + c_merge)),
+        "learners": 1 / (u * (max(t_policy, t_model) + c_prep)),
         "replay actor": shards / (c_insert + u * k * c_sample),
         "cores": cores / per_step_cpu,
     }
@@ -299,11 +331,10 @@ def gpu_learner_plan(costs: dict[str, Any], gpu_update_s: float, shards: int = 1
     next limit behind it and its headroom; the fewest CPU env workers that supply that rate (the
     measured worker counts first; past them, at the rate of the fewest lanes measured); their
     cores with the replay actor's; and the weight broadcast's bytes/s to every worker. `shards`:
-    replay actors, as `predict`'s (the learner's merge of a batch's parts counts in its update)."""
+    replay actors, as `predict`'s (the learner's copy or merge of a batch counts in its update)."""
     u = costs["run"]["updates_per_step"]
     rates = {int(w): r for w, r in costs["env_worker"]["env_steps_per_s"].items()}
-    merge = costs["replay"].get("merge_s_per_batch", 0.0) if shards > 1 else 0.0
-    learner = 1 / (u * (gpu_update_s + merge))
+    learner = 1 / (u * (gpu_update_s + _prepare_s(costs, shards)))
     replay_bound = predict(costs, max(rates), cores=math.inf, gpu_update_s=gpu_update_s, shards=shards)["bounds"]["replay actor"]
     limits = {"learner": learner, "replay actor": replay_bound}
     rate = min(limits.values())
@@ -424,7 +455,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     shard_rates = None
     if args.measure_shards:
         shard_rates = measure_shards(args.preset, tuple(args.measure_shards), 2.0 if args.tiny else args.shard_seconds, args.tiny, overrides)
-        costs = {**costs, "replay": {**costs["replay"], "merge_s_per_batch": shard_rates["merge_s_per_batch"]}}
+        costs = {**costs, "replay": {**costs["replay"], **{key: shard_rates[key] for key in ("copy_s_per_batch", "merge_s_per_batch")}}}
     cores = args.cluster[0] * args.cluster[1] if args.cluster else float(len(os.sched_getaffinity(0)))
     gpus = args.gpu_update_s if (args.gpu_update_s and (args.cluster is None or args.cluster[2] > 0)) else []
     gpu = gpus[0] if len(gpus) == 1 else None
