@@ -208,7 +208,7 @@ def measure_shards(preset: str, shard_counts: tuple[int, ...], seconds: float, t
         ray.init(address="local", num_cpus=max(2, max(shard_counts) + 1), include_dashboard=False)
 
     def pipelined(client: Any, take: bool) -> float:
-        """Rows/s over `seconds`, two calls in flight; `take`: fetch and make each batch writable."""
+        """Rows/s over `seconds` / 3, two calls in flight; `take`: fetch and make each batch writable."""
         def done(pending: Any) -> None:
             if take:
                 got = client.result(pending)
@@ -221,7 +221,7 @@ def measure_shards(preset: str, shard_counts: tuple[int, ...], seconds: float, t
         done(inflight.pop(0))
         inflight.append(client.request("policy", batch, k))
         calls, start = 0, time.perf_counter()
-        while time.perf_counter() - start < seconds:
+        while time.perf_counter() - start < seconds / 3:
             done(inflight.pop(0))
             inflight.append(client.request("policy", batch, k))
             calls += 1
@@ -230,27 +230,34 @@ def measure_shards(preset: str, shard_counts: tuple[int, ...], seconds: float, t
         return calls * k * batch / elapsed
 
     try:
-        for n in shard_counts:
+        clients, tmp = {}, tempfile.TemporaryDirectory()
+        for n in shard_counts:  # every count's actors at once, so that the rounds below interleave them
             config = base.replace(runtime="ray", num_workers=n, replay_shards=n, rate_limiter=False, warmup_steps=batch,
                                   buffer_size=max(4 * batch, 512) * n)
             lanes = config.ray_plan.envs_per_worker
             collector = kind.collector(kind.make_vector(lanes, 0), 0)
             chunks = [collector.collect(None, max(1, config.ray_plan.insert_chunk // lanes)) for _ in range(2)]
-            with tempfile.TemporaryDirectory() as tmp:
-                actors = [ReplayActor.remote(config.replace(replay_log=False), ("policy",), tmp, i) for i in range(n)]
-                for i, actor in enumerate(actors):
-                    for seq in range(max(2, -(-2 * batch // len(chunks[0])))):  # at least two batches' rows each
-                        ray.get(actor.insert.remote(chunks[seq % 2], (i, 0, seq)))
-                client = ReplayClient(actors, seed=0)
-                client.result(client.request("policy", batch, 1))  # the shards' sizes, for the split
-                served = pipelined(client, take=False)
-                drawn = pipelined(client, take=True)
-                out[str(n)] = {"served_rows_per_s": served, "drawn_rows_per_s": drawn,
-                               "served_batches_per_s": served / batch, "drawn_batches_per_s": drawn / batch}
-                print(f"{n} replay actor(s): {served / batch:.1f} batches of {batch}/s served, {drawn / batch:.1f} taken by one learner",
-                      flush=True)
-                for actor in actors:
-                    ray.kill(actor, no_restart=True)
+            actors = [ReplayActor.remote(config.replace(replay_log=False), ("policy",), f"{tmp.name}/{n}", i) for i in range(n)]
+            for i, actor in enumerate(actors):
+                for seq in range(max(2, -(-2 * batch // len(chunks[0])))):  # at least two batches' rows each
+                    ray.get(actor.insert.remote(chunks[seq % 2], (i, 0, seq)))
+            clients[n] = ReplayClient(actors, seed=0)
+            clients[n].result(clients[n].request("policy", batch, 1))  # the shards' sizes, for the split
+        rounds: dict[int, dict[str, list[float]]] = {n: {"served": [], "drawn": []} for n in shard_counts}
+        for _ in range(3):  # interleaved rounds, medians: the machine's other load moves between them
+            for n, client in clients.items():
+                rounds[n]["served"].append(pipelined(client, take=False))
+                rounds[n]["drawn"].append(pipelined(client, take=True))
+        for n, got in rounds.items():
+            served, drawn = float(np.median(got["served"])), float(np.median(got["drawn"]))
+            out[str(n)] = {"served_rows_per_s": served, "drawn_rows_per_s": drawn, "served_batches_per_s": served / batch,
+                           "drawn_batches_per_s": drawn / batch, "rounds": got}
+            print(f"{n} replay actor(s): {served / batch:.1f} batches of {batch}/s served, {drawn / batch:.1f} taken by one learner "
+                  f"(medians of 3 rounds)", flush=True)
+        for client in clients.values():
+            for actor in client.shards:
+                ray.kill(actor, no_restart=True)
+        tmp.cleanup()
         # A batch's copy (one actor's) and merge (two actors' parts), in this process.
         replay = make_replay(kind.storage(lanes), 4 * batch)
         for chunk in chunks * max(1, -(-2 * batch // len(chunks[0]))):
