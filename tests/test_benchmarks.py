@@ -313,9 +313,10 @@ def test_ray_sizing_plans_the_env_workers_one_gpu_learner_needs():
 
 @pytest.mark.slow
 def test_ray_sizing_check_runs_the_ray_runtime(tmp_path):  # both runtimes, then two nodes: about a minute
-    r = run_script("benchmarks.ray.sizing", ["--workers", "2", "--check", "--check-nodes", "2", "1"], tmp_path / "r.json",
-                   subprocess_run=True)
+    r = run_script("benchmarks.ray.sizing", ["--workers", "2", "--check", "--check-shards", "2", "--check-nodes", "2", "1"],
+                   tmp_path / "r.json", subprocess_run=True)
     assert positive(r["measured"]["ray_2_workers"]["env_steps_per_s"]) and "error" in r["predicted"]["2"]
+    assert positive(r["measured"]["ray_2_workers_2_shards"]["env_steps_per_s"]) and "error" in r["predicted"]["2_workers_2_shards"]
     on_nodes = r["measured_on_nodes"]["ray_2_workers"]
     assert positive(on_nodes["env_steps_per_s"]) and "error" in on_nodes
     assert len(set(on_nodes["placed"]["worker_nodes"])) == 2  # spread: one env worker on each node

@@ -375,19 +375,29 @@ def _check_run(preset: str, tiny: bool, overrides: dict, steps: int) -> dict[str
             "progress": False, "runtime": "local"}
 
 
-def measured_rates(preset: str, workers: tuple[int, ...], steps: int, tiny: bool, overrides: dict) -> dict[str, Any]:
-    """The Ray runtime's rates with each number of env workers (benchmarks.ray.throughput's runs)."""
-    from benchmarks.ray.throughput import local_and_ray
+def measured_rates(preset: str, workers: tuple[int, ...], steps: int, tiny: bool, overrides: dict, shards: int = 1) -> dict[str, Any]:
+    """The Ray runtime's rates with each number of env workers (benchmarks.ray.throughput's runs);
+    with `shards` > 1, also with that many replay actors for each count of at least as many
+    workers ("ray_<n>_workers_<shards>_shards")."""
+    from afterstate_rl.distributed.ray_runtime import RayRuntime
+    from afterstate_rl.run import RunConfig
+    from benchmarks.ray.throughput import local_and_ray, window_rates
 
     base = {k: v for k, v in _check_run(preset, tiny, overrides, steps).items() if k not in _ray_only()}
     import ray
 
     # Logical CPUs: env workers and the replay take 0.25 each, the two learners 0.5 each; past 2
     # workers this oversubscribes the machine's cores, which is what it measures.
-    ray.init(address="local", num_cpus=max(2, math.ceil(0.25 * (max(workers) + 1) + 1.0)), include_dashboard=False)
+    ray.init(address="local", num_cpus=max(2, math.ceil(0.25 * (max(workers) + shards) + 1.0)), include_dashboard=False)
+    after = min(1000, steps // 3) + max(32, steps // 10)
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            return local_and_ray(base, Path(tmp), min(1000, steps // 3) + max(32, steps // 10), workers)
+            out = local_and_ray(base, Path(tmp), after, workers)
+            for n in (w for w in workers if shards > 1 and w >= shards):
+                run = Path(tmp) / f"ray{n}_{shards}shards"
+                RayRuntime(RunConfig.from_flat({**base, "runtime": "ray", "num_workers": n, "replay_shards": shards}), run).run()
+                out[f"ray_{n}_workers_{shards}_shards"] = window_rates(run, after)
+            return out
     finally:
         ray.shutdown()
 
@@ -452,6 +462,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--measure-shards", type=int, nargs="+", metavar="N",
                    help="also measure the rows/s one learner draws from N replay actors here, and a batch's merge")
     p.add_argument("--shard-seconds", type=float, default=20.0, help="with --measure-shards: seconds of sampling for each N")
+    p.add_argument("--check-shards", type=int, default=1, metavar="N",
+                   help="with --check: also run each --workers count of at least N with N replay actors, and compare")
     p.add_argument("--check-nodes", type=int, nargs=2, metavar=("NODES", "CPUS_PER_NODE"),
                    help="with --check: also run on a ray.cluster_utils cluster of NODES nodes of CPUS_PER_NODE logical CPUs")
     args = parse(p, argv, "benchmarks.ray.sizing")
@@ -484,13 +496,22 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                   f"| {plan['env_workers']}{'' if plan['measured_workers'] else ' (extrapolated)'} | {plan['cores']:.1f} | {plan['then']} "
                   f"| {plan['headroom']:.1f}× | {plan['broadcast_bytes_per_s'] / 1e6:.0f} MB/s |")
     if args.check:
-        measured = measured_rates(args.preset, tuple(args.workers), args.steps if not args.tiny else 480, args.tiny, overrides)
+        measured = measured_rates(args.preset, tuple(args.workers), args.steps if not args.tiny else 480, args.tiny, overrides,
+                                  args.check_shards)
         results["measured"] = measured
         for w in args.workers:
             got, want = measured[f"ray_{w}_workers"]["env_steps_per_s"], predictions[str(w)]["env_steps_per_s"]
             results["predicted"][str(w)]["measured_env_steps_per_s"] = got
             results["predicted"][str(w)]["error"] = want / got - 1
             print(f"{w} env workers: measured {got:.1f} env steps/s, predicted {want:.1f} ({want / got - 1:+.0%})")
+            key = f"ray_{w}_workers_{args.check_shards}_shards"
+            if key in measured:
+                sharded = predict(costs, w, cores, gpu, shards=args.check_shards)
+                got = measured[key]["env_steps_per_s"]
+                results["predicted"][f"{w}_workers_{args.check_shards}_shards"] = {**sharded, "measured_env_steps_per_s": got,
+                                                                                  "error": sharded["env_steps_per_s"] / got - 1}
+                print(f"{w} env workers, {args.check_shards} replay actors: measured {got:.1f} env steps/s, predicted "
+                      f"{sharded['env_steps_per_s']:.1f} ({sharded['env_steps_per_s'] / got - 1:+.0%})")
     if args.check and args.check_nodes:
         nodes, cpus = args.check_nodes
         on_nodes = measured_on_nodes(args.preset, tuple(args.workers), args.steps if not args.tiny else 480, args.tiny, overrides,
