@@ -64,7 +64,10 @@ head_node_type: head.cpu
 available_node_types:
   head.cpu:
     # The head runs the GCS, the dashboard, the autoscaler and the job drivers (the
-    # afterstate Coordinator); learners and env workers go to the worker nodes.
+    # afterstate Coordinator) with the replay actors and the weight store they pin to their node;
+    # learners and env workers go to the worker nodes. Each replay actor (`replay_shards`, 0.25
+    # CPU each in Ray's count) keeps a core busy in a large PaintGym run: keep a core of the
+    # instance free for each (an m6i.2xlarge has 8 vCPUs).
     resources: {"CPU": 2}
     node_config:
       InstanceType: m6i.2xlarge
