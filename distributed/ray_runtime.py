@@ -89,8 +89,8 @@ class RayRuntime:
             storage = self.kind.storage(config.ray_plan.envs_per_worker)
             # Every shard's snapshot must load (the replay actors restore from them).
             shards = replay_shards(config)
-            ckpt = latest_checkpoint(self.run_dir, self.meta, lambda path: [load_replay(folder / path.name, storage) for folder in
-                                                                           (s.snapshot_folders([path.parent])[0] for s in shards)])
+            ckpt = latest_checkpoint(self.run_dir, self.meta,
+                                     lambda path: [load_replay(s.in_checkpoint(path.parent) / path.name, storage) for s in shards])
             agent = build(config.algo, self.kind.obs_shape, self.kind.act_dim, self.kind.spec)
             load_agent_state(agent, ckpt)  # proves the state fits before anything is started or written
             self.initial_parts = self._newer_learner_states(agent, ckpt)
@@ -251,13 +251,17 @@ class RayRuntime:
                 reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
                 raise NodeLostError(f"the {name} died and Ray cannot restart it ({reason})") from None
 
+    def _replay_stats(self) -> dict[str, Any]:
+        """The replay's stats, over all its shards (replay_shards.merge_stats)."""
+        return merge_stats(ray.get([r.stats.remote() for r in self.replays], timeout=CALL_TIMEOUT_S))
+
     def _watch(self, bar: tqdm) -> dict[str, Any] | None:
         """One round of stats; logs restarts with what they lost. None if an actor is restarting."""
         began = time.monotonic()
         try:
             # Workers before the replay: what a worker saw acknowledged must be in the replay polled after it.
             workers = ray.get([w.stats.remote() for w in self.workers], timeout=CALL_TIMEOUT_S)
-            replay = merge_stats(ray.get([r.stats.remote() for r in self.replays], timeout=CALL_TIMEOUT_S))
+            replay = self._replay_stats()
             learners = dict(zip(self.learners, ray.get([l.stats.remote() for l in self.learners.values()], timeout=CALL_TIMEOUT_S)))
             store = ray.get(self.store.stats.remote(), timeout=CALL_TIMEOUT_S)
         except (ray.exceptions.GetTimeoutError, ray.exceptions.RayActorError):
@@ -371,7 +375,7 @@ class RayRuntime:
 
         def write_replay(path: Path) -> int:
             """Every shard's snapshot, at once; the transitions they hold together."""
-            targets = [str(folder.resolve() / path.name) for folder in (s.snapshot_folders([path.parent])[0] for s in self.shards)]
+            targets = [str(s.in_checkpoint(path.parent).resolve() / path.name) for s in self.shards]
             try:
                 return int(sum(ray.get([r.save.remote(t) for r, t in zip(self.replays, targets)], timeout=CALL_TIMEOUT_S)))
             except ray.exceptions.RayTaskError as exc:
@@ -403,7 +407,7 @@ class RayRuntime:
         self.unreachable_since: float | None = None  # since when an actor has not answered a poll
         self._start_actors()
         if self.resumed is not None:
-            replay = merge_stats(ray.get([r.stats.remote() for r in self.replays], timeout=CALL_TIMEOUT_S))
+            replay = self._replay_stats()
             self._event(self.bar, "resumed", **self.resumed, restored_snapshot=replay["restored_snapshot"],
                         restored_from_log=replay["restored_inserted"] - replay["restored_snapshot"])
 

@@ -62,9 +62,13 @@ class Shard:
     def log_folder(self) -> str:
         return "replay_log" if self.count == 1 else f"replay_log/shard_{self.index}"
 
+    def in_checkpoint(self, checkpoint: Path) -> Path:
+        """The folder of this shard's snapshot inside a checkpoint folder."""
+        return checkpoint / self.folder
+
     def snapshot_folders(self, checkpoints: Sequence[Path]) -> list[Path]:
         """Where this shard's snapshot is in each of `checkpoints` (checkpoint folders)."""
-        return [folder / self.folder for folder in checkpoints]
+        return [self.in_checkpoint(folder) for folder in checkpoints]
 
 
 def _split(total: int, weights: Sequence[int]) -> list[int]:

@@ -145,9 +145,6 @@ class RayConfig:
                 raise ConfigError(f"{name} must be a positive integer, got {getattr(self, name)}")
         if self.envs_per_worker is not None and self.envs_per_worker < 1:
             raise ConfigError(f"envs_per_worker must be >= 1 or null, got {self.envs_per_worker}")
-        if self.replay_shards > self.num_workers:
-            raise ConfigError(f"replay_shards={self.replay_shards} needs at least as many env workers (num_workers={self.num_workers}): "
-                              "each shard is fed by its own workers")
         if self.max_model_lag < self.model_publish_every:
             raise ConfigError(f"max_model_lag={self.max_model_lag} must be >= model_publish_every={self.model_publish_every}: "
                               "a lag below the publication interval can leave the policy learner waiting for a model never published")
@@ -359,6 +356,9 @@ class RunConfig:
             raise ConfigError(f"num_envs={self.task.num_envs} is larger than buffer_size={self.runtime.buffer_size}: one step of "
                               "the vector env would not fit in the replay")
         shards = self.ray.replay_shards
+        if shards > self.ray.num_workers:
+            raise ConfigError(f"replay_shards={shards} needs at least as many env workers (num_workers={self.ray.num_workers}): "
+                              "each shard is fed by its own workers")
         if self.runtime.runtime == "ray" and shards > 1 and self.runtime.buffer_size // shards < self.ray_plan.envs_per_worker:
             raise ConfigError(f"buffer_size={self.runtime.buffer_size} over replay_shards={shards} leaves a shard less than one "
                               f"step of an env worker's {self.ray_plan.envs_per_worker} envs")

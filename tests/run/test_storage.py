@@ -160,19 +160,23 @@ def test_store_uris_and_paths():
 
 
 @pytest.mark.slow  # starts Ray
-def test_a_ray_run_to_s3_carries_its_replay_log_and_resumes_from_the_store(s3, tiny, ray_local, tmp_path, monkeypatch):
-    """The replay actor's write-ahead log and the learners' newest states are in the store with
-    the checkpoint; a resume elsewhere restores the replay the checkpoint holds."""
+@pytest.mark.parametrize("shards", [1, 2])
+def test_a_ray_run_to_s3_carries_its_replay_log_and_resumes_from_the_store(shards, s3, tiny, ray_local, tmp_path, monkeypatch):
+    """The replay actors' write-ahead logs and the learners' newest states are in the store with
+    the checkpoint; a resume elsewhere restores the replay the checkpoint holds (every shard's)."""
     from afterstate_rl.distributed.ray_runtime import RayRuntime
 
     _use(monkeypatch, s3, tmp_path / "machine-a")
-    fs = _bucket(s3, "runs-ray")
-    uri = "s3://runs-ray/as-sac"
-    ray_keys = {"runtime": "ray", "num_workers": 2, "chunk_size": 32, "sample_batches": 2, "publish_every": 20}
+    fs = _bucket(s3, f"runs-ray-{shards}")
+    uri = f"s3://runs-ray-{shards}/as-sac"
+    ray_keys = {"runtime": "ray", "num_workers": 2, "chunk_size": 32, "sample_batches": 2, "publish_every": 20, "replay_shards": shards}
     config = RunConfig.from_flat(applicable({**_config(tiny, algo="as-sac", total_steps=480, checkpoint_interval=240), **ray_keys}))
     RayRuntime(config, uri).run()
-    stored = _files(fs, "runs-ray/as-sac")
-    assert any(n.startswith("replay_log/from_") for n in stored) and any(n.startswith("learner_state/") for n in stored)
+    stored = _files(fs, f"runs-ray-{shards}/as-sac")
+    logs = ["replay_log/from_"] if shards == 1 else [f"replay_log/shard_{k}/from_" for k in range(shards)]
+    assert all(any(n.startswith(log) for n in stored) for log in logs) and any(n.startswith("learner_state/") for n in stored)
+    snapshots = ["replay.arrow"] if shards == 1 else [f"shard_{k}/replay.arrow" for k in range(shards)]
+    assert all(any(n.startswith("checkpoints/step_") and n.endswith(snapshot) for n in stored) for snapshot in snapshots)
     assert "events.jsonl" in stored
     newest = max(n.split("/")[1] for n in stored if n.startswith("checkpoints/step_") and n.endswith("state.pt"))
     _use(monkeypatch, s3, tmp_path / "machine-b")
