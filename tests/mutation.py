@@ -72,6 +72,9 @@ TARGETS = {
                       "*ReplayBuffer*load*", "*ReplayBuffer*same_contents*")),
     "rate_limiter": Target("afterstate_rl/replay/rate_limiter.py", ("tests/replay/test_rate_limiter.py",)),
     "replay_log": Target("afterstate_rl/replay/log.py", ("tests/replay/test_replay_log.py",)),
+    # The replay's shards: how a run is split over them and how a batch is drawn across them (the pure part; its Ray tests are skipped here).
+    "replay_shards": Target("distributed/replay_shards.py", ("tests/distributed/test_replay_shards.py",),
+                            ("x__split*", "x_replay_shards*", "x_shard_counts*", "x_interleave*", "x_merge_stats*", "xǁShardǁ*")),
     "report": Target("afterstate_rl/report.py", ("tests/test_report.py",),
                      ("x_read_evaluations*", "x_load_run*", "x_collect_runs*", "x__keep_one_task_per_row*",
                       "x__drop_duplicate_seeds*", "x_build_table*", "*Cell*", "*Run*final*", "x_mean_band*",
@@ -129,6 +132,10 @@ EQUIVALENT: dict[str, str] = {
     f"{_A}report.x_read_evaluations__mutmut_34": _INT64,
     f"{_A}report.x_read_evaluations__mutmut_37": _INT64,
     f"{_A}report.x_read_evaluations__mutmut_39": _INT64,
+    f"{_A}distributed.replay_shards.x_interleave__mutmut_9": "argsort's default axis is the last, axis 1 of a (batches, rows) array",
+    f"{_A}distributed.replay_shards.x_merge_stats__mutmut_34": "every shard of a run has the same consumers: shard 1's names are shard 0's",
+    f"{_A}distributed.replay_shards.x_shard_counts__mutmut_3": "integer sizes divided by their sum are the same float shares",
+    f"{_A}distributed.replay_shards.x_shard_counts__mutmut_5": "integer sizes divided by their sum are the same float shares",
 }
 
 

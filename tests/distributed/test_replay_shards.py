@@ -25,9 +25,11 @@ def test_shards_split_the_workers_the_steps_and_the_capacity():
                                   "warmup_steps": 1001, "buffer_size": 50_000})
     first, second = replay_shards(config)
     assert (first.workers, second.workers) == ((0, 2, 4), (1, 3))
-    assert first.total_steps + second.total_steps == 10_001 and first.total_steps > second.total_steps
-    assert first.capacity + second.capacity == 50_000 and first.capacity == 30_000  # 3 of the 5 workers
+    assert (first.total_steps, second.total_steps) == (6000, 4001)  # whole transitions, 3 and 2 of the 5 workers' share
+    assert all(type(getattr(s, k)) is int for s in (first, second) for k in ("total_steps", "warmup_steps", "capacity", "min_size"))
+    assert (first.capacity, second.capacity) == (30_000, 20_000)
     assert first.warmup_steps + second.warmup_steps == 1001
+    assert first.min_size + second.min_size == config.ray_plan.min_replay_size == 1001
     assert (second.name, second.folder, second.log_folder) == ("replay 1", "shard_1", "replay_log/shard_1")
     assert second.snapshot_folders([Path("c/step_1")]) == [Path("c/step_1/shard_1")]
     # One shard is the replay as it always was: its name, its log, the checkpoint's own replay.arrow.
@@ -35,6 +37,10 @@ def test_shards_split_the_workers_the_steps_and_the_capacity():
     assert (only.name, only.log_folder, only.workers, only.total_steps, only.capacity) == ("replay", "replay_log", tuple(range(5)),
                                                                                           10_001, 50_000)
     assert only.snapshot_folders([Path("c/step_1")]) == [Path("c/step_1")]
+    # The smallest run that fits: a shard gets at least one row of capacity and needs at least one row before sampling.
+    smallest = RunConfig.from_flat({"runtime": "ray", "num_workers": 2, "replay_shards": 2, "num_envs": 2, "buffer_size": 2,
+                                    "batch_size": 1, "warmup_steps": 0, "total_steps": 10})
+    assert [(s.capacity, s.min_size) for s in replay_shards(smallest)] == [(1, 1), (1, 1)]
 
 
 def test_a_config_with_more_shards_than_env_workers_is_refused():
@@ -52,13 +58,18 @@ def test_each_row_picks_its_shard_in_proportion_to_the_shard_sizes():
     assert share == pytest.approx([0.75, 0.25, 0.0], abs=0.01)
     assert (counts[:, 0].std() > 0)  # drawn per batch, not a fixed split
     assert shard_counts([0, 0], 64, 2000, rng).sum(axis=0) / (64 * 2000) == pytest.approx([0.5, 0.5], abs=0.01)
+    assert (shard_counts([1, 0], 64, 10, rng)[:, 0] == 64).all()  # one row in all: every row is that shard's
+
+
+def _decode(batch: Batch) -> Batch:
+    return batch
 
 
 def _rows(shard: int, n: int) -> Batch:
     """n rows whose reward is shard·1000 + their index, the other fields carrying the same tag."""
     tag = shard * 1000 + np.arange(n, dtype=np.float32)
-    return Batch(tag[:, None].repeat(3, 1), tag[:, None], tag, tag[:, None].repeat(3, 1), np.zeros(n, np.float32),
-                 extras={"tag": tag.astype(np.int64)})
+    return Batch(tag[:, None].repeat(3, 1).astype(np.uint16), tag[:, None], tag, tag[:, None].repeat(3, 1), np.zeros(n, np.float32),
+                 extras={"tag": tag.astype(np.int64)}, decode=_decode)
 
 
 def test_interleave_puts_every_shard_row_once_into_its_batch_in_random_places():
@@ -67,6 +78,8 @@ def test_interleave_puts_every_shard_row_once_into_its_batch_in_random_places():
     parts = [_rows(0, 9), _rows(1, 15)]
     batch = interleave(parts, counts, rng)
     assert batch.reward.shape == (3, 8) and batch.obs.shape == (3, 8, 3) and batch.extras["tag"].shape == (3, 8)
+    assert (batch.obs.dtype, batch.reward.dtype, batch.extras["tag"].dtype) == (np.uint16, np.float32, np.int64)  # as stored
+    assert batch.decode is _decode  # the task kind's decoding travels with the batch
     np.testing.assert_array_equal(batch.obs[..., 0], batch.reward)  # the fields of a row stay together
     np.testing.assert_array_equal(batch.extras["tag"], batch.reward.astype(np.int64))
     # Batch j holds shard k's rows of its own slice of the shard's part, in order of the counts.
@@ -85,13 +98,20 @@ def test_merged_stats_add_up_the_shards():
     def shard(inserted: int, samples: int, source: int, pid: int) -> dict:
         return {"size": inserted, "inserted": inserted, "counted": inserted - 10, "duplicates_dropped": 1, "blocked_insert_s": 0.5,
                 "blocked_sample_s": 0.25, "restored_inserted": 0, "restored_snapshot": 0, "busy_s": 1.0, "blocked_s": 0.0,
-                "samples": {"policy": samples}, "inserted_by_source": {source: inserted}, "consumer_updates": {"policy": samples // 4},
+                "samples": {"policy": samples}, "samples_per_insert": {"policy": samples / (inserted - 10)}, "inserted_by_source": {source: inserted}, "consumer_updates": {"policy": samples // 4},
                 "pid": pid, "wall_s": 10.0, "busy_fraction": 0.1, "blocked_fraction": 0.0}
 
-    merged = merge_stats([shard(110, 400, 0, 7), shard(60, 200, 1, 8)])
+    one, two = shard(110, 400, 0, 7), {**shard(60, 200, 1, 8), "wall_s": 12.0, "busy_fraction": 0.3, "blocked_fraction": 0.5}
+    merged = merge_stats([one, two])
+    assert set(merged) == set(one) | {"pids", "shards"}  # keyed as one replay's, for the driver and the metrics
     assert merged["inserted"] == 170 and merged["samples"] == {"policy": 600} and merged["inserted_by_source"] == {0: 110, 1: 60}
-    assert merged["samples_per_insert"]["policy"] == pytest.approx(600 / 150)
+    assert merged["samples_per_insert"]["policy"] == pytest.approx(600 / 150) and merged["counted"] == 150
     assert merged["consumer_updates"] == {"policy": 100} and merged["pids"] == [7, 8] and merged["duplicates_dropped"] == 2
+    assert merged["pid"] == 7 and merged["shards"] == [one, two] and merged["wall_s"] == 12.0
+    assert merged["busy_fraction"] == pytest.approx(0.2) and merged["blocked_fraction"] == pytest.approx(0.25)
+    empty = merge_stats([{**one, "counted": 0}, {**two, "counted": 0}])
+    assert empty["samples_per_insert"] == {"policy": None}  # nothing owed yet: no ratio
+    assert merge_stats([two]) == {**two, "pids": [8], "shards": [two]}  # one shard: its own stats
 
 
 def _chunk(start: int, n: int):
