@@ -159,9 +159,7 @@ class ReplayClient:
                 self.sizes[k] = answer[1]
         if counts is None:
             return answers[0][0]
-        parts = [None if a is None else Batch(*(getattr(a[0], f)[0] for f in FIELDS),
-                                                extras={n: v[0] for n, v in a[0].extras.items()}, decode=a[0].decode)
-                 for a in answers]
+        parts = [None if a is None else a[0].unstack()[0] for a in answers]  # each shard's one (1, rows, ...) stack
         return interleave(parts, counts, self.rng)
 
     def stats(self) -> list[dict[str, Any]]:

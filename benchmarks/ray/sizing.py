@@ -195,7 +195,6 @@ def measure_shards(preset: str, shard_counts: tuple[int, ...], seconds: float, t
     from afterstate_rl.distributed.replay_actor import ReplayActor
     from afterstate_rl.distributed.replay_shards import ReplayClient, interleave, shard_counts as counts_of
     from afterstate_rl.envs import task_kind
-    from afterstate_rl.learners import Batch
     from afterstate_rl.learners.batch import FIELDS
     from afterstate_rl.replay.buffer import make_replay
 
@@ -264,10 +263,7 @@ def measure_shards(preset: str, shard_counts: tuple[int, ...], seconds: float, t
             replay.add(chunk)
         rng = np.random.default_rng(0)
         counts = counts_of([1, 1], batch, k, rng)
-        parts = []
-        for rows in counts.sum(axis=0):
-            b = replay.sample(int(rows), rng, 1)
-            parts.append(Batch(*(getattr(b, f)[0] for f in FIELDS), extras={e: v[0] for e, v in b.extras.items()}, decode=b.decode))
+        parts = [replay.sample(int(rows), rng, 1).unstack()[0] for rows in counts.sum(axis=0)]
         whole = replay.sample(batch, rng, k)
         for f in FIELDS:
             getattr(whole, f).flags.writeable = False  # as Ray hands it over
